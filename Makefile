@@ -1,0 +1,37 @@
+# capturekit: `make run` sets up and runs the mission on the paper's scenario;
+# `make test` sets up and runs the checks and the test suite.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+RUN    ?= data/runs/paper2010
+
+.PHONY: setup run test test-all lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/capturekit simulate --run $(RUN)
+
+lint: $(STAMP)
+	$(BIN)/ruff check capturekit tests
+	$(BIN)/mypy
+	$(BIN)/lint-imports
+
+test: lint
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-all: lint
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/capturekit bench sim
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

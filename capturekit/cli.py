@@ -1,0 +1,141 @@
+"""The ``capturekit`` command line: parse, build a typed config, call one stage function.
+
+Heavy libraries (DART, OpenCV, Arrow) are imported inside the stages, so ``--help`` is
+instant. Every ``CaptureKitError`` becomes one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from capturekit import __version__
+from capturekit.errors import CaptureKitError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+DEFAULT_RUN = Path("data/runs/paper2010")
+
+
+class _Group(click.Group):
+    """Turns capturekit's own errors into one line and exit code 2."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except CaptureKitError as exc:
+            click.echo(f"capturekit: error: {exc}", err=True)
+            ctx.exit(2)
+
+
+def _logging(quiet: bool) -> None:
+    logging.basicConfig(
+        level=logging.WARNING if quiet else logging.INFO,
+        format="capturekit: %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def scenario_options(func: F) -> F:
+    """--scenario, --set and --quiet, shared by every stage."""
+    func = click.option("--quiet", "-q", is_flag=True, help="No progress bar, warnings only.")(func)
+    func = click.option(
+        "--set",
+        "overrides",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help="Override a scenario value (TOML-typed), e.g. --set scenario.seed=7. Repeatable.",
+    )(func)
+    func = click.option(
+        "--scenario",
+        "scenario_path",
+        type=click.Path(path_type=Path, dir_okay=False),
+        default=None,
+        help="Scenario TOML (default: pipelines/paper2010.toml, the paper's case).",
+    )(func)
+    return func
+
+
+def run_option(func: F) -> F:
+    return click.option(
+        "--run",
+        "run_dir",
+        type=click.Path(path_type=Path, file_okay=False),
+        default=DEFAULT_RUN,
+        show_default=True,
+        help="Run folder that holds the artifacts.",
+    )(func)
+
+
+@click.group(cls=_Group)
+@click.version_option(__version__, prog_name="capturekit")
+def main() -> None:
+    """Rendezvous with and robotic capture of a non-cooperative satellite (Xu et al. 2010)."""
+
+
+@main.command()
+@run_option
+@scenario_options
+def simulate(
+    run_dir: Path, scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool
+) -> None:
+    """DART ground truth of the approach: truth.parquet, truth.bag, manifest.json."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.simulate import SimulateConfig
+    from capturekit.stages.simulate import simulate as run_simulate
+
+    _logging(quiet)
+    config = SimulateConfig(load_scenario(scenario_path, overrides), run_dir, quiet)
+    result = run_simulate(config)
+    click.echo(
+        f"simulate: {result.steps} steps, {result.truth.time_s[-1]:.2f} s simulated in "
+        f"{result.wall_time_s:.1f} s -> {result.truth_path}, {result.bag_path}"
+    )
+
+
+@main.group(cls=_Group)
+def bench() -> None:
+    """Benchmarks, measured as ratios against a baseline in the same run."""
+
+
+@bench.command("sim")
+@scenario_options
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0.1),
+    default=None,
+    help="Simulated seconds (default: the scenario's).",
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=Path("data/bench/sim.json"),
+    show_default=True,
+    help="JSON result file.",
+)
+def bench_sim(
+    scenario_path: Path | None,
+    overrides: tuple[str, ...],
+    quiet: bool,
+    duration: float | None,
+    out: Path,
+) -> None:
+    """Simulation speed of the 200 Hz ground-truth run (simulated s per wall s)."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.bench import BenchSimConfig
+    from capturekit.stages.bench import bench_sim as run_bench
+
+    _logging(quiet)
+    extra = (f"simulation.duration_s={duration}",) if duration else ()
+    result = run_bench(BenchSimConfig(load_scenario(scenario_path, (*overrides, *extra)), out))
+    click.echo(result.markdown())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

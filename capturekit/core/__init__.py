@@ -1,0 +1,1 @@
+"""Numerics, models and typed records; no file formats, no CLI, no simulator bindings."""

@@ -1,0 +1,59 @@
+"""Pinhole camera geometry: intrinsics from the field of view, mounts, projection.
+
+Optical frame: x right, y down, z along the line of sight (OpenCV's convention); pixel
+(0, 0) is the centre of the top-left pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from capturekit.core.frames import FloatArray, rotation_from_euler_zyx_deg, transform
+from capturekit.core.scenario import CameraMount, CamerasConfig
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    width_px: int
+    height_px: int
+    fov_deg: float  # horizontal
+
+    @classmethod
+    def from_config(cls, cams: CamerasConfig) -> PinholeCamera:
+        return cls(cams.width_px, cams.height_px, cams.fov_deg)
+
+    @property
+    def focal_px(self) -> float:
+        return 0.5 * self.width_px / float(np.tan(np.radians(self.fov_deg) / 2.0))
+
+    @property
+    def K(self) -> FloatArray:
+        """3×3 intrinsic matrix (square pixels, principal point at the image centre)."""
+        f = self.focal_px
+        return np.array(
+            [
+                [f, 0.0, (self.width_px - 1) / 2.0],
+                [0.0, f, (self.height_px - 1) / 2.0],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+
+    def in_view(self, points_cam_xyz: ArrayLike, margin_m: float = 0.0) -> np.ndarray:
+        """Which points (n, 3) in the optical frame can be seen, with a clearance margin."""
+        p = np.atleast_2d(np.asarray(points_cam_xyz, dtype=float))
+        half_w = np.arctan(0.5 * self.width_px / self.focal_px)
+        half_h = np.arctan(0.5 * self.height_px / self.focal_px)
+        # Distance of each point inside each side plane of the frustum (positive = inside).
+        inside = [p[:, 2]]
+        for half, axis in ((half_w, 0), (half_h, 1)):
+            c, s = np.cos(half), np.sin(half)
+            inside += [s * p[:, 2] - c * p[:, axis], s * p[:, 2] + c * p[:, axis]]
+        return np.asarray(np.min(np.vstack(inside), axis=0) > -margin_m)
+
+
+def T_parent_from_camera(mount: CameraMount) -> FloatArray:
+    """Pose of a camera's optical frame in its mount frame (Σ_R1 or Σ_E)."""
+    return transform(rotation_from_euler_zyx_deg(mount.attitude_deg).as_matrix(), mount.position)

@@ -1,0 +1,325 @@
+"""The scenario: every physical and pipeline parameter of a mission, as typed records.
+
+The values live in TOML files under ``pipelines/`` (``paper2010.toml`` is the paper's
+case); this module only defines their shape, units and valid ranges. Units are SI unless
+the key says otherwise (``_deg``, ``_deg_s``, ``_hz``, ``_km``, ``_px``).
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from capturekit.core.records import build, param, to_plain
+from capturekit.errors import ScenarioError
+
+Vec3 = tuple[float, ...]
+
+
+class OrbitModel(enum.Enum):
+    """Relative orbital dynamics applied to the chaser."""
+
+    CW = "cw"  # Clohessy–Wiltshire (Hill) forces in the target's orbital frame
+    NONE = "none"  # free space: no orbital forces
+
+
+class TargetMode(enum.Enum):
+    """How the target's attitude controller behaves (Section 6.1, Target Controller)."""
+
+    THREE_AXIS = "three_axis"
+    SPIN = "spin"
+    TUMBLING = "tumbling"
+
+
+class MountFrame(enum.Enum):
+    """Frame a camera is mounted on."""
+
+    R1 = "r1"  # chaser rendezvous frame (base stereo cameras)
+    E = "e"  # end-effector frame (end-effector binocular cameras)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioMeta:
+    name: str = param(doc="short name, used for run folders")
+    description: str = param("", doc="free text")
+    seed: int = param(0, ge=0, doc="master seed of every random stream of a run")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OrbitConfig:
+    model: OrbitModel = param(OrbitModel.CW)
+    altitude_km: float = param(35786.0, gt=100.0, doc="circular orbit altitude of the target")
+    earth_radius_km: float = param(6378.137, gt=0.0)
+    gravitational_parameter: float = param(3.986004418e14, gt=0.0, doc="μ in m³/s²")
+
+    @property
+    def mean_motion_rad_s(self) -> float:
+        """Orbital rate n of the target's circular orbit."""
+        a_m = (self.earth_radius_km + self.altitude_km) * 1e3
+        return float(np.sqrt(self.gravitational_parameter / a_m**3))
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimulationConfig:
+    duration_s: float = param(gt=0.0, le=3600.0, doc="length of the ground-truth run")
+    control_rate_hz: float = param(200.0, gt=0.0, le=5000.0, doc="one truth row per control step")
+    physics_substeps: int = param(1, ge=1, le=100, doc="DART steps per control step")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BaseConfig:
+    mass: float = param(gt=0.0)
+    moments: Vec3 = param(shape=(3,), gt=0.0, doc="Ixx Iyy Izz about the CM, kg·m²")
+    products: Vec3 = param(shape=(3,), doc="Ixy Ixz Iyz, tensor entries, kg·m²")
+    size: Vec3 = param(shape=(3,), gt=0.0, doc="box extents along x, y, z")
+    joint1_offset: Vec3 = param(shape=(3,), doc="b_0: base CM to joint 1, base frame")
+    r1_offset: Vec3 = param(shape=(3,), doc="base CM to the origin of Σ_R1 (Eq. 44)")
+
+    def validate(self, prefix: str) -> None:
+        _check_inertia(f"{prefix}.moments", self.moments, self.products)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkConfig:
+    name: str = param()
+    mass: float = param(gt=0.0)
+    a: Vec3 = param(shape=(3,), doc="joint i to the link's CM, link frame i")
+    b: Vec3 = param(shape=(3,), doc="link CM to joint i+1 (or the end-effector), link frame i")
+    moments: Vec3 = param(shape=(3,), gt=0.0, doc="Ixx Iyy Izz about the CM, link frame i")
+    products: Vec3 = param(shape=(3,), doc="Ixy Ixz Iyz, tensor entries")
+    zero_rotation_deg: Vec3 = param(
+        shape=(3,), doc="Z-Y-X Euler angles of link frame i in frame i-1 at θ_i = 0"
+    )
+    radius: float = param(0.05, gt=0.0, le=0.5, doc="radius of the link's cylinder shapes")
+    max_torque: float = param(50.0, gt=0.0, doc="joint torque limit, N·m")
+
+    def validate(self, prefix: str) -> None:
+        _check_inertia(f"{prefix}.moments", self.moments, self.products)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArmConfig:
+    links: tuple[LinkConfig, ...] = param(count=6)
+    initial_joint_angles_deg: tuple[float, ...] = param(shape=(6,), ge=-360.0, le=360.0)
+    hold_natural_frequency_rad_s: float = param(
+        20.0, gt=0.0, le=200.0, doc="bandwidth of the joint servo holding Θ0"
+    )
+    hold_damping_ratio: float = param(1.0, gt=0.0, le=5.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class InitialState:
+    position: Vec3 = param((0.0, 0.0, 0.0), shape=(3,), doc="CM in Σ_O2, m")
+    attitude_deg: Vec3 = param((0.0, 0.0, 0.0), shape=(3,), doc="Z-Y-X Euler angles in Σ_O2")
+    velocity: Vec3 = param((0.0, 0.0, 0.0), shape=(3,), doc="CM velocity in Σ_O2, m/s")
+    rate_deg_s: Vec3 = param((0.0, 0.0, 0.0), shape=(3,), doc="angular rate, Σ_O2 axes")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChaserConfig:
+    base: BaseConfig = param()
+    arm: ArmConfig = param()
+    initial: InitialState = param()
+
+
+@dataclass(frozen=True, kw_only=True)
+class SupportConfig:
+    apex: Vec3 = param(shape=(3,), doc="Q3, target body frame")
+    upper_vertex: Vec3 = param(shape=(3,), doc="Q1, target body frame")
+    lower_vertex: Vec3 = param(shape=(3,), doc="Q2, target body frame")
+    bar_width: float = param(0.04, gt=0.0, le=0.2)
+    bar_thickness: float = param(0.03, gt=0.0, le=0.2)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PanelConfig:
+    length: float = param(2.0, gt=0.0, doc="extent along the target's +y from its root")
+    height: float = param(1.0, gt=0.0, doc="extent along the target's z")
+    thickness: float = param(0.025, gt=0.0)
+    gap: float = param(0.02, ge=0.0, doc="clearance between the support's bar and the panel")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ThreeAxisConfig:
+    attitude_deg: Vec3 = param(shape=(3,), doc="Ψ_td, Z-Y-X in Σ_O2 (Eq. 47)")
+    natural_frequency_rad_s: float = param(0.05, gt=0.0, le=10.0)
+    damping_ratio: float = param(1.0, gt=0.0, le=5.0)
+    max_torque: float = param(1.0, gt=0.0, doc="per axis, N·m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpinConfig:
+    axis: Vec3 = param((1.0, 0.0, 0.0), shape=(3,), doc="spin axis in the target body frame")
+    rate_deg_s: float = param(2.0, ge=-360.0, le=360.0)
+    gain: float = param(0.2, gt=0.0, le=10.0, doc="rate-loop bandwidth, rad/s")
+    max_torque: float = param(1.0, gt=0.0)
+
+    def validate(self, prefix: str) -> None:
+        if float(np.linalg.norm(self.axis)) < 1e-9:
+            raise ScenarioError(f"{prefix}.axis: expected a non-zero vector, got {list(self.axis)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TargetConfig:
+    mode: TargetMode = param()
+    mass: float = param(gt=0.0)
+    moments: Vec3 = param(shape=(3,), gt=0.0)
+    products: Vec3 = param((0.0, 0.0, 0.0), shape=(3,))
+    body_size: Vec3 = param((1.0, 1.0, 1.0), shape=(3,), gt=0.0)
+    control_rate_hz: float = param(10.0, gt=0.0, le=5000.0)
+    initial: InitialState = param()
+    three_axis: ThreeAxisConfig = param()
+    spin: SpinConfig = param(SpinConfig())
+    support: SupportConfig = param()
+    panel: PanelConfig = param(PanelConfig())
+
+    def validate(self, prefix: str) -> None:
+        _check_inertia(f"{prefix}.moments", self.moments, self.products)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraMount:
+    parent: MountFrame = param()
+    position: Vec3 = param(shape=(3,), doc="optical centre in the parent frame, m")
+    attitude_deg: Vec3 = param(
+        shape=(3,), doc="Z-Y-X Euler angles of the optical frame (x right, y down, z forward)"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class CamerasConfig:
+    width_px: int = param(512, ge=16, le=8192)
+    height_px: int = param(512, ge=16, le=8192)
+    fov_deg: float = param(36.0, gt=1.0, lt=170.0, doc="horizontal field of view")
+    base_left: CameraMount = param()
+    base_right: CameraMount = param()
+    ee_left: CameraMount = param()
+    ee_right: CameraMount = param()
+
+
+@dataclass(frozen=True, kw_only=True)
+class VisionConfig:
+    rate_hz: float = param(4.0, gt=0.0, le=200.0)
+    latency_s: float = param(0.5, ge=0.0, le=10.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NoiseConfig:
+    mean: float = param(20.0, ge=0.0, le=255.0, doc="grey levels (Eq. 17)")
+    variance: float = param(400.0, ge=0.0, le=65025.0, doc="grey levels² (Eq. 17)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ApproachConfig:
+    desired_position: Vec3 = param(shape=(3,), doc="R1→R2 position at rendezvous (Eq. 49)")
+    desired_attitude_deg: Vec3 = param(shape=(3,), doc="R1→R2 attitude at rendezvous (Eq. 49)")
+    max_speed: float = param(0.06, gt=0.0, le=1.0, doc="cruise speed of the straight line")
+    max_acceleration: float = param(0.01, gt=0.0, le=1.0)
+    gnc_rate_hz: float = param(10.0, gt=0.0, le=1000.0)
+    position_bandwidth_rad_s: float = param(0.4, gt=0.0, le=10.0)
+    attitude_bandwidth_rad_s: float = param(0.5, gt=0.0, le=10.0)
+    damping_ratio: float = param(1.0, gt=0.0, le=5.0)
+    max_force: float = param(40.0, gt=0.0, doc="per axis, N")
+    max_torque: float = param(20.0, gt=0.0, doc="per axis, N·m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CaptureConfig:
+    position_threshold: float = param(0.05, gt=0.0, doc="m (Section 6.2.2)")
+    attitude_threshold_deg: float = param(3.0, gt=0.0, le=180.0)
+    ee_in_cap_position: Vec3 = param((0.0, 0.0, 0.0), shape=(3,), doc="Σ_E in Σ_Cap at the grasp")
+    ee_in_cap_attitude_deg: Vec3 = param(
+        (0.0, 0.0, -90.0), shape=(3,), doc="Σ_E in Σ_Cap at the grasp (tool along o_Cap)"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """A whole mission scenario; ``pipelines/paper2010.toml`` is the paper's."""
+
+    scenario: ScenarioMeta = param()
+    orbit: OrbitConfig = param()
+    simulation: SimulationConfig = param()
+    chaser: ChaserConfig = param()
+    target: TargetConfig = param()
+    cameras: CamerasConfig = param()
+    vision: VisionConfig = param(VisionConfig())
+    noise: NoiseConfig = param(NoiseConfig())
+    approach: ApproachConfig = param()
+    capture: CaptureConfig = param(CaptureConfig())
+
+    @property
+    def seed(self) -> int:
+        return self.scenario.seed
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict of every value, defaults included (the resolved scenario)."""
+        out: dict[str, Any] = to_plain(self)
+        return out
+
+    def digest(self) -> str:
+        """SHA-256 of the resolved scenario's canonical JSON."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _check_inertia(key: str, moments: Vec3, products: Vec3) -> None:
+    eig = np.linalg.eigvalsh(inertia_matrix(moments, products))
+    if eig.min() <= 0.0:
+        raise ScenarioError(f"{key}: inertia tensor is not positive definite, got {list(moments)}")
+    # The triangle inequality is not enforced: Table I's B4 (Ixx 1.2329 > Iyy + Izz) breaks
+    # it, and the paper's numbers are the specification (docs/arm.md).
+
+
+def inertia_matrix(moments: Vec3, products: Vec3) -> np.ndarray:
+    """3×3 inertia tensor from (Ixx, Iyy, Izz) and tensor entries (Ixy, Ixz, Iyz)."""
+    ixx, iyy, izz = moments
+    ixy, ixz, iyz = products
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]], dtype=float)
+
+
+def scenario_from_dict(data: dict[str, Any]) -> Scenario:
+    """Validate a nested dict (parsed TOML, overrides applied) into a ``Scenario``."""
+    return build(Scenario, data)
+
+
+def apply_override(data: dict[str, Any], dotted_key: str, value: Any) -> None:
+    """Set ``dotted_key`` (``a.b.c`` or ``a.links[2].mass``) in a nested dict, in place."""
+    parts = dotted_key.split(".")
+    if not dotted_key or any(not p for p in parts):
+        raise ScenarioError(f"--set {dotted_key!r}: expected a dotted key such as orbit.model")
+    node: Any = data
+    for i, part in enumerate(parts):
+        name, index = _split_index(dotted_key, part)
+        last = i == len(parts) - 1
+        if index is None:
+            if last:
+                node[name] = value
+                return
+            child = node.setdefault(name, {})
+            if not isinstance(child, dict):
+                raise ScenarioError(f"{'.'.join(parts[: i + 1])}: is a value, not a table")
+            node = child
+        else:
+            seq = node.get(name)
+            if not isinstance(seq, list) or not -len(seq) <= index < len(seq):
+                raise ScenarioError(f"{dotted_key}: no entry [{index}] in {name}")
+            if last:
+                seq[index] = value
+                return
+            node = seq[index]
+
+
+def _split_index(dotted_key: str, part: str) -> tuple[str, int | None]:
+    if not part.endswith("]"):
+        return part, None
+    name, _, idx = part[:-1].partition("[")
+    try:
+        return name, int(idx)
+    except ValueError:
+        raise ScenarioError(f"{dotted_key}: bad index [{idx}]") from None

@@ -1,0 +1,1 @@
+"""One module per file format: scenario TOML, Parquet, rosbag2, manifests."""

@@ -1,0 +1,106 @@
+"""Run manifests: what produced a run folder and checksums of everything in it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import sys
+from collections.abc import Iterable, Mapping
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from capturekit.errors import ArtifactError
+from capturekit.io.atomic import atomic_write_bytes
+
+MANIFEST = "manifest.json"
+DEPENDENCIES = (
+    "capturekit",
+    "dartpy",
+    "numpy",
+    "scipy",
+    "pandas",
+    "pyarrow",
+    "rosbags",
+    "click",
+    "tomli-w",
+    "opencv-python-headless",
+    "matplotlib",
+)
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def artifact_checksums(run_dir: Path, names: Iterable[str]) -> dict[str, dict[str, Any]]:
+    """sha256 and size of each artifact; a folder artifact (a bag) lists each file."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in names:
+        path = run_dir / name
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        for f in files:
+            out[f.relative_to(run_dir).as_posix()] = {
+                "sha256": sha256_file(f),
+                "bytes": f.stat().st_size,
+            }
+    return out
+
+
+def versions() -> dict[str, str]:
+    """Python, platform and the versions of capturekit and its dependencies."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for dist in DEPENDENCIES:
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any]:
+    """The run's manifest, or an empty one if the folder has none yet."""
+    path = run_dir / MANIFEST
+    if not path.exists():
+        return {"stages": {}}
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
+    data.setdefault("stages", {})
+    return data
+
+
+def record_stage(
+    run_dir: Path,
+    stage: str,
+    *,
+    scenario_name: str,
+    scenario_sha256: str,
+    seed: int,
+    wall_time_s: float,
+    artifacts: Iterable[str],
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Add (or replace) one stage's entry in ``manifest.json``, atomically."""
+    manifest = read_manifest(run_dir)
+    manifest.update(
+        {
+            "scenario": scenario_name,
+            "scenario_sha256": scenario_sha256,
+            "seed": seed,
+            "versions": versions(),
+        }
+    )
+    manifest["stages"][stage] = {
+        "wall_time_s": round(wall_time_s, 3),
+        "artifacts": artifact_checksums(run_dir, artifacts),
+        **(dict(extra) if extra else {}),
+    }
+    atomic_write_bytes(run_dir / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
+    return manifest

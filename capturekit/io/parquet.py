@@ -1,0 +1,85 @@
+"""Parquet tables with a documented schema: units and meanings travel in the file.
+
+Each column's Arrow field carries ``unit`` and ``description`` metadata; the table carries
+``capturekit.schema`` (the table's name and version) and any run metadata given.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from capturekit.core.truth import ColumnSpec, TruthTrajectory
+from capturekit.errors import ArtifactError
+from capturekit.io.atomic import atomic_path
+
+TRUTH_SCHEMA = "capturekit.truth/1"
+
+
+def arrow_schema(
+    specs: Sequence[ColumnSpec], schema_name: str, meta: Mapping[str, Any]
+) -> pa.Schema:
+    """Arrow schema of float64 columns with unit/description field metadata."""
+    fields = [
+        pa.field(
+            s.name,
+            pa.float64(),
+            nullable=False,
+            metadata={"unit": s.unit, "description": s.description},
+        )
+        for s in specs
+    ]
+    table_meta = {"capturekit.schema": schema_name, "capturekit.meta": json.dumps(dict(meta))}
+    return pa.schema(fields, metadata=table_meta)
+
+
+def write_table(
+    path: Path,
+    columns: Mapping[str, np.ndarray],
+    specs: Sequence[ColumnSpec],
+    schema_name: str,
+    meta: Mapping[str, Any] | None = None,
+) -> None:
+    """Write columns atomically as Parquet (zstd), in the order of ``specs``."""
+    schema = arrow_schema(specs, schema_name, meta or {})
+    table = pa.Table.from_arrays(
+        [pa.array(np.asarray(columns[s.name], dtype=np.float64)) for s in specs], schema=schema
+    )
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def read_table(path: Path, schema_name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Columns and run metadata of a table written by ``write_table``."""
+    try:
+        table = pq.read_table(path)
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: not found") from None
+    except (OSError, pa.ArrowException) as exc:
+        raise ArtifactError(f"{path}: not a readable Parquet file ({exc})") from None
+    raw = table.schema.metadata or {}
+    found = raw.get(b"capturekit.schema", b"").decode()
+    if found != schema_name:
+        raise ArtifactError(f"{path}: expected a {schema_name} table, found {found or 'none'!r}")
+    meta = json.loads(raw.get(b"capturekit.meta", b"{}").decode())
+    return {name: table.column(name).to_numpy() for name in table.column_names}, meta
+
+
+def write_truth(path: Path, truth: TruthTrajectory, meta: Mapping[str, Any] | None = None) -> None:
+    """``truth.parquet``: one row per control step, columns of ``TruthTrajectory``."""
+    write_table(path, truth.to_columns(), TruthTrajectory.column_specs(), TRUTH_SCHEMA, meta)
+
+
+def read_truth(path: Path) -> tuple[TruthTrajectory, dict[str, Any]]:
+    """Read ``truth.parquet`` back into a ``TruthTrajectory`` and its run metadata."""
+    columns, meta = read_table(path, TRUTH_SCHEMA)
+    missing = [s.name for s in TruthTrajectory.column_specs() if s.name not in columns]
+    if missing:
+        raise ArtifactError(f"{path}: missing column {missing[0]!r}")
+    return TruthTrajectory.from_columns(columns), meta

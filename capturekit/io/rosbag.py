@@ -1,0 +1,246 @@
+"""rosbag2 folders (MCAP storage) with standard ROS 2 messages, written with ``rosbags``.
+
+Foxglove opens them directly; ``rosbags.rosbag2.Reader`` and evo (``evo_traj bag2``,
+``evo_ape bag2``) read them. Stamps are the simulation time from t = 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from capturekit.core.truth import TruthTrajectory
+from capturekit.errors import ArtifactError
+from capturekit.io.atomic import atomic_path
+
+TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+_T = TYPESTORE.types
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+
+TOPIC_TARGET_POSE = "/truth/target_pose"
+TOPIC_CAPTURE_POSE = "/truth/capture_pose"
+TOPIC_JOINTS = "/truth/joint_states"
+JOINT_NAMES = [f"joint{i}" for i in range(1, 7)]
+
+_LATCHED = Qos(
+    QosHistory.KEEP_LAST,
+    1,
+    QosReliability.RELIABLE,
+    QosDurability.TRANSIENT_LOCAL,
+    QosTime(0, 0),
+    QosTime(0, 0),
+    QosLiveliness.AUTOMATIC,
+    QosTime(0, 0),
+    False,
+)
+
+
+def _stamp(ns: int) -> Any:
+    return _T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _header(ns: int, frame_id: str) -> Any:
+    return _T["std_msgs/msg/Header"](stamp=_stamp(ns), frame_id=frame_id)
+
+
+def _pose(p: np.ndarray, q_wxyz: np.ndarray) -> Any:
+    return _T["geometry_msgs/msg/Pose"](
+        position=_T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        orientation=_T["geometry_msgs/msg/Quaternion"](
+            x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0])
+        ),
+    )
+
+
+def pose_stamped(ns: int, frame_id: str, p: np.ndarray, q_wxyz: np.ndarray) -> Any:
+    return _T[POSE_STAMPED](header=_header(ns, frame_id), pose=_pose(p, q_wxyz))
+
+
+def transform_stamped(ns: int, parent: str, child: str, p: np.ndarray, q_wxyz: np.ndarray) -> Any:
+    return _T["geometry_msgs/msg/TransformStamped"](
+        header=_header(ns, parent),
+        child_frame_id=child,
+        transform=_T["geometry_msgs/msg/Transform"](
+            translation=_T["geometry_msgs/msg/Vector3"](
+                x=float(p[0]), y=float(p[1]), z=float(p[2])
+            ),
+            rotation=_T["geometry_msgs/msg/Quaternion"](
+                x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0])
+            ),
+        ),
+    )
+
+
+@dataclass(frozen=True)
+class StaticFrame:
+    """A fixed transform for /tf_static: ``child`` in ``parent``."""
+
+    parent: str
+    child: str
+    position_xyz: np.ndarray
+    quat_wxyz: np.ndarray
+
+
+class BagWriter:
+    """Thin wrapper over rosbags' Writer that serialises typed messages by type name."""
+
+    def __init__(self, writer: Writer):
+        self._writer = writer
+        self._connections: dict[str, Any] = {}
+
+    def add(self, topic: str, msgtype: str, latched: bool = False) -> None:
+        qos = (_LATCHED,) if latched else ()
+        self._connections[topic] = (
+            self._writer.add_connection(
+                topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=qos
+            ),
+            msgtype,
+        )
+
+    def write(self, topic: str, ns: int, msg: Any) -> None:
+        conn, msgtype = self._connections[topic]
+        self._writer.write(conn, ns, TYPESTORE.serialize_cdr(msg, msgtype))
+
+
+def write_bag(path: Path, fill: Any) -> None:
+    """Create an MCAP rosbag2 folder at ``path`` atomically; ``fill(BagWriter)`` writes it."""
+    with atomic_path(path) as tmp:
+        # rosbags names the storage file after the folder: write the bag under its final
+        # name inside the staging folder, then lift its files up.
+        inner = tmp / path.name
+        tmp.mkdir()
+        with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+            fill(BagWriter(w))
+        for f in inner.iterdir():
+            f.replace(tmp / f.name)
+        inner.rmdir()
+
+
+def write_truth_bag(
+    path: Path,
+    truth: TruthTrajectory,
+    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+    static_frames: list[StaticFrame],
+) -> None:
+    """``truth.bag``: R1→R2 and R1→Cap poses, joint states and the TF tree per control step.
+
+    ``tf_frames`` maps a child frame to (parent, positions (n, 3), quats_wxyz (n, 4)).
+    """
+    stamps = np.round(truth.time_s * 1e9).astype(np.int64)
+
+    def fill(bag: BagWriter) -> None:
+        bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
+        bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
+        bag.add(TOPIC_JOINTS, JOINT_STATE)
+        bag.add("/tf", TF_MESSAGE)
+        bag.add("/tf_static", TF_MESSAGE, latched=True)
+        t0 = int(stamps[0])
+        bag.write(
+            "/tf_static",
+            t0,
+            _T[TF_MESSAGE](
+                transforms=[
+                    transform_stamped(t0, s.parent, s.child, s.position_xyz, s.quat_wxyz)
+                    for s in static_frames
+                ]
+            ),
+        )
+        JointState = _T[JOINT_STATE]
+        for i, ns in enumerate(stamps.tolist()):
+            bag.write(
+                TOPIC_TARGET_POSE,
+                ns,
+                pose_stamped(ns, "r1", truth.r1_r2_position_xyz[i], truth.r1_r2_quat_wxyz[i]),
+            )
+            bag.write(
+                TOPIC_CAPTURE_POSE,
+                ns,
+                pose_stamped(ns, "r1", truth.r1_cap_position_xyz[i], truth.r1_cap_quat_wxyz[i]),
+            )
+            bag.write(
+                TOPIC_JOINTS,
+                ns,
+                JointState(
+                    header=_header(ns, ""),
+                    name=JOINT_NAMES,
+                    position=truth.joint_angles_rad[i].copy(),
+                    velocity=truth.joint_rates_rad_s[i].copy(),
+                    effort=truth.joint_torques_nm[i].copy(),
+                ),
+            )
+            bag.write(
+                "/tf",
+                ns,
+                _T[TF_MESSAGE](
+                    transforms=[
+                        transform_stamped(ns, parent, child, p[i], q[i])
+                        for child, (parent, p, q) in tf_frames.items()
+                    ]
+                ),
+            )
+
+    write_bag(path, fill)
+
+
+@dataclass(frozen=True)
+class PoseSeries:
+    """Poses of one PoseStamped topic: stamps (n,), positions (n, 3), quats_wxyz (n, 4)."""
+
+    stamps_ns: np.ndarray
+    frame_id: str
+    positions_xyz: np.ndarray
+    quats_wxyz: np.ndarray
+
+
+def _messages(path: Path, topic: str) -> Iterator[tuple[int, Any]]:
+    if not path.is_dir():
+        raise ArtifactError(f"{path}: rosbag2 folder not found")
+    try:
+        # rosbag2's own Reader: AnyReader takes any path ending in ".bag" for ROS 1.
+        with Reader(path) as reader:
+            conns = [c for c in reader.connections if c.topic == topic]
+            if not conns:
+                raise ArtifactError(f"{path}: no topic {topic}")
+            for conn, ns, raw in reader.messages(connections=conns):
+                yield ns, TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+    except ArtifactError:
+        raise
+    except Exception as exc:  # rosbags raises several unrelated types for a broken bag
+        raise ArtifactError(f"{path}: unreadable rosbag2 ({exc})") from None
+
+
+def read_pose_series(path: Path, topic: str) -> PoseSeries:
+    """All poses of a PoseStamped topic, by header stamp."""
+    stamps, pos, quat, frame = [], [], [], ""
+    for _ns, msg in _messages(path, topic):
+        h, p, o = msg.header, msg.pose.position, msg.pose.orientation
+        stamps.append(h.stamp.sec * 1_000_000_000 + h.stamp.nanosec)
+        frame = h.frame_id
+        pos.append((p.x, p.y, p.z))
+        quat.append((o.w, o.x, o.y, o.z))
+    return PoseSeries(np.asarray(stamps, np.int64), frame, np.asarray(pos), np.asarray(quat))
+
+
+def read_joint_states(path: Path, topic: str = TOPIC_JOINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps_ns (n,), positions (n, 6)) of a JointState topic."""
+    stamps, pos = [], []
+    for _ns, msg in _messages(path, topic):
+        stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        pos.append(np.asarray(msg.position, dtype=float))
+    return np.asarray(stamps, np.int64), np.asarray(pos)

@@ -1,0 +1,75 @@
+"""Scenario TOML files: read with overrides, validate, write the resolved scenario."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+import tomllib
+
+from capturekit.core.scenario import Scenario, apply_override, scenario_from_dict
+from capturekit.errors import ScenarioError
+from capturekit.io.atomic import atomic_write_bytes
+
+PAPER_SCENARIO = "paper2010"
+
+
+def default_scenario_path() -> Path:
+    """The paper's scenario: ``pipelines/paper2010.toml`` in a checkout, else the copy
+    installed with the package."""
+    repo = Path(__file__).resolve().parents[2] / "pipelines" / f"{PAPER_SCENARIO}.toml"
+    if repo.is_file():
+        return repo
+    return Path(str(resources.files("capturekit") / "pipelines" / f"{PAPER_SCENARIO}.toml"))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``dotted.key=VALUE`` with a TOML-typed value; a bare word is taken as a string."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ScenarioError(f'--set {text!r}: expected KEY=VALUE, e.g. orbit.model="none"')
+    raw = raw.strip()
+    try:
+        return key, tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        if raw and all(c.isalnum() or c in "_-." for c in raw):
+            return key, raw
+        raise ScenarioError(f"--set {key}: value {raw!r} is not a TOML value") from None
+
+
+def read_scenario_dict(path: Path) -> dict[str, Any]:
+    """Parse a scenario file; a missing or malformed file is one clear error."""
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: scenario file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read scenario file ({exc})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: malformed TOML: {exc}") from None
+
+
+def load_scenario(path: Path | None = None, overrides: Sequence[str] = ()) -> Scenario:
+    """Load, override and validate a scenario (default: the paper's)."""
+    path = path or default_scenario_path()
+    data = read_scenario_dict(path)
+    for text in overrides:
+        key, value = parse_override(text)
+        apply_override(data, key, value)
+    try:
+        return scenario_from_dict(data)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+
+
+def write_scenario(path: Path, scenario: Scenario) -> None:
+    """Write the resolved scenario (every value, defaults included) as TOML, atomically."""
+    text = "# Resolved scenario: the file, its overrides and every default.\n"
+    text += tomli_w.dumps(scenario.to_dict())
+    atomic_write_bytes(path, text.encode("utf-8"))

@@ -1,0 +1,1 @@
+"""Pipeline stages: plain functions that wire core models to io formats."""
