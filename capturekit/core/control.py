@@ -229,12 +229,13 @@ class JointHold:
         self.kp = inertia * wn * wn
         self.kd = inertia * 2.0 * z * wn
         self.max_torque = np.array([link.max_torque for link in arm.links])
+        self._neg_max = -self.max_torque
 
     def torques(self, angles_rad: FloatArray, rates_rad_s: FloatArray) -> FloatArray:
-        # Angle error wrapped to (-π, π] so that a set point of 180° is held from either side.
-        err = np.angle(np.exp(1j * (self.setpoint_rad - angles_rad)))
+        # Angle error wrapped to [-π, π) so that a set point of 180° is held from either side.
+        err = (self.setpoint_rad - angles_rad + np.pi) % (2.0 * np.pi) - np.pi
         tau = self.kp * err - self.kd * rates_rad_s
-        return np.clip(tau, -self.max_torque, self.max_torque)
+        return np.minimum(np.maximum(tau, self._neg_max), self.max_torque)
 
 
 class TargetController:

@@ -19,8 +19,9 @@ from capturekit.core.frames import FloatArray
 
 def cw_acceleration(position_xyz: ArrayLike, velocity_xyz: ArrayLike, n_rad_s: float) -> FloatArray:
     """Clohessy–Wiltshire acceleration in Σ_O2 (Coriolis, centrifugal and gravity gradient)."""
-    _x, y, z = np.asarray(position_xyz, dtype=float)
-    vx, _vy, vz = np.asarray(velocity_xyz, dtype=float)
+    # tolist(): this runs every physics step, and unpacking numpy scalars is slow.
+    _x, y, z = np.asarray(position_xyz, dtype=float).tolist()
+    vx, _vy, vz = np.asarray(velocity_xyz, dtype=float).tolist()
     n2 = n_rad_s * n_rad_s
     return np.array([2.0 * n_rad_s * vz, -n2 * y, 3.0 * n2 * z - 2.0 * n_rad_s * vx])
 

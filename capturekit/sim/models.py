@@ -51,6 +51,7 @@ def _add_solids(body: dart.dynamics.BodyNode, solids: list[Solid]) -> None:
         node.setRelativeTransform(_isometry(solid.T_body_from_solid))
         node.createVisualAspect().setColor(np.array(COLOURS[solid.material]))
         node.createCollisionAspect()
+        node.createDynamicsAspect()  # friction and restitution for contacts
 
 
 def _set_inertia(

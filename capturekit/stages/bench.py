@@ -66,18 +66,16 @@ class BenchSimResult:
 def bench_sim(config: BenchSimConfig) -> BenchSimResult:
     """Speed of the 200 Hz ground-truth run against bare DART stepping, same run."""
     from capturekit.sim.engine import Simulator
-    from capturekit.sim.models import build_models
     from capturekit.stages.simulate import SimulateConfig, simulate
 
     sc = config.scenario
     steps = round(sc.simulation.duration_s * sc.simulation.control_rate_hz)
     simulated = steps / sc.simulation.control_rate_hz
 
-    models = build_models(sc)
-    Simulator(sc)  # same initial state as the runs below
+    world = Simulator(sc).models.world  # the same world and initial state as the runs below
     t0 = time.perf_counter()
     for _ in range(steps * sc.simulation.physics_substeps):
-        models.world.step()
+        world.step()
     dart_rt = simulated / (time.perf_counter() - t0)
 
     loop_rt = Simulator(sc).run().realtime_factor
