@@ -57,3 +57,22 @@ class PinholeCamera:
 def T_parent_from_camera(mount: CameraMount) -> FloatArray:
     """Pose of a camera's optical frame in its mount frame (Σ_R1 or Σ_E)."""
     return transform(rotation_from_euler_zyx_deg(mount.attitude_deg).as_matrix(), mount.position)
+
+
+def projection_matrix(K: ArrayLike, T_w_from_camera: ArrayLike) -> FloatArray:
+    """3×4 C = K [R | t] mapping homogeneous points of frame W to pixels (Eq. 6)."""
+    T_cam_from_w = np.linalg.inv(np.asarray(T_w_from_camera, dtype=float))
+    return np.asarray(K, dtype=float) @ T_cam_from_w[:3, :]
+
+
+def normalized_projection(C: ArrayLike) -> FloatArray:
+    """The paper's form of a projection matrix (Eqs. 7–8): scaled so that C[0, 0] = 1."""
+    C = np.asarray(C, dtype=float)
+    return C / C[0, 0]
+
+
+def project(C: ArrayLike, points_xyz: ArrayLike) -> FloatArray:
+    """Pixels (n, 2) of points (n, 3) under a 3×4 projection matrix."""
+    P = np.atleast_2d(np.asarray(points_xyz, dtype=float))
+    h = np.hstack([P, np.ones((P.shape[0], 1))]) @ np.asarray(C, dtype=float).T
+    return h[:, :2] / h[:, 2:3]

@@ -210,8 +210,84 @@ class VisionConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class NoiseConfig:
+    """Image noise: Eqs. 16–17's additive Gaussian plus dark current and read noise."""
+
     mean: float = param(20.0, ge=0.0, le=255.0, doc="grey levels (Eq. 17)")
     variance: float = param(400.0, ge=0.0, le=65025.0, doc="grey levels² (Eq. 17)")
+    dark_current_dn_s: float = param(0.0, ge=0.0, le=1e5, doc="mean dark signal rate, DN/s")
+    integration_time_s: float = param(0.01, gt=0.0, le=10.0, doc="exposure time")
+    read_noise_dn: float = param(0.0, ge=0.0, le=255.0, doc="σ of the read-out noise, DN")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AlbedoConfig:
+    bus: float = param(0.45, ge=0.0, le=1.0, doc="gold-foil multilayer insulation")
+    panel: float = param(0.10, ge=0.0, le=1.0, doc="solar cells")
+    panel_grid: float = param(0.55, ge=0.0, le=1.0, doc="metal grid between the cells")
+    support: float = param(0.85, ge=0.0, le=1.0, doc="white-painted booms")
+    arm: float = param(0.75, ge=0.0, le=1.0)
+    base: float = param(0.55, ge=0.0, le=1.0)
+    board_white: float = param(0.90, ge=0.0, le=1.0, doc="calibration board")
+    board_marker: float = param(0.04, ge=0.0, le=1.0, doc="calibration markers")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RenderConfig:
+    """Illumination and rendering (docs/rendering.md)."""
+
+    sun_direction: Vec3 = param((-0.6, 0.35, -0.72), shape=(3,), doc="towards the Sun, Σ_O2")
+    sun_irradiance: float = param(1.3, ge=0.0, le=100.0, doc="relative units")
+    ambient: float = param(0.03, ge=0.0, le=10.0, doc="diffuse fill (Earthshine), relative")
+    exposure: float = param(1.0, gt=0.0, le=100.0, doc="grey levels per unit radiance / 255")
+    msaa_samples: int = param(4, ge=0, le=16, doc="multisample anti-aliasing of edges")
+    panel_cell: float = param(0.10, gt=0.0, le=1.0, doc="solar-cell pitch, m")
+    panel_gap: float = param(0.008, ge=0.0, le=0.1, doc="grid line width, m")
+    stars: int = param(400, ge=0, le=100000, doc="stars on the sky")
+    star_brightness: float = param(120.0, ge=0.0, le=255.0, doc="grey level of the brightest")
+    earth: bool = param(False, doc="draw the Earth (nadir, +z of Σ_O2) in the background")
+    earth_albedo: float = param(0.3, ge=0.0, le=1.0)
+    near: float = param(0.05, gt=0.0, doc="near clipping distance, m")
+    far: float = param(500.0, gt=0.0, doc="far clipping distance, m")
+    albedo: AlbedoConfig = param(AlbedoConfig())
+
+    def validate(self, prefix: str) -> None:
+        if float(np.linalg.norm(self.sun_direction)) < 1e-9:
+            raise ScenarioError(
+                f"{prefix}.sun_direction: expected a non-zero vector, "
+                f"got {list(self.sun_direction)}"
+            )
+        if self.far <= self.near:
+            raise ScenarioError(
+                f"{prefix}.far: expected a value > near ({self.near}), got {self.far}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class CalibrationConfig:
+    """The emulated calibration of the base stereo pair (Section 4.2.5)."""
+
+    rows: int = param(7, ge=3, le=30, doc="markers per column of the array")
+    cols: int = param(7, ge=3, le=30, doc="markers per row of the array")
+    spacing: float = param(0.06, gt=0.0, le=1.0, doc="marker pitch, m")
+    diameter: float = param(0.03, gt=0.0, le=1.0, doc="marker diameter, m")
+    margin: float = param(0.04, ge=0.0, le=1.0, doc="white border around the array, m")
+    views: int = param(24, ge=3, le=500, doc="board poses")
+    min_distance: float = param(1.0, gt=0.0, doc="closest board distance from Σ_R1, m")
+    max_distance: float = param(2.5, gt=0.0, doc="farthest board distance, m")
+    max_tilt_deg: float = param(35.0, ge=0.0, le=80.0, doc="board tilt from facing the rig")
+    noisy: bool = param(True, doc="add the camera noise model to the calibration images")
+
+    def validate(self, prefix: str) -> None:
+        if self.max_distance < self.min_distance:
+            raise ScenarioError(
+                f"{prefix}.max_distance: expected a value >= min_distance ({self.min_distance}),"
+                f" got {self.max_distance}"
+            )
+        if self.diameter >= self.spacing:
+            raise ScenarioError(
+                f"{prefix}.diameter: expected a value < spacing ({self.spacing}), "
+                f"got {self.diameter}"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -250,6 +326,8 @@ class Scenario:
     cameras: CamerasConfig = param()
     vision: VisionConfig = param(VisionConfig())
     noise: NoiseConfig = param(NoiseConfig())
+    render: RenderConfig = param(RenderConfig())
+    calibration: CalibrationConfig = param(CalibrationConfig())
     approach: ApproachConfig = param()
     capture: CaptureConfig = param(CaptureConfig())
 
