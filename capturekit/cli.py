@@ -99,6 +99,56 @@ def simulate(
     )
 
 
+def _frame_list(text: str | None) -> tuple[int, ...]:
+    if not text:
+        return ()
+    try:
+        return tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated frame indices, got {text!r}") from None
+
+
+@main.command()
+@run_option
+@scenario_options
+@click.option(
+    "--png",
+    "png",
+    metavar="FRAMES",
+    default=None,
+    help="Also export these frames' clean and noisy left images as PNG, e.g. 0,100.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Rendering processes (0: one per CPU core).",
+)
+def render(
+    run_dir: Path,
+    scenario_path: Path | None,
+    overrides: tuple[str, ...],
+    quiet: bool,
+    png: str | None,
+    workers: int,
+) -> None:
+    """Noisy base stereo images at the vision rate: images.bag, frames.parquet."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.render import RenderImagesConfig, render_images
+
+    _logging(quiet)
+    frames = _frame_list(png)
+    config = RenderImagesConfig(
+        load_scenario(scenario_path, overrides), run_dir, quiet, frames, workers
+    )
+    result = render_images(config)
+    click.echo(
+        f"render: {result.frames} stereo pairs in {result.wall_time_s:.1f} s "
+        f"({result.pairs_per_s:.1f} pairs/s) -> {run_dir / 'images.bag'}"
+    )
+
+
 @main.group(cls=_Group)
 def bench() -> None:
     """Benchmarks, measured as ratios against a baseline in the same run."""

@@ -20,11 +20,12 @@ _COMPONENTS = {3: ("x", "y", "z"), 4: ("w", "x", "y", "z"), 6: tuple(f"{i}" for 
 
 @dataclass(frozen=True)
 class ColumnSpec:
-    """One scalar column of a table: name, unit and meaning."""
+    """One scalar column of a table: name, unit, meaning and type (float64 or int64)."""
 
     name: str
     unit: str
     description: str
+    dtype: str = "float64"
 
 
 @dataclass(frozen=True)

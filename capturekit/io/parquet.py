@@ -25,11 +25,11 @@ TRUTH_SCHEMA = "capturekit.truth/1"
 def arrow_schema(
     specs: Sequence[ColumnSpec], schema_name: str, meta: Mapping[str, Any]
 ) -> pa.Schema:
-    """Arrow schema of float64 columns with unit/description field metadata."""
+    """Arrow schema of float64/int64 columns with unit/description field metadata."""
     fields = [
         pa.field(
             s.name,
-            pa.float64(),
+            pa.from_numpy_dtype(np.dtype(s.dtype)),
             nullable=False,
             metadata={"unit": s.unit, "description": s.description},
         )
@@ -49,7 +49,7 @@ def write_table(
     """Write columns atomically as Parquet (zstd), in the order of ``specs``."""
     schema = arrow_schema(specs, schema_name, meta or {})
     table = pa.Table.from_arrays(
-        [pa.array(np.asarray(columns[s.name], dtype=np.float64)) for s in specs], schema=schema
+        [pa.array(np.asarray(columns[s.name], dtype=s.dtype)) for s in specs], schema=schema
     )
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")

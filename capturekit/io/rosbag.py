@@ -6,6 +6,7 @@ Foxglove opens them directly; ``rosbags.rosbag2.Reader`` and evo (``evo_traj bag
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,18 +119,32 @@ class BagWriter:
         self._writer.write(conn, ns, TYPESTORE.serialize_cdr(msg, msgtype))
 
 
-def write_bag(path: Path, fill: Any) -> None:
-    """Create an MCAP rosbag2 folder at ``path`` atomically; ``fill(BagWriter)`` writes it."""
+@contextlib.contextmanager
+def open_bag(path: Path) -> Iterator[BagWriter]:
+    """A streaming MCAP rosbag2 writer whose folder appears at ``path`` only when complete;
+    an exception (or a kill) leaves any previous bag there untouched."""
     with atomic_path(path) as tmp:
         # rosbags names the storage file after the folder: write the bag under its final
         # name inside the staging folder, then lift its files up.
         inner = tmp / path.name
         tmp.mkdir()
         with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-            fill(BagWriter(w))
+            yield BagWriter(w)
         for f in inner.iterdir():
             f.replace(tmp / f.name)
         inner.rmdir()
+
+
+def storage_file(path: Path) -> Path:
+    """The MCAP file inside a bag folder. ``rosbags.highlevel.AnyReader`` takes any path
+    ending in ``.bag`` for ROS 1, so open ``AnyReader([storage_file(bag)])`` instead."""
+    return path / f"{path.name}.mcap"
+
+
+def write_bag(path: Path, fill: Any) -> None:
+    """Create an MCAP rosbag2 folder at ``path`` atomically; ``fill(BagWriter)`` writes it."""
+    with open_bag(path) as bag:
+        fill(bag)
 
 
 def write_truth_bag(
@@ -244,3 +259,126 @@ def read_joint_states(path: Path, topic: str = TOPIC_JOINTS) -> tuple[np.ndarray
         stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         pos.append(np.asarray(msg.position, dtype=float))
     return np.asarray(stamps, np.int64), np.asarray(pos)
+
+
+# ---- camera images -----------------------------------------------------------------
+IMAGE = "sensor_msgs/msg/Image"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+STEREO_TOPICS = {
+    "left": ("/camera/left/image_raw", "/camera/left/camera_info"),
+    "right": ("/camera/right/image_raw", "/camera/right/camera_info"),
+}
+
+
+def image_message(ns: int, frame_id: str, image: np.ndarray) -> Any:
+    """sensor_msgs/Image, mono8, of a (height, width) uint8 array."""
+    h, w = image.shape
+    return _T[IMAGE](
+        header=_header(ns, frame_id),
+        height=h,
+        width=w,
+        encoding="mono8",
+        is_bigendian=0,
+        step=w,
+        data=np.ascontiguousarray(image).reshape(-1),
+    )
+
+
+def camera_info_message(
+    ns: int, frame_id: str, width: int, height: int, K: np.ndarray, P: np.ndarray
+) -> Any:
+    """sensor_msgs/CameraInfo of an undistorted pinhole camera (plumb_bob, D = 0)."""
+    roi = _T["sensor_msgs/msg/RegionOfInterest"](
+        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+    )
+    return _T[CAMERA_INFO](
+        header=_header(ns, frame_id),
+        height=height,
+        width=width,
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=np.asarray(K, float).reshape(-1),
+        r=np.eye(3).reshape(-1),
+        p=np.asarray(P, float).reshape(-1),
+        binning_x=0,
+        binning_y=0,
+        roi=roi,
+    )
+
+
+def add_stereo_topics(bag: BagWriter) -> None:
+    for image_topic, info_topic in STEREO_TOPICS.values():
+        bag.add(image_topic, IMAGE)
+        bag.add(info_topic, CAMERA_INFO)
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    """One stereo pair from an images bag: index in the bag, stamp, two mono8 images."""
+
+    index: int
+    stamp_ns: int
+    left: np.ndarray
+    right: np.ndarray
+
+    @property
+    def time_s(self) -> float:
+        return self.stamp_ns * 1e-9
+
+
+def _decode_image(path: Path, topic: str, index: int, msg: Any) -> np.ndarray:
+    where = f"{path}: frame {index} on {topic}"
+    if msg.encoding != "mono8":
+        raise ArtifactError(f"{where}: expected mono8, got encoding {msg.encoding!r}")
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if msg.step != msg.width or data.size != msg.height * msg.width:
+        raise ArtifactError(
+            f"{where}: corrupt image ({data.size} bytes for {msg.width}×{msg.height}, "
+            f"step {msg.step})"
+        )
+    return data.reshape(msg.height, msg.width)
+
+
+def read_stereo_frames(path: Path) -> Iterator[StereoFrame]:
+    """Stereo pairs of an images bag, in time order, paired by header stamp; streamed.
+
+    A pair whose other half never comes is skipped; a corrupt image is an ArtifactError
+    naming the frame.
+    """
+    left_topic, right_topic = STEREO_TOPICS["left"][0], STEREO_TOPICS["right"][0]
+    pending: dict[int, dict[str, np.ndarray]] = {}
+    counts = {left_topic: 0, right_topic: 0}
+    index = 0
+    if not path.is_dir():
+        raise ArtifactError(f"{path}: rosbag2 folder not found")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:
+        raise ArtifactError(f"{path}: unreadable rosbag2 ({exc})") from None
+    try:
+        conns = [c for c in reader.connections if c.topic in counts]
+        if len(conns) < 2:
+            raise ArtifactError(f"{path}: no stereo image topics {left_topic}, {right_topic}")
+        for conn, _ns, raw in reader.messages(connections=conns):
+            n = counts[conn.topic]
+            counts[conn.topic] += 1
+            try:
+                msg: Any = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+            except Exception as exc:
+                raise ArtifactError(
+                    f"{path}: frame {n} on {conn.topic}: corrupt message ({exc})"
+                ) from None
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            side = "left" if conn.topic == left_topic else "right"
+            slot = pending.setdefault(stamp, {})
+            slot[side] = _decode_image(path, conn.topic, n, msg)
+            if len(slot) == 2:
+                del pending[stamp]
+                # Older unmatched halves can no longer be paired: messages come in time order.
+                for old in [s for s in pending if s < stamp]:
+                    del pending[old]
+                yield StereoFrame(index, stamp, slot["left"], slot["right"])
+                index += 1
+    finally:
+        reader.close()

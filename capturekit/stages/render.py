@@ -1,0 +1,265 @@
+"""Stage ``render``: the base stereo pair's noisy images at the vision rate, from the truth."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from capturekit.core.camera import PinholeCamera
+from capturekit.core.noise import add_noise, frame_rng, quantize
+from capturekit.core.scenario import Scenario
+from capturekit.core.scene import SceneState, T_r1_from_camera, scene_state
+from capturekit.core.truth import ColumnSpec, TruthTrajectory
+from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.io.atomic import ensure_run_folder
+from capturekit.io.images import write_png
+from capturekit.io.manifest import record_stage
+from capturekit.io.parquet import read_truth, write_table
+from capturekit.io.rosbag import (
+    STEREO_TOPICS,
+    add_stereo_topics,
+    camera_info_message,
+    image_message,
+    open_bag,
+)
+
+log = logging.getLogger(__name__)
+
+IMAGES_BAG = "images.bag"
+FRAMES_PARQUET = "frames.parquet"
+FRAMES_SCHEMA = "capturekit.frames/1"
+PNG_DIR = "png"
+CAMERAS = ("base_left", "base_right")
+# Truth columns repeated in frames.parquet: the poses at each image's stamp.
+_FRAME_TRUTH_PREFIXES = (
+    "r1_r2_",
+    "r1_cap_",
+    "base_position_",
+    "base_quat_",
+    "target_position_",
+    "target_quat_",
+    "joint_angle_",
+)
+
+
+@dataclass(frozen=True)
+class RenderImagesConfig:
+    """Inputs of ``render_images``."""
+
+    scenario: Scenario
+    run_dir: Path
+    quiet: bool = False
+    png_frames: tuple[int, ...] = ()
+    workers: int = 0  # 0: one per CPU core
+
+
+@dataclass(frozen=True)
+class RenderImagesResult:
+    run_dir: Path
+    frames: int
+    wall_time_s: float
+
+    @property
+    def pairs_per_s(self) -> float:
+        return self.frames / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
+def frame_columns() -> list[ColumnSpec]:
+    """Schema of frames.parquet: frame index, stamp and the truth at that stamp."""
+    truth = [s for s in TruthTrajectory.column_specs() if s.name.startswith(_FRAME_TRUTH_PREFIXES)]
+    return [
+        ColumnSpec("frame", "1", "frame index in images.bag", "int64"),
+        ColumnSpec("stamp_ns", "ns", "image header stamp", "int64"),
+        ColumnSpec("time", "s", "image time from the start of the run"),
+        *truth,
+    ]
+
+
+def vision_rows(scenario: Scenario, truth: TruthTrajectory) -> np.ndarray:
+    """Truth row of each vision instant: multiples of 1 / vision rate from t = 0."""
+    rate, ctrl = scenario.vision.rate_hz, scenario.simulation.control_rate_hz
+    per = ctrl / rate
+    if abs(per - round(per)) > 1e-9:
+        raise ScenarioError(
+            f"vision.rate_hz: expected a divisor of simulation.control_rate_hz ({ctrl}), got {rate}"
+        )
+    rows = np.arange(0, truth.n_rows, round(per))
+    expected = np.arange(rows.size) / rate
+    if rows.size == 0 or np.abs(truth.time_s[rows] - expected).max() > 1e-9:
+        raise ArtifactError("truth.parquet: rows are not on the control-rate grid from t = 0")
+    return rows
+
+
+def scene_at(scenario: Scenario, truth: TruthTrajectory, row: int) -> SceneState:
+    return scene_state(
+        scenario,
+        truth.base_position_xyz[row],
+        truth.base_quat_wxyz[row],
+        truth.joint_angles_rad[row],
+        truth.target_position_xyz[row],
+        truth.target_quat_wxyz[row],
+    )
+
+
+# ---- workers: one renderer (one EGL context) per process ----------------------------
+_RENDERER = None
+
+
+def _init_worker(scenario: Scenario, pooled: bool = False) -> None:
+    global _RENDERER
+    if pooled:
+        # Each process runs its own llvmpipe: one raster thread each, the processes share
+        # the cores (a GPU driver ignores this).
+        os.environ.setdefault("LP_NUM_THREADS", "1")
+    from capturekit.render.renderer import Renderer
+
+    _RENDERER = Renderer(scenario)
+
+
+def _render_pair(
+    scenario: Scenario, index: int, state: SceneState, keep_clean: bool
+) -> tuple[int, list[np.ndarray], list[np.ndarray | None]]:
+    assert _RENDERER is not None
+    noisy: list[np.ndarray] = []
+    clean: list[np.ndarray | None] = []
+    for cam_index, cam in enumerate(CAMERAS):
+        img = _RENDERER.render_state(state, cam)
+        noisy.append(add_noise(img, scenario.noise, frame_rng(scenario.seed, index, cam_index)))
+        clean.append(quantize(img) if keep_clean else None)
+    return index, noisy, clean
+
+
+def _pairs(
+    scenario: Scenario, states: list[SceneState], keep: set[int], workers: int
+) -> Iterator[tuple[int, list[np.ndarray], list[np.ndarray | None]]]:
+    """Rendered pairs in frame order; a bounded window of work in flight keeps memory flat."""
+    if workers <= 1:
+        _init_worker(scenario)
+        for i, st in enumerate(states):
+            yield _render_pair(scenario, i, st, i in keep)
+        return
+    with ProcessPoolExecutor(
+        workers,
+        mp_context=get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(scenario, True),
+    ) as pool:
+        window: deque[Future[tuple[int, list[np.ndarray], list[np.ndarray | None]]]] = deque()
+        it = iter(enumerate(states))
+        for i, st in it:
+            window.append(pool.submit(_render_pair, scenario, i, st, i in keep))
+            if len(window) >= 2 * workers:
+                yield window.popleft().result()
+        while window:
+            yield window.popleft().result()
+
+
+def render_images(config: RenderImagesConfig) -> RenderImagesResult:
+    """Render the base stereo pair at the vision rate: images.bag, frames.parquet, PNGs."""
+    from tqdm import tqdm
+
+    sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    truth, meta = read_truth(run_dir / "truth.parquet")
+    if meta.get("scenario_sha256") not in (None, sc.digest()):
+        log.warning(
+            "truth.parquet was simulated from another scenario than the one given; "
+            "rendering with the given one"
+        )
+    rows = vision_rows(sc, truth)
+    bad = [k for k in config.png_frames if not 0 <= k < rows.size]
+    if bad:
+        raise ScenarioError(f"--png: frame {bad[0]} out of range (0..{rows.size - 1})")
+    states = [scene_at(sc, truth, int(r)) for r in rows]
+    stamps = np.round(truth.time_s[rows] * 1e9).astype(np.int64)
+    cam = PinholeCamera.from_config(sc.cameras)
+    K = cam.K
+    baseline = float(
+        np.linalg.norm(
+            T_r1_from_camera(sc, "base_right")[:3, 3] - T_r1_from_camera(sc, "base_left")[:3, 3]
+        )
+    )
+    P = {
+        "left": np.hstack([K, np.zeros((3, 1))]),
+        "right": np.hstack([K, np.array([[-K[0, 0] * baseline], [0.0], [0.0]])]),
+    }
+    workers = config.workers or (os.cpu_count() or 1)
+    keep = set(config.png_frames)
+    t0 = time.perf_counter()
+    with (
+        open_bag(run_dir / IMAGES_BAG) as bag,
+        tqdm(
+            total=len(states),
+            desc="render",
+            unit="pair",
+            file=sys.stderr,
+            disable=config.quiet,
+            leave=False,
+        ) as bar,
+    ):
+        add_stereo_topics(bag)
+        for index, noisy, clean in _pairs(sc, states, keep, workers):
+            ns = int(stamps[index])
+            for side, img in zip(("left", "right"), noisy, strict=True):
+                image_topic, info_topic = STEREO_TOPICS[side]
+                frame_id = f"camera_base_{side}"
+                bag.write(image_topic, ns, image_message(ns, frame_id, img))
+                bag.write(
+                    info_topic,
+                    ns,
+                    camera_info_message(ns, frame_id, cam.width_px, cam.height_px, K, P[side]),
+                )
+            if index in keep and clean[0] is not None:
+                png = run_dir / PNG_DIR
+                png.mkdir(exist_ok=True)
+                write_png(png / f"frame{index:05d}_left_clean.png", clean[0])
+                write_png(png / f"frame{index:05d}_left_noisy.png", noisy[0])
+            bar.update(1)
+    wall = time.perf_counter() - t0
+    columns = {k: v[rows] for k, v in truth.to_columns().items()}
+    columns.update(frame=np.arange(rows.size), stamp_ns=stamps, time=truth.time_s[rows])
+    write_table(
+        run_dir / FRAMES_PARQUET,
+        columns,
+        frame_columns(),
+        FRAMES_SCHEMA,
+        {
+            "scenario": sc.scenario.name,
+            "scenario_sha256": sc.digest(),
+            "seed": sc.seed,
+            "vision_rate_hz": sc.vision.rate_hz,
+        },
+    )
+    artifacts = [IMAGES_BAG, FRAMES_PARQUET]
+    artifacts += [
+        f"{PNG_DIR}/frame{k:05d}_left_{kind}.png"
+        for k in sorted(keep)
+        for kind in ("clean", "noisy")
+    ]
+    record_stage(
+        run_dir,
+        "render",
+        scenario_name=sc.scenario.name,
+        scenario_sha256=sc.digest(),
+        seed=sc.seed,
+        wall_time_s=wall,
+        artifacts=artifacts,
+        extra={"frames": int(rows.size), "workers": workers},
+    )
+    log.info(
+        "rendered %d stereo pairs in %.1f s (%.1f pairs/s, %d workers)",
+        rows.size,
+        wall,
+        rows.size / wall,
+        workers,
+    )
+    return RenderImagesResult(run_dir, int(rows.size), wall)
