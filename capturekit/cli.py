@@ -187,5 +187,34 @@ def bench_sim(
     click.echo(result.markdown())
 
 
+@bench.command("render")
+@scenario_options
+@click.option(
+    "--frames",
+    type=click.IntRange(min=2),
+    default=60,
+    show_default=True,
+    help="Stereo pairs to render.",
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=Path("data/bench/render.json"),
+    show_default=True,
+    help="JSON result file.",
+)
+def bench_render(
+    scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool, frames: int, out: Path
+) -> None:
+    """Rendering speed: stereo pairs per second, noise included."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.bench import BenchRenderConfig
+    from capturekit.stages.bench import bench_render as run_bench
+
+    _logging(quiet)
+    result = run_bench(BenchRenderConfig(load_scenario(scenario_path, overrides), out, frames))
+    click.echo(result.markdown())
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

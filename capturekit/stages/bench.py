@@ -7,7 +7,7 @@ import os
 import platform
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from capturekit.core.scenario import Scenario
@@ -87,5 +87,82 @@ def bench_sim(config: BenchSimConfig) -> BenchSimResult:
     result = BenchSimResult(machine(), simulated, steps, dart_rt, loop_rt, stage_rt)
     ensure_run_folder(config.out.parent)
     payload = {"benchmark": "sim", **asdict(result), "versions": versions()}
+    atomic_write_bytes(config.out, (json.dumps(payload, indent=2) + "\n").encode())
+    return result
+
+
+@dataclass(frozen=True)
+class BenchRenderConfig:
+    scenario: Scenario
+    out: Path
+    frames: int = 60
+
+
+@dataclass(frozen=True)
+class BenchRenderResult:
+    machine: str
+    renderer: str
+    frames: int
+    render_pairs_s: float  # baseline: clean stereo pairs, one process
+    noise_pairs_s: float  # noise and quantization of both images alone
+    serial_pairs_s: float  # the render stage with one process (render + noise + bag)
+    parallel_pairs_s: float  # the render stage with one process per core
+    workers: int
+
+    def markdown(self) -> str:
+        rows = [
+            ("clean render, 1 process (baseline)", self.render_pairs_s),
+            ("noise + quantization only", self.noise_pairs_s),
+            ("render stage, 1 process", self.serial_pairs_s),
+            (f"render stage, {self.workers} processes", self.parallel_pairs_s),
+        ]
+        lines = [
+            f"rendering speed, {self.frames} stereo pairs 512×512, {self.renderer}, {self.machine}",
+            "",
+            "| what | stereo pairs/s | ratio to baseline |",
+            "|---|---:|---:|",
+        ]
+        lines += [f"| {n} | {v:.1f} | {v / self.render_pairs_s:.3f} |" for n, v in rows]
+        return "\n".join(lines)
+
+
+def bench_render(config: BenchRenderConfig) -> BenchRenderResult:
+    """Stereo pairs per second: clean rendering (baseline), noise, and the whole stage."""
+    from capturekit.core.noise import add_noise, frame_rng
+    from capturekit.render.renderer import Renderer
+    from capturekit.stages.render import RenderImagesConfig, render_images, scene_at, vision_rows
+    from capturekit.stages.simulate import SimulateConfig, simulate
+
+    sc = config.scenario
+    # A run just long enough for the requested frames at the vision rate.
+    duration = (config.frames - 1) / sc.vision.rate_hz
+    sc = replace(sc, simulation=replace(sc.simulation, duration_s=max(duration, 0.25)))
+    workers = os.cpu_count() or 1
+    with tempfile.TemporaryDirectory() as tmp:
+        run = Path(tmp) / "run"
+        sim = simulate(SimulateConfig(sc, run, quiet=True))
+        rows = vision_rows(sc, sim.truth)
+        states = [scene_at(sc, sim.truth, int(r)) for r in rows]
+        renderer = Renderer(sc)
+        gl = str(renderer.ctx.info.get("GL_RENDERER", "unknown"))
+        renderer.render_state(states[0], "base_left")  # warm-up
+        t0 = time.perf_counter()
+        images = []
+        for st in states:
+            images = [renderer.render_state(st, cam) for cam in ("base_left", "base_right")]
+        render_rate = len(states) / (time.perf_counter() - t0)
+        renderer.release()
+        t0 = time.perf_counter()
+        for k in range(len(states)):
+            for c, img in enumerate(images):
+                add_noise(img, sc.noise, frame_rng(sc.seed, k, c))
+        noise_rate = len(states) / (time.perf_counter() - t0)
+        serial = render_images(RenderImagesConfig(sc, run, quiet=True, workers=1)).pairs_per_s
+        parallel = render_images(RenderImagesConfig(sc, run, quiet=True, workers=workers))
+    result = BenchRenderResult(
+        machine(), gl, len(states), render_rate, noise_rate, serial, parallel.pairs_per_s, workers
+    )
+    ensure_run_folder(config.out.parent)
+    payload = {"benchmark": "render", **asdict(result), "versions": versions()}
     atomic_write_bytes(config.out, (json.dumps(payload, indent=2) + "\n").encode())
     return result

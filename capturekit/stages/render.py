@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from capturekit.core.camera import PinholeCamera
-from capturekit.core.noise import add_noise, frame_rng, quantize
 from capturekit.core.scenario import Scenario
 from capturekit.core.scene import SceneState, T_r1_from_camera, scene_state
 from capturekit.core.truth import ColumnSpec, TruthTrajectory
@@ -32,6 +31,7 @@ from capturekit.io.rosbag import (
     image_message,
     open_bag,
 )
+from capturekit.render.worker import PairResult, init_worker, render_pair
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,6 @@ IMAGES_BAG = "images.bag"
 FRAMES_PARQUET = "frames.parquet"
 FRAMES_SCHEMA = "capturekit.frames/1"
 PNG_DIR = "png"
-CAMERAS = ("base_left", "base_right")
 # Truth columns repeated in frames.parquet: the poses at each image's stamp.
 _FRAME_TRUTH_PREFIXES = (
     "r1_r2_",
@@ -111,53 +110,25 @@ def scene_at(scenario: Scenario, truth: TruthTrajectory, row: int) -> SceneState
     )
 
 
-# ---- workers: one renderer (one EGL context) per process ----------------------------
-_RENDERER = None
-
-
-def _init_worker(scenario: Scenario, pooled: bool = False) -> None:
-    global _RENDERER
-    if pooled:
-        # Each process runs its own llvmpipe: one raster thread each, the processes share
-        # the cores (a GPU driver ignores this).
-        os.environ.setdefault("LP_NUM_THREADS", "1")
-    from capturekit.render.renderer import Renderer
-
-    _RENDERER = Renderer(scenario)
-
-
-def _render_pair(
-    scenario: Scenario, index: int, state: SceneState, keep_clean: bool
-) -> tuple[int, list[np.ndarray], list[np.ndarray | None]]:
-    assert _RENDERER is not None
-    noisy: list[np.ndarray] = []
-    clean: list[np.ndarray | None] = []
-    for cam_index, cam in enumerate(CAMERAS):
-        img = _RENDERER.render_state(state, cam)
-        noisy.append(add_noise(img, scenario.noise, frame_rng(scenario.seed, index, cam_index)))
-        clean.append(quantize(img) if keep_clean else None)
-    return index, noisy, clean
-
-
 def _pairs(
     scenario: Scenario, states: list[SceneState], keep: set[int], workers: int
-) -> Iterator[tuple[int, list[np.ndarray], list[np.ndarray | None]]]:
+) -> Iterator[PairResult]:
     """Rendered pairs in frame order; a bounded window of work in flight keeps memory flat."""
     if workers <= 1:
-        _init_worker(scenario)
+        init_worker(scenario)
         for i, st in enumerate(states):
-            yield _render_pair(scenario, i, st, i in keep)
+            yield render_pair(i, st, i in keep)
         return
     with ProcessPoolExecutor(
         workers,
         mp_context=get_context("spawn"),
-        initializer=_init_worker,
+        initializer=init_worker,
         initargs=(scenario, True),
     ) as pool:
-        window: deque[Future[tuple[int, list[np.ndarray], list[np.ndarray | None]]]] = deque()
+        window: deque[Future[PairResult]] = deque()
         it = iter(enumerate(states))
         for i, st in it:
-            window.append(pool.submit(_render_pair, scenario, i, st, i in keep))
+            window.append(pool.submit(render_pair, i, st, i in keep))
             if len(window) >= 2 * workers:
                 yield window.popleft().result()
         while window:
