@@ -18,6 +18,7 @@ setup: $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/capturekit simulate --run $(RUN)
+	$(BIN)/capturekit render --run $(RUN) --png 0,100,200
 
 lint: $(STAMP)
 	$(BIN)/ruff check capturekit tests
@@ -32,6 +33,7 @@ test-all: lint
 
 bench: $(STAMP)
 	$(BIN)/capturekit bench sim
+	$(BIN)/capturekit bench render
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

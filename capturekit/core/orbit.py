@@ -11,19 +11,34 @@ besides its own thrust. These are applied to the simulation as forces, m · a.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike
 
-from capturekit.core.frames import FloatArray
+from capturekit.core.frames import FloatArray, Vec3
 
 
 def cw_acceleration(position_xyz: ArrayLike, velocity_xyz: ArrayLike, n_rad_s: float) -> FloatArray:
     """Clohessy–Wiltshire acceleration in Σ_O2 (Coriolis, centrifugal and gravity gradient)."""
-    # tolist(): this runs every physics step, and unpacking numpy scalars is slow.
-    _x, y, z = np.asarray(position_xyz, dtype=float).tolist()
-    vx, _vy, vz = np.asarray(velocity_xyz, dtype=float).tolist()
+    return np.array(
+        cw_acceleration_xyz(
+            np.asarray(position_xyz, dtype=float).tolist(),
+            np.asarray(velocity_xyz, dtype=float).tolist(),
+            n_rad_s,
+        )
+    )
+
+
+def cw_acceleration_xyz(
+    position_xyz: Sequence[float], velocity_xyz: Sequence[float], n_rad_s: float
+) -> Vec3:
+    """``cw_acceleration`` on plain floats, for the simulation loop (twice a control step,
+    where building and unpacking numpy arrays would cost more than the arithmetic)."""
+    _x, y, z = position_xyz
+    vx, _vy, vz = velocity_xyz
     n2 = n_rad_s * n_rad_s
-    return np.array([2.0 * n_rad_s * vz, -n2 * y, 3.0 * n2 * z - 2.0 * n_rad_s * vx])
+    return (2.0 * n_rad_s * vz, -n2 * y, 3.0 * n2 * z - 2.0 * n_rad_s * vx)
 
 
 def cw_state_transition(n_rad_s: float, t_s: float) -> FloatArray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +23,6 @@ from scipy.spatial.transform import Rotation
 
 from capturekit.core.control import (
     ApproachController,
-    ChaserCommand,
     ChaserController,
     JointHold,
     Navigator,
@@ -35,14 +34,22 @@ from capturekit.core.control import (
 )
 from capturekit.core.frames import (
     FloatArray,
+    Mat3,
+    Vec3,
     cross3,
+    cross_vec3,
     invert_transform,
+    mat3_array,
+    mat3_from_rotvec,
+    mat3_t_vec,
+    mat3_tuple,
+    mat3_vec,
     quat_wxyz_from_rotation,
     rotation_from_euler_zyx_deg,
     transform,
 )
 from capturekit.core.geometry import target_support_frames
-from capturekit.core.orbit import cw_acceleration
+from capturekit.core.orbit import cw_acceleration_xyz
 from capturekit.core.scenario import OrbitModel, Scenario
 from capturekit.core.truth import TruthTrajectory
 from capturekit.sim.models import Models, build_models, free_joint_positions
@@ -74,37 +81,126 @@ def _spatial_momentum_about_origin(
 
 
 def _project_root_twist(
-    M: FloatArray, dq: FloatArray, root_position: FloatArray, h_world: FloatArray
+    M: FloatArray, dq: FloatArray, root_position: Sequence[float], h_world: Sequence[float]
 ) -> FloatArray:
-    """Root twist changed so that the skeleton's momentum about the origin is ``h_world``."""
-    want = np.concatenate([h_world[:3] - cross3(root_position, h_world[3:]), h_world[3:]])
-    dq = dq.copy()
-    dq[:6] += np.linalg.solve(M[:6, :6], want - M[:6] @ dq)
-    return dq
+    """Root twist changed so that the skeleton's momentum about the origin is ``h_world``.
 
+    Solves M[:6, :6] Δ = e for the root twist change Δ, e the momentum residual about the
+    root origin. M[:6, :6] is the locked system's spatial inertia about the root origin,
 
-def _project_rigid_body(
-    R_w_b: FloatArray,
-    inertia_body_inv: FloatArray,
-    mass: float,
-    position: FloatArray,
-    h_world: FloatArray,
-) -> FloatArray:
-    """Twist of a single rigid body (origin at its CM) with momentum ``h_world``."""
-    L_cm = h_world[:3] - cross3(position, h_world[3:])
-    out = np.empty(6)
-    out[:3] = R_w_b @ (inertia_body_inv @ (R_w_b.T @ L_cm))
-    out[3:] = h_world[3:] / mass
+        [[I_o, m[r]×], [m[r]×ᵀ, m·1]],   r = CM − root origin,  I_o = I_c − m[r]×²,
+
+    whose inverse is closed-form: Δω = I_c⁻¹ (e_L − r × e_P), Δv = e_P / m + r × Δω. That
+    needs one symmetric 3×3 inverse (cofactors, on plain floats) instead of a 6×6 LU, and is
+    the same solve: ~5 µs a call against ~9 µs for np.linalg.solve and its array plumbing.
+    """
+    g = (M[:6] @ dq).tolist()  # [L about the root origin; P], world axes
+    # I_o, and the first moment c = m·r from the top-right block m[r]×.
+    rows = M[:3, :6].tolist()
+    (i00, i01, i02, _, _, cy), (_, i11, i12, cz, _, _), (_, _, i22, _, cx, _) = rows
+    m = M[3, 3]
+    px, py, pz = root_position
+    hlx, hly, hlz, hpx, hpy, hpz = h_world
+    # Residual e = [h_L − p × h_P (about the root origin); h_P] − g.
+    ex = hpx - g[3]
+    ey = hpy - g[4]
+    ez = hpz - g[5]
+    bx = hlx - (py * hpz - pz * hpy) - g[0] - (cy * ez - cz * ey) / m
+    by = hly - (pz * hpx - px * hpz) - g[1] - (cz * ex - cx * ez) / m
+    bz = hlz - (px * hpy - py * hpx) - g[2] - (cx * ey - cy * ex) / m
+    # I_c = I_o − ((c·c)·1 − c cᵀ) / m, the locked inertia about the CM.
+    a00 = i00 - (cy * cy + cz * cz) / m
+    a11 = i11 - (cx * cx + cz * cz) / m
+    a22 = i22 - (cx * cx + cy * cy) / m
+    a01 = i01 + cx * cy / m
+    a02 = i02 + cx * cz / m
+    a12 = i12 + cy * cz / m
+    k00 = a11 * a22 - a12 * a12
+    k01 = a02 * a12 - a01 * a22
+    k02 = a01 * a12 - a02 * a11
+    k11 = a00 * a22 - a02 * a02
+    k12 = a01 * a02 - a00 * a12
+    k22 = a00 * a11 - a01 * a01
+    det = a00 * k00 + a01 * k01 + a02 * k02
+    wx = (k00 * bx + k01 * by + k02 * bz) / det
+    wy = (k01 * bx + k11 * by + k12 * bz) / det
+    wz = (k02 * bx + k12 * by + k22 * bz) / det
+    out = dq.copy()
+    d = out[:6].tolist()
+    out[:6] = (
+        d[0] + wx,
+        d[1] + wy,
+        d[2] + wz,
+        d[3] + (ex + cy * wz - cz * wy) / m,
+        d[4] + (ey + cz * wx - cx * wz) / m,
+        d[5] + (ez + cx * wy - cy * wx) / m,
+    )
     return out
 
 
-def _rigid_state(positions: FloatArray, velocities: FloatArray) -> RigidState:
+def _project_rigid_body(
+    R_w_b: Mat3,
+    inertia_body_inv: Mat3,
+    mass: float,
+    position: Sequence[float],
+    h_world: Sequence[float],
+) -> list[float]:
+    """Twist of a single rigid body (origin at its CM) with momentum ``h_world``."""
+    hl = h_world[:3]
+    hp = h_world[3:]
+    p_x_hp = cross_vec3(position, hp)
+    L_cm = (hl[0] - p_x_hp[0], hl[1] - p_x_hp[1], hl[2] - p_x_hp[2])
+    omega = mat3_vec(R_w_b, mat3_vec(inertia_body_inv, mat3_t_vec(R_w_b, L_cm)))
+    return [*omega, hp[0] / mass, hp[1] / mass, hp[2] / mass]
+
+
+def _free_joint_rotation(rotvec: Sequence[float]) -> Mat3:
+    """The body rotation DART derives from FreeJoint positions (``math::expMapRot``).
+
+    Replaces ``getWorldTransform().rotation()`` in the loop (~3 µs a call, twice a step).
+    Below θ = 1e-3 DART uses I + [r]× + ½[r]×², off the exact map by up to θ³/6 ≈ 2e-10;
+    that branch is kept so that the loop sees the same frames as DART's bodies.
+    """
+    x, y, z = rotvec
+    if x * x + y * y + z * z >= 1e-6:  # θ ≥ 1e-3: Rodrigues, as DART (to rounding)
+        return mat3_from_rotvec(rotvec)
+    hx, hy, hz = 0.5 * x, 0.5 * y, 0.5 * z
+    xy, xz, yz = hx * y, hx * z, hy * z
+    return (
+        1.0 - hy * y - hz * z, xy - z, xz + y,
+        xy + z, 1.0 - hx * x - hz * z, yz - x,
+        xz - y, yz + x, 1.0 - hx * x - hy * y,
+    )  # fmt: skip
+
+
+def _rigid_state(
+    positions: FloatArray, velocities: FloatArray, R_o2_from_body: FloatArray | None = None
+) -> RigidState:
+    """State of a FreeJoint body; its rotation from the positions unless given."""
+    if R_o2_from_body is None:
+        R_o2_from_body = Rotation.from_rotvec(positions[:3]).as_matrix()
     return RigidState(
-        R_o2_from_body=Rotation.from_rotvec(positions[:3]).as_matrix(),
+        R_o2_from_body=R_o2_from_body,
         position_xyz=positions[3:6].copy(),
         velocity_xyz=velocities[3:6].copy(),
         omega_xyz=velocities[:3].copy(),
     )
+
+
+def _add_impulse(
+    h: list[float], dt: float, torque: Vec3, force: Vec3, position: Sequence[float]
+) -> list[float]:
+    """h + dt·[τ + p × f; f]: a wrench (τ about p, f) over dt, as momentum about the origin."""
+    px, py, pz = position
+    fx, fy, fz = force
+    return [
+        h[0] + dt * (torque[0] + (py * fz - pz * fy)),
+        h[1] + dt * (torque[1] + (pz * fx - px * fz)),
+        h[2] + dt * (torque[2] + (px * fy - py * fx)),
+        h[3] + dt * fx,
+        h[4] + dt * fy,
+        h[5] + dt * fz,
+    ]
 
 
 class Simulator:
@@ -189,104 +285,145 @@ class Simulator:
         )
 
     def run(self, progress: ProgressCallback | None = None) -> SimulationResult:
-        """Step to the scenario's duration; one truth row per control step."""
+        """Step to the scenario's duration; one truth row per control step.
+
+        The per-step arithmetic is on plain Python floats (``*_l`` lists, ``Vec3`` tuples):
+        a step handles dozens of 3- and 6-vectors, and numpy's ~1 µs dispatch per
+        operation on them cost more than DART's step. Rows are logged into lists and
+        stacked once at the end.
+        """
         sc, m = self.scenario, self.models
         sim = sc.simulation
         n_steps = round(sim.duration_s * sim.control_rate_hz)
+        n_rows = n_steps + 1
         dt_ctrl = 1.0 / sim.control_rate_hz
-        dt_phys = m.world.getTimeStep()
+        dt = m.world.getTimeStep()
+        substeps = sim.physics_substeps
         gnc_every = max(1, round(sim.control_rate_hz / sc.approach.gnc_rate_hz))
         tgt_every = max(1, round(sim.control_rate_hz / sc.target.control_rate_hz))
         n_orbit = sc.orbit.mean_motion_rad_s if sc.orbit.model is OrbitModel.CW else 0.0
         chaser, target = m.chaser, m.target
         m_chaser, m_target = self.chaser_mass_kg, float(target.getMass())
-        target_I_inv = np.linalg.inv(m.target_body.getInertia().getMoment())
+        target_I_inv = mat3_tuple(np.linalg.inv(m.target_body.getInertia().getMoment()))
+        # Bound methods, looked up once: the loop calls them ~10 times a step.
+        world_step = m.world.step
+        chaser_q, chaser_dq, chaser_M = (
+            chaser.getPositions,
+            chaser.getVelocities,
+            chaser.getMassMatrix,
+        )
+        chaser_com, chaser_com_v = chaser.getCOM, chaser.getCOMLinearVelocity
+        target_q = target.getPositions
+        set_chaser_f, set_target_f = chaser.setForces, target.setForces
+        set_chaser_dq, set_target_dq = chaser.setVelocities, target.setVelocities
+        link6_transform = m.links[5].getTransform  # = getWorldTransform, at half the cost
+        project_root_twist = _project_root_twist  # the module's, so tests can replace it
+        joint_torques = self.joint_hold.torques
 
-        n_rows = n_steps + 1
-        log_qc = np.empty((n_rows, 12))
-        log_dqc = np.empty((n_rows, 12))
-        log_qt = np.empty((n_rows, 6))
-        log_dqt = np.empty((n_rows, 6))
-        log_link6 = np.empty((n_rows, 4, 4))
-        log_h = np.empty((n_rows, 6))
-        log_cmd = np.zeros((n_rows, 6 + 6 + 3))  # base force, torque (body); joints; target
+        log_qc: list[FloatArray] = []
+        log_dqc: list[FloatArray] = []
+        log_qt: list[list[float]] = []
+        log_dqt: list[list[float]] = []
+        log_link6: list[FloatArray] = []
+        log_hc: list[list[float]] = []
+        log_ht: list[list[float]] = []
+        log_cmd: list[tuple[float, ...]] = []  # base force, torque (body); joints; target
 
-        qc, dqc = chaser.getPositions(), chaser.getVelocities()
-        qt, dqt = target.getPositions(), target.getVelocities()
-        h_c = _spatial_momentum_about_origin(chaser.getMassMatrix(), dqc, qc[3:6])
-        h_t = _spatial_momentum_about_origin(target.getMassMatrix(), dqt, qt[3:6])
-        cmd = ChaserCommand(np.zeros(3), np.zeros(3))
-        tau_target_body = np.zeros(3)
-        link6 = m.links[5]
-        gen_c = np.zeros(12)
-        gen_t = np.zeros(6)
+        qc, dqc = chaser_q(), chaser_dq()
+        qt_l, dqt_l = target_q().tolist(), target.getVelocities().tolist()
+        h_c = _spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
+        h_t = _spatial_momentum_about_origin(
+            target.getMassMatrix(), np.array(dqt_l), np.array(qt_l[3:6])
+        ).tolist()
+        qc_l = qc.tolist()
+        R_t = _free_joint_rotation(qt_l[:3])
+        force_b: list[float] = [0.0, 0.0, 0.0]
+        torque_b: list[float] = [0.0, 0.0, 0.0]
+        tau_target_body: list[float] = [0.0, 0.0, 0.0]
+        zero3: Vec3 = (0.0, 0.0, 0.0)
         report_every = max(1, n_steps // 200)
         t_wall = time.perf_counter()
         for k in range(n_rows):
-            t = k * dt_ctrl
-            R_b = m.base.getWorldTransform().rotation()
-            log_qc[k], log_dqc[k], log_qt[k], log_dqt[k] = qc, dqc, qt, dqt
-            log_link6[k] = link6.getWorldTransform().matrix()
-            log_h[k] = h_c + h_t
+            R_b = _free_joint_rotation(qc_l[:3])
+            log_qc.append(qc)
+            log_dqc.append(dqc)
+            log_qt.append(qt_l)
+            log_dqt.append(dqt_l)
+            log_link6.append(link6_transform().matrix())
+            log_hc.append(h_c)
+            log_ht.append(h_t)
             if k == n_steps:
                 break
             if k % gnc_every == 0:
-                base_state = RigidState(R_b, qc[3:6].copy(), dqc[3:6].copy(), dqc[:3].copy())
-                target_state = _rigid_state(qt, dqt)
-                cmd = self.controller.command(self.navigator.update(t, base_state, target_state))
-            if k == 0:
-                R_t = m.target_body.getWorldTransform().rotation()
+                # The navigation inputs are built as before, from DART's base frame and
+                # scipy's rotation vector map: the guidance differentiates numerically, which
+                # turns a rounding-level change of its input into ~1e-9 N of command. At
+                # 1 step in 20 the slower calls cost ~1 µs a step.
+                R_b_dart = m.base.getWorldTransform().rotation()
+                base_state = _rigid_state(qc, dqc, R_b_dart)
+                target_state = _rigid_state(np.array(qt_l), np.array(dqt_l))
+                nav = self.navigator.update(k * dt_ctrl, base_state, target_state)
+                cmd = self.controller.command(nav)
+                force_b = np.asarray(cmd.force_base_xyz, dtype=float).tolist()
+                torque_b = np.asarray(cmd.torque_base_xyz, dtype=float).tolist()
             if k % tgt_every == 0:
-                tau_target_body = self.target_controller.torque_body(R_t, R_t.T @ dqt[:3])
-            tau_joints = self.joint_hold.torques(qc[6:], dqc[6:])
-            log_cmd[k, :3], log_cmd[k, 3:6] = cmd.force_base_xyz, cmd.torque_base_xyz
-            log_cmd[k, 6:12], log_cmd[k, 12:] = tau_joints, tau_target_body
+                omega_body = np.array(mat3_t_vec(R_t, dqt_l[:3]))
+                tau = self.target_controller.torque_body(mat3_array(R_t), omega_body)
+                tau_target_body = tau.tolist()
+            tau_joints = joint_torques(qc[6:], dqc[6:])
+            tau_joints_l = np.asarray(tau_joints, dtype=float).tolist()
+            log_cmd.append((*force_b, *torque_b, *tau_joints_l, *tau_target_body))
 
             # External wrench on the chaser, about the base CM, world axes.
-            f_c = R_b @ cmd.force_base_xyz
-            tau_c = R_b @ cmd.torque_base_xyz
+            f_c = mat3_vec(R_b, force_b)
+            tau_c = mat3_vec(R_b, torque_b)
             if n_orbit:
-                com, com_v = chaser.getCOM(), chaser.getCOMLinearVelocity()
-                f_cw = m_chaser * cw_acceleration(com, com_v, n_orbit)
-                f_c = f_c + f_cw
-                tau_c = tau_c + cross3(com - qc[3:6], f_cw)
-                f_t = m_target * cw_acceleration(qt[3:6], dqt[3:6], n_orbit)
+                com = chaser_com().tolist()
+                a_c = cw_acceleration_xyz(com, chaser_com_v().tolist(), n_orbit)
+                f_cw = (m_chaser * a_c[0], m_chaser * a_c[1], m_chaser * a_c[2])
+                lever = (com[0] - qc_l[3], com[1] - qc_l[4], com[2] - qc_l[5])
+                t_cw = cross_vec3(lever, f_cw)
+                f_c = (f_c[0] + f_cw[0], f_c[1] + f_cw[1], f_c[2] + f_cw[2])
+                tau_c = (tau_c[0] + t_cw[0], tau_c[1] + t_cw[1], tau_c[2] + t_cw[2])
+                a_t = cw_acceleration_xyz(qt_l[3:6], dqt_l[3:6], n_orbit)
+                f_t = (m_target * a_t[0], m_target * a_t[1], m_target * a_t[2])
             else:
-                f_t = np.zeros(3)
-            tau_t = R_t @ tau_target_body
-            gen_c[:3], gen_c[3:6], gen_c[6:] = tau_c, f_c, tau_joints
-            gen_t[:3], gen_t[3:6] = tau_t, f_t
-            for _ in range(sim.physics_substeps):
-                chaser.setForces(gen_c)
-                target.setForces(gen_t)
+                f_t = zero3
+            tau_t = mat3_vec(R_t, tau_target_body)
+            gen_c = np.array((*tau_c, *f_c, *tau_joints_l))
+            gen_t = np.array((*tau_t, *f_t))
+            for _ in range(substeps):
+                set_chaser_f(gen_c)
+                set_target_f(gen_t)
                 # Momentum changes by the external impulse, about Σ_O2's origin; the base
                 # moves little in one step, so the lever arm is that at the step's start.
-                h_c = h_c + dt_phys * np.concatenate([tau_c + cross3(qc[3:6], f_c), f_c])
-                h_t = h_t + dt_phys * np.concatenate([tau_t + cross3(qt[3:6], f_t), f_t])
-                m.world.step()
-                qc, qt = chaser.getPositions(), target.getPositions()
-                dqc = _project_root_twist(
-                    chaser.getMassMatrix(), chaser.getVelocities(), qc[3:6], h_c
-                )
-                R_t = m.target_body.getWorldTransform().rotation()
-                dqt = _project_rigid_body(R_t, target_I_inv, m_target, qt[3:6], h_t)
-                chaser.setVelocities(dqc)
-                target.setVelocities(dqt)
+                h_c = _add_impulse(h_c, dt, tau_c, f_c, qc_l[3:6])
+                h_t = _add_impulse(h_t, dt, tau_t, f_t, qt_l[3:6])
+                world_step()
+                qc = chaser_q()
+                qc_l, qt_l = qc.tolist(), target_q().tolist()
+                dqc = project_root_twist(chaser_M(), chaser_dq(), qc_l[3:6], h_c)
+                R_t = _free_joint_rotation(qt_l[:3])
+                dqt_l = _project_rigid_body(R_t, target_I_inv, m_target, qt_l[3:6], h_t)
+                set_chaser_dq(dqc)
+                set_target_dq(dqt_l)
             if progress is not None and k % report_every == 0:
                 progress(k, n_steps)
+        cmd_rows = np.zeros((n_rows, 6 + 6 + 3))
+        cmd_rows[:n_steps] = np.asarray(log_cmd, dtype=float).reshape(n_steps, 15)
+        logged = (
+            np.array(log_qc, dtype=float),
+            np.array(log_dqc, dtype=float),
+            np.array(log_qt, dtype=float),
+            np.array(log_dqt, dtype=float),
+            np.array(log_link6, dtype=float),
+            np.array(log_hc, dtype=float) + np.array(log_ht, dtype=float),
+            cmd_rows,
+        )
         wall = time.perf_counter() - t_wall
         if progress is not None:
             progress(n_steps, n_steps)
-        truth = self._truth(
-            np.arange(n_rows, dtype=float) * dt_ctrl,
-            log_qc,
-            log_dqc,
-            log_qt,
-            log_dqt,
-            log_link6,
-            log_h,
-            log_cmd,
-        )
+        truth = self._truth(np.arange(n_rows, dtype=float) * dt_ctrl, *logged)
         return SimulationResult(truth=truth, wall_time_s=wall, steps=n_steps)
 
     def _truth(
