@@ -99,6 +99,57 @@ def simulate(
     )
 
 
+@main.command()
+@run_option
+@scenario_options
+def calibrate(
+    run_dir: Path, scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool
+) -> None:
+    """Calibrate the base stereo pair on rendered 7×7 marker arrays: calibration.json."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.calibrate import CalibrateConfig
+    from capturekit.stages.calibrate import calibrate as run_calibrate
+
+    _logging(quiet)
+    result = run_calibrate(CalibrateConfig(load_scenario(scenario_path, overrides), run_dir, quiet))
+    cal = result.calibration
+    click.echo(
+        f"calibrate: {result.views_used} views, reprojection RMS {cal.left_rms_px:.3f} / "
+        f"{cal.right_rms_px:.3f} px (left / right) -> {result.calibration_path}"
+    )
+
+
+@main.command()
+@run_option
+@scenario_options
+@click.option(
+    "--algorithm",
+    default="subpixel",
+    show_default=True,
+    help="Registered algorithm (paper, subpixel) or package.module:Class.",
+)
+def measure(
+    run_dir: Path,
+    scenario_path: Path | None,
+    overrides: tuple[str, ...],
+    quiet: bool,
+    algorithm: str,
+) -> None:
+    """Pose extraction on images.bag: measurements.parquet, vision.bag."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.measure import MeasureConfig
+    from capturekit.stages.measure import measure as run_measure
+
+    _logging(quiet)
+    result = run_measure(
+        MeasureConfig(load_scenario(scenario_path, overrides), run_dir, algorithm, quiet)
+    )
+    click.echo(
+        f"measure: {result.algorithm}, {result.ok}/{result.frames} frames ok, "
+        f"{result.ms_per_frame:.2f} ms per stereo pair -> {run_dir / 'measurements.parquet'}"
+    )
+
+
 def _frame_list(text: str | None) -> tuple[int, ...]:
     if not text:
         return ()

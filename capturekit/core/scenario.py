@@ -205,7 +205,13 @@ class CamerasConfig:
 @dataclass(frozen=True, kw_only=True)
 class VisionConfig:
     rate_hz: float = param(4.0, gt=0.0, le=200.0)
-    latency_s: float = param(0.5, ge=0.0, le=10.0)
+    latency_s: float = param(0.5, ge=0.0, le=10.0, doc="image time to result (Section 6.2.2)")
+    # The operator's reference points (Section 4.2.4) in pixels of the first frame; when
+    # absent they are derived from the first frame's truth (the operator's click).
+    pr1_left: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, left image")
+    pr2_left: Vec3 | None = param(None, shape=(2,), doc="on the panel, left image")
+    pr1_right: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, right image")
+    pr2_right: Vec3 | None = param(None, shape=(2,), doc="on the panel, right image")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -20,7 +20,7 @@ _COMPONENTS = {3: ("x", "y", "z"), 4: ("w", "x", "y", "z"), 6: tuple(f"{i}" for 
 
 @dataclass(frozen=True)
 class ColumnSpec:
-    """One scalar column of a table: name, unit, meaning and type (float64 or int64)."""
+    """One scalar column of a table: name, unit, meaning and type (float64, int64, str)."""
 
     name: str
     unit: str

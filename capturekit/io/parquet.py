@@ -25,11 +25,11 @@ TRUTH_SCHEMA = "capturekit.truth/1"
 def arrow_schema(
     specs: Sequence[ColumnSpec], schema_name: str, meta: Mapping[str, Any]
 ) -> pa.Schema:
-    """Arrow schema of float64/int64 columns with unit/description field metadata."""
+    """Arrow schema of float64/int64/string columns with unit/description field metadata."""
     fields = [
         pa.field(
             s.name,
-            pa.from_numpy_dtype(np.dtype(s.dtype)),
+            pa.string() if s.dtype == "str" else pa.from_numpy_dtype(np.dtype(s.dtype)),
             nullable=False,
             metadata={"unit": s.unit, "description": s.description},
         )
@@ -48,9 +48,13 @@ def write_table(
 ) -> None:
     """Write columns atomically as Parquet (zstd), in the order of ``specs``."""
     schema = arrow_schema(specs, schema_name, meta or {})
-    table = pa.Table.from_arrays(
-        [pa.array(np.asarray(columns[s.name], dtype=s.dtype)) for s in specs], schema=schema
-    )
+    arrays = [
+        pa.array([str(v) for v in columns[s.name]], type=pa.string())
+        if s.dtype == "str"
+        else pa.array(np.asarray(columns[s.name], dtype=s.dtype))
+        for s in specs
+    ]
+    table = pa.Table.from_arrays(arrays, schema=schema)
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 

@@ -1,0 +1,267 @@
+"""Stage ``measure``: offline pose extraction on a recorded images bag.
+
+Reads ``images.bag``, ``frames.parquet`` and ``calibration.json``; writes
+``measurements.parquet`` and ``vision.bag`` (the measured and the true R1→R2 and R1→Cap
+poses at the image stamps, for evo and Foxglove).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from capturekit.core.calibration import StereoCalibration
+from capturekit.core.camera import PinholeCamera, project, projection_matrix
+from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation
+from capturekit.core.geometry import support_centre_triangle
+from capturekit.core.measurement import SupportMeasurement
+from capturekit.core.scenario import Scenario
+from capturekit.core.scene import T_r1_from_camera, scene_state
+from capturekit.core.truth import ColumnSpec
+from capturekit.errors import ArtifactError
+from capturekit.io.atomic import ensure_run_folder
+from capturekit.io.calibration import read_calibration
+from capturekit.io.manifest import record_stage
+from capturekit.io.parquet import read_table, write_table
+from capturekit.io.rosbag import POSE_STAMPED, open_bag, pose_stamped, read_stereo_frames
+
+log = logging.getLogger(__name__)
+
+MEASUREMENTS_PARQUET = "measurements.parquet"
+MEASUREMENTS_SCHEMA = "capturekit.measurements/1"
+VISION_BAG = "vision.bag"
+FRAMES_SCHEMA = "capturekit.frames/1"
+STEPS = ("median", "canny", "hough", "recognise", "refine", "triangulate", "frames")
+_CORNERS = tuple(f"p{k}" for k in range(1, 7))
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    """Inputs of ``measure``."""
+
+    scenario: Scenario
+    run_dir: Path
+    algorithm: str = "subpixel"
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class MeasureResult:
+    run_dir: Path
+    algorithm: str
+    frames: int
+    ok: int
+    wall_time_s: float
+    ms_per_frame: float
+
+
+def measurement_columns() -> list[ColumnSpec]:
+    """Schema of measurements.parquet."""
+    specs = [
+        ColumnSpec("frame", "1", "frame index in images.bag", "int64"),
+        ColumnSpec("stamp_ns", "ns", "image time", "int64"),
+        ColumnSpec("available_ns", "ns", "image time + processing latency", "int64"),
+        ColumnSpec("time", "s", "image time"),
+        ColumnSpec("available_time", "s", "when the result is available to the GNC"),
+        ColumnSpec("status", "", "ok, not_recognised, out_of_view or degenerate", "str"),
+    ]
+    for frame, desc in (("r1_r2", "Σ_R2 in Σ_R1, measured"), ("r1_cap", "Σ_Cap in Σ_R1, measured")):
+        specs += [ColumnSpec(f"{frame}_position_{c}", "m", desc) for c in "xyz"]
+        specs += [ColumnSpec(f"{frame}_quat_{c}", "1", desc) for c in "wxyz"]
+    for side in ("left", "right"):
+        for p in _CORNERS:
+            specs += [
+                ColumnSpec(f"{side}_{p}_{c}", "px", f"{p.upper()} in the {side} image")
+                for c in "uv"
+            ]
+    for p in _CORNERS:
+        specs += [ColumnSpec(f"{p}_{c}", "m", f"triangulated {p.upper()} in Σ_R1") for c in "xyz"]
+    specs += [ColumnSpec(f"ms_{step}", "ms", f"time spent in step {step}") for step in STEPS]
+    specs.append(ColumnSpec("ms_total", "ms", "time for the stereo pair"))
+    return specs
+
+
+def _pose_columns(T: FloatArray) -> list[float]:
+    if not np.all(np.isfinite(T)):
+        return [np.nan] * 7
+    q = quat_wxyz_from_rotation(Rotation.from_matrix(T[:3, :3]))
+    return [*T[:3, 3].tolist(), *q.tolist()]
+
+
+def reference_points(
+    scenario: Scenario, frames: dict[str, np.ndarray]
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Pr1/Pr2 in the left and right images: from the scenario, else from the first frame's
+    truth (the centre triangle's centroid and the panel's centre, projected), standing in
+    for the operator's click."""
+    v = scenario.vision
+    given = (v.pr1_left, v.pr2_left, v.pr1_right, v.pr2_right)
+    if all(p is not None for p in given):
+        return tuple(np.asarray(p, float) for p in given)  # type: ignore[return-value]
+    state = scene_state(
+        scenario,
+        [frames[f"base_position_{c}"][0] for c in "xyz"],
+        [frames[f"base_quat_{c}"][0] for c in "wxyz"],
+        [frames[f"joint_angle_{k}"][0] for k in range(1, 7)],
+        [frames[f"target_position_{c}"][0] for c in "xyz"],
+        [frames[f"target_quat_{c}"][0] for c in "wxyz"],
+    )
+    T_t = state.bodies["target"]
+    tgt = scenario.target
+    Q = support_centre_triangle(tgt)
+    root = max(Q[0, 1], Q[1, 1]) + 0.5 * tgt.support.bar_width + tgt.panel.gap
+    panel_centre = np.array([0.0, root + 0.5 * tgt.panel.length, 0.0])
+    pts_body = np.vstack([Q.mean(axis=0), panel_centre])
+    pts = pts_body @ T_t[:3, :3].T + T_t[:3, 3]
+    K = PinholeCamera.from_config(scenario.cameras).K
+    out = []
+    for cam in ("base_left", "base_right"):
+        uv = project(projection_matrix(K, state.cameras[cam]), pts)
+        out += [uv[0], uv[1]]
+    derived = tuple(out)
+    return tuple(  # type: ignore[return-value]
+        np.asarray(g, float) if g is not None else d for g, d in zip(given, derived, strict=True)
+    )
+
+
+def vision_context(
+    scenario: Scenario, calibration: StereoCalibration, frames: dict[str, np.ndarray]
+) -> object:
+    """The algorithms' context: calibration, reference points, support geometry."""
+    from capturekit.vision.algorithms import VisionContext
+
+    cams = scenario.cameras
+    return VisionContext(
+        calibration,
+        cams.width_px,
+        cams.height_px,
+        *reference_points(scenario, frames),
+        scenario.target.support.bar_thickness,
+        support_centre_triangle(scenario.target),
+    )
+
+
+def measure(config: MeasureConfig) -> MeasureResult:
+    """Run one algorithm over the recorded stereo pairs of a run."""
+    from tqdm import tqdm
+
+    from capturekit.vision.algorithms import get_algorithm
+
+    sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    factory = get_algorithm(config.algorithm)
+    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
+    calibration = read_calibration(run_dir / "calibration.json")
+    algorithm = factory(vision_context(sc, calibration, frames))  # type: ignore[arg-type]
+    n = int(frames["frame"].size)
+    latency_ns = round(sc.vision.latency_s * 1e9)
+    rows: list[list[object]] = []
+    results: list[tuple[int, SupportMeasurement]] = []
+    t0 = time.perf_counter()
+    with tqdm(
+        total=n,
+        desc=f"measure {config.algorithm}",
+        unit="pair",
+        file=sys.stderr,
+        disable=config.quiet,
+        leave=False,
+    ) as bar:
+        for frame in read_stereo_frames(run_dir / "images.bag"):
+            if frame.index >= n or int(frames["stamp_ns"][frame.index]) != frame.stamp_ns:
+                raise ArtifactError(
+                    f"{run_dir / 'images.bag'}: frame {frame.index} (stamp {frame.stamp_ns} ns) "
+                    "does not match frames.parquet"
+                )
+            t_frame = time.perf_counter()
+            m = algorithm.measure(frame.left, frame.right)
+            total_ms = (time.perf_counter() - t_frame) * 1e3
+            results.append((frame.index, m))
+            rows.append(
+                [
+                    frame.index,
+                    frame.stamp_ns,
+                    frame.stamp_ns + latency_ns,
+                    frame.time_s,
+                    frame.time_s + sc.vision.latency_s,
+                    m.status.value,
+                    *_pose_columns(m.T_r1_from_r2),
+                    *_pose_columns(m.T_r1_from_cap),
+                    *m.corners_left_uv.reshape(-1).tolist(),
+                    *m.corners_right_uv.reshape(-1).tolist(),
+                    *m.corners_xyz.reshape(-1).tolist(),
+                    *[m.timings_ms.get(step, 0.0) for step in STEPS],
+                    total_ms,
+                ]
+            )
+            bar.update(1)
+    wall = time.perf_counter() - t0
+    if len(rows) != n:
+        raise ArtifactError(
+            f"{run_dir / 'images.bag'}: {len(rows)} stereo pairs, frames.parquet lists {n}"
+        )
+    specs = measurement_columns()
+    columns = {
+        s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)
+        for i, s in enumerate(specs)
+    }
+    meta = {
+        "scenario": sc.scenario.name,
+        "scenario_sha256": sc.digest(),
+        "seed": sc.seed,
+        "algorithm": config.algorithm,
+        "latency_s": sc.vision.latency_s,
+    }
+    write_table(run_dir / MEASUREMENTS_PARQUET, columns, specs, MEASUREMENTS_SCHEMA, meta)
+    _write_vision_bag(run_dir / VISION_BAG, frames, results)
+    ok = sum(1 for _, m in results if m.ok)
+    ms = float(np.mean(columns["ms_total"])) if rows else 0.0
+    record_stage(
+        run_dir,
+        "measure",
+        scenario_name=sc.scenario.name,
+        scenario_sha256=sc.digest(),
+        seed=sc.seed,
+        wall_time_s=wall,
+        artifacts=[MEASUREMENTS_PARQUET, VISION_BAG],
+        extra={"algorithm": config.algorithm, "frames": n, "ok": ok, "ms_per_frame": round(ms, 3)},
+    )
+    log.info(
+        "measured %d stereo pairs with %s: %d ok, %.2f ms per pair", n, config.algorithm, ok, ms
+    )
+    return MeasureResult(run_dir, config.algorithm, n, ok, wall, ms)
+
+
+def _write_vision_bag(
+    path: Path, frames: dict[str, np.ndarray], results: list[tuple[int, SupportMeasurement]]
+) -> None:
+    """Measured poses (ok frames) and the truth at the same stamps, frame_id r1."""
+    with open_bag(path) as bag:
+        for topic in (
+            "/vision/target_pose",
+            "/vision/capture_pose",
+            "/truth/target_pose",
+            "/truth/capture_pose",
+        ):
+            bag.add(topic, POSE_STAMPED)
+        for index, m in results:
+            ns = int(frames["stamp_ns"][index])
+            for name, prefix in (("target", "r1_r2"), ("capture", "r1_cap")):
+                p = np.array([frames[f"{prefix}_position_{c}"][index] for c in "xyz"])
+                q = np.array([frames[f"{prefix}_quat_{c}"][index] for c in "wxyz"])
+                bag.write(f"/truth/{name}_pose", ns, pose_stamped(ns, "r1", p, q))
+            if m.ok:
+                for name, T in (("target", m.T_r1_from_r2), ("capture", m.T_r1_from_cap)):
+                    pos_q = _pose_columns(T)
+                    bag.write(
+                        f"/vision/{name}_pose",
+                        ns,
+                        pose_stamped(ns, "r1", np.array(pos_q[:3]), np.array(pos_q[3:])),
+                    )
+
+
+__all__ = ["T_r1_from_camera"]

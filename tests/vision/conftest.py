@@ -1,0 +1,81 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from capturekit.core.calibration import true_calibration
+from capturekit.core.frames import pose_of_transform, transform
+from capturekit.core.noise import add_noise, frame_rng, quantize
+from capturekit.core.scene import initial_state
+from capturekit.io.scenario_file import load_scenario
+
+pytest.importorskip("moderngl")
+pytest.importorskip("cv2")
+
+
+@pytest.fixture(scope="session")
+def scene():
+    """The paper's initial state, its clean stereo pair and the algorithms' context."""
+    from capturekit.render.renderer import Renderer
+    from capturekit.stages.measure import vision_context
+
+    sc = load_scenario()
+    state = initial_state(sc)
+    renderer = Renderer(sc)
+    clean = {cam: renderer.render_state(state, cam) for cam in ("base_left", "base_right")}
+    T_t = state.bodies["target"]
+    frames = _frames_of(state, sc)
+    ctx = vision_context(sc, true_calibration(sc), frames)
+    return {
+        "scenario": sc,
+        "state": state,
+        "renderer": renderer,
+        "clean": clean,
+        "ctx": ctx,
+        "T_target": T_t,
+    }
+
+
+def _frames_of(state, sc):
+    from scipy.spatial.transform import Rotation
+
+    cols = {}
+    for name, prefix in (("base", "base"), ("target", "target")):
+        T = state.bodies[name]
+        q = Rotation.from_matrix(T[:3, :3]).as_quat(canonical=True)
+        for c, v in zip("xyz", T[:3, 3], strict=True):
+            cols[f"{prefix}_position_{c}"] = np.array([v])
+        for c, v in zip("wxyz", [q[3], q[0], q[1], q[2]], strict=True):
+            cols[f"{prefix}_quat_{c}"] = np.array([v])
+    for k, th in enumerate(np.radians(sc.chaser.arm.initial_joint_angles_deg), start=1):
+        cols[f"joint_angle_{k}"] = np.array([th])
+    return cols
+
+
+def noisy_pair(scene, seed):
+    sc = scene["scenario"]
+    return [
+        add_noise(scene["clean"][cam], sc.noise, frame_rng(seed, 0, i))
+        for i, cam in enumerate(("base_left", "base_right"))
+    ]
+
+
+def clean_pair(scene):
+    return [quantize(scene["clean"][cam]) for cam in ("base_left", "base_right")]
+
+
+def truth_r1_r2(scene):
+    from capturekit.core.frames import invert_transform
+    from capturekit.core.geometry import target_support_frames
+
+    state, sc = scene["state"], scene["scenario"]
+    T_o2_r1 = state.bodies["base"] @ transform(np.eye(3), sc.chaser.base.r1_offset)
+    return (
+        invert_transform(T_o2_r1) @ scene["T_target"] @ target_support_frames(sc.target).T_w_from_r2
+    )
+
+
+def pose_error(T_meas, T_true):
+    p, psi = pose_of_transform(T_meas)
+    p0, psi0 = pose_of_transform(T_true)
+    return p - p0, psi - psi0

@@ -1,0 +1,93 @@
+"""The algorithms on rendered stereo pairs of the paper's initial state."""
+
+import numpy as np
+import pytest
+
+from capturekit.core.measurement import MeasurementStatus
+from capturekit.errors import ScenarioError
+from capturekit.vision.algorithms import REGISTRY, get_algorithm, register
+from tests.vision.conftest import clean_pair, noisy_pair, pose_error, truth_r1_r2
+
+
+class ConstantGuess:
+    """A user's own algorithm, loaded by import path without editing capturekit."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+
+    def measure(self, left, right):
+        from capturekit.core.measurement import SupportMeasurement
+
+        return SupportMeasurement(MeasurementStatus.NOT_RECOGNISED, detail="constant")
+
+
+def test_registry_and_user_algorithms(scene):
+    assert {"paper", "subpixel"} <= set(REGISTRY)
+    user = get_algorithm("tests.vision.test_algorithms:ConstantGuess")(scene["ctx"])
+    assert user.measure(*clean_pair(scene)).detail == "constant"
+    with pytest.raises(ScenarioError, match="unknown"):
+        get_algorithm("nope")
+    with pytest.raises(ScenarioError, match="cannot import"):
+        get_algorithm("not_a_module_xyz:Thing")
+
+    @register("test-only")
+    class Mine(ConstantGuess):
+        pass
+
+    try:
+        assert get_algorithm("test-only") is Mine
+    finally:
+        REGISTRY.pop("test-only")
+
+
+@pytest.mark.parametrize(
+    ("name", "pos_tol", "att_tol"), [("paper", 0.06, 10.0), ("subpixel", 0.012, 1.5)]
+)
+def test_pose_at_the_initial_state(scene, name, pos_tol, att_tol):
+    T_true = truth_r1_r2(scene)
+    for seed in range(3):
+        m = get_algorithm(name)(scene["ctx"]).measure(*noisy_pair(scene, seed))
+        assert m.ok, m.detail
+        dp, da = pose_error(m.T_r1_from_r2, T_true)
+        assert np.abs(dp).max() < pos_tol, (seed, dp)
+        assert np.abs(da).max() < att_tol, (seed, da)
+        assert np.isfinite(m.corners_xyz).all() and m.timings_ms["triangulate"] >= 0
+
+
+def test_subpixel_tracks_from_frame_to_frame(scene):
+    alg = get_algorithm("subpixel")(scene["ctx"])
+    first = alg.measure(*noisy_pair(scene, 10))
+    second = alg.measure(*noisy_pair(scene, 11))
+    assert first.ok and second.ok
+    assert "hough" in first.timings_ms and "hough" not in second.timings_ms
+
+
+@pytest.mark.parametrize("name", ["paper", "subpixel"])
+def test_hidden_support_is_never_a_pose(scene, name):
+    left, right = noisy_pair(scene, 3)
+    u, v = scene["ctx"].pr1_left
+    hidden = left.copy()
+    hidden[int(v) - 90 : int(v) + 90, int(u) - 120 : int(u) + 120] = 20  # occluded
+    m = get_algorithm(name)(scene["ctx"]).measure(hidden, right)
+    assert m.status is not MeasurementStatus.OK
+    blank = np.full_like(left, 20)  # out of view: nothing in the image
+    m = get_algorithm(name)(scene["ctx"]).measure(blank, blank)
+    assert m.status is not MeasurementStatus.OK
+
+
+@pytest.mark.parametrize("name", ["paper", "subpixel"])
+def test_drowned_in_noise_is_never_a_wrong_pose(scene, name):
+    from dataclasses import replace
+
+    from capturekit.core.noise import add_noise, frame_rng
+
+    sc = scene["scenario"]
+    loud = replace(sc.noise, variance=140.0**2)
+    pair = [
+        add_noise(scene["clean"][cam], loud, frame_rng(1, 0, i))
+        for i, cam in enumerate(("base_left", "base_right"))
+    ]
+    m = get_algorithm(name)(scene["ctx"]).measure(*pair)
+    if m.ok:
+        dp, da = pose_error(m.T_r1_from_r2, truth_r1_r2(scene))
+        assert np.abs(dp).max() < 0.1 and np.abs(da).max() < 10.0
