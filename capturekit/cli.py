@@ -150,6 +150,32 @@ def measure(
     )
 
 
+@main.command()
+@run_option
+@scenario_options
+@click.option(
+    "--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Frame of images.bag."
+)
+@click.option("--side", type=click.Choice(["left", "right"]), default="left", show_default=True)
+def pictures(
+    run_dir: Path,
+    scenario_path: Path | None,
+    overrides: tuple[str, ...],
+    quiet: bool,
+    frame: int,
+    side: str,
+) -> None:
+    """Pictures of the paper's vision steps for one frame (Figs. 8–12): DIR/figures/."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.pictures import StepPicturesConfig, step_pictures
+
+    _logging(quiet)
+    result = step_pictures(
+        StepPicturesConfig(load_scenario(scenario_path, overrides), run_dir, frame, side)
+    )
+    click.echo(f"pictures: {len(result.paths)} files -> {run_dir / 'figures'}")
+
+
 def _frame_list(text: str | None) -> tuple[int, ...]:
     if not text:
         return ()
@@ -265,6 +291,46 @@ def bench_render(
     _logging(quiet)
     result = run_bench(BenchRenderConfig(load_scenario(scenario_path, overrides), out, frames))
     click.echo(result.markdown())
+
+
+@bench.command("vision")
+@run_option
+@scenario_options
+@click.option(
+    "--algorithm",
+    "algorithms",
+    multiple=True,
+    metavar="NAME",
+    help="Algorithms to compare (repeatable; default: every registered one).",
+)
+@click.option(
+    "--initial-seeds",
+    type=click.IntRange(min=0),
+    default=100,
+    show_default=True,
+    help="Noise draws of the initial-state study (Eqs. 32–37); 0 skips it.",
+)
+def bench_vision(
+    run_dir: Path,
+    scenario_path: Path | None,
+    overrides: tuple[str, ...],
+    quiet: bool,
+    algorithms: tuple[str, ...],
+    initial_seeds: int,
+) -> None:
+    """Every algorithm on the run's recorded images: accuracy and speed, side by side."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.bench_vision import BenchVisionConfig
+    from capturekit.stages.bench_vision import bench_vision as run_bench
+
+    _logging(quiet)
+    config = BenchVisionConfig(
+        load_scenario(scenario_path, overrides), run_dir, algorithms, initial_seeds, quiet
+    )
+    result = run_bench(config)
+    for path in result.paths:
+        if path.suffix == ".md":
+            click.echo(path.read_text())
 
 
 if __name__ == "__main__":  # pragma: no cover

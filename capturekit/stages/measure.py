@@ -98,8 +98,8 @@ def reference_points(
     scenario: Scenario, frames: dict[str, np.ndarray]
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Pr1/Pr2 in the left and right images: from the scenario, else from the first frame's
-    truth (the centre triangle's centroid and the panel's centre, projected), standing in
-    for the operator's click."""
+    truth (the centre triangle's centroid, and a point on the panel 0.15 m from its root
+    edge, projected), standing in for the operator's click."""
     v = scenario.vision
     given = (v.pr1_left, v.pr2_left, v.pr1_right, v.pr2_right)
     if all(p is not None for p in given):
@@ -116,8 +116,9 @@ def reference_points(
     tgt = scenario.target
     Q = support_centre_triangle(tgt)
     root = max(Q[0, 1], Q[1, 1]) + 0.5 * tgt.support.bar_width + tgt.panel.gap
-    panel_centre = np.array([0.0, root + 0.5 * tgt.panel.length, 0.0])
-    pts_body = np.vstack([Q.mean(axis=0), panel_centre])
+    # Near the root: the panel's far parts leave the image at close range.
+    on_panel = np.array([0.0, root + min(0.15, 0.5 * tgt.panel.length), 0.0])
+    pts_body = np.vstack([Q.mean(axis=0), on_panel])
     pts = pts_body @ T_t[:3, :3].T + T_t[:3, 3]
     K = PinholeCamera.from_config(scenario.cameras).K
     out = []
@@ -147,6 +148,14 @@ def vision_context(
     )
 
 
+def load_inputs(
+    scenario: Scenario, run_dir: Path
+) -> tuple[dict[str, np.ndarray], StereoCalibration]:
+    """frames.parquet and calibration.json of a run."""
+    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
+    return frames, read_calibration(run_dir / "calibration.json")
+
+
 def measure(config: MeasureConfig) -> MeasureResult:
     """Run one algorithm over the recorded stereo pairs of a run."""
     from tqdm import tqdm
@@ -155,8 +164,7 @@ def measure(config: MeasureConfig) -> MeasureResult:
 
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     factory = get_algorithm(config.algorithm)
-    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
-    calibration = read_calibration(run_dir / "calibration.json")
+    frames, calibration = load_inputs(sc, run_dir)
     algorithm = factory(vision_context(sc, calibration, frames))  # type: ignore[arg-type]
     n = int(frames["frame"].size)
     latency_ns = round(sc.vision.latency_s * 1e9)

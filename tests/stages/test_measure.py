@@ -62,3 +62,53 @@ def test_missing_calibration_is_a_clear_error(run, tmp_path):
     (other / "calibration.json").unlink()
     with pytest.raises(ArtifactError, match="calibration.json"):
         measure(MeasureConfig(sc, other, "subpixel", quiet=True))
+
+
+def test_our_error_figures_equal_evos(run):
+    """evo (a test-only dependency) reads vision.bag and finds the same APE as we do."""
+    evo_metrics = pytest.importorskip("evo.core.metrics")
+    from evo.core import sync
+    from evo.tools import file_interface
+    from rosbags.rosbag2 import Reader
+
+    from capturekit.core.frames import rotation_from_quat_wxyz, transform
+    from capturekit.core.metrics import ape_rotation_rmse_deg, ape_translation_rmse
+
+    sc, run_dir = run
+    measure(MeasureConfig(sc, run_dir, "paper", quiet=True))
+    with Reader(run_dir / "vision.bag") as reader:
+        ref = file_interface.read_bag_trajectory(reader, "/truth/target_pose")
+        est = file_interface.read_bag_trajectory(reader, "/vision/target_pose")
+    ref, est = sync.associate_trajectories(ref, est)
+    results = {}
+    for relation in (
+        evo_metrics.PoseRelation.translation_part,
+        evo_metrics.PoseRelation.rotation_angle_deg,
+    ):
+        ape = evo_metrics.APE(relation)
+        ape.process_data((ref, est))
+        results[relation] = ape.get_statistic(evo_metrics.StatisticsType.rmse)
+    cols, _ = read_table(run_dir / "measurements.parquet", MEASUREMENTS_SCHEMA)
+    ok = cols["status"] == "ok"
+
+    def stack(prefix, src):
+        return np.stack(
+            [
+                transform(
+                    rotation_from_quat_wxyz(
+                        [src[f"{prefix}_quat_{c}"][i] for c in "wxyz"]
+                    ).as_matrix(),
+                    [src[f"{prefix}_position_{c}"][i] for c in "xyz"],
+                )
+                for i in np.nonzero(ok)[0]
+            ]
+        )
+
+    frames, _ = read_table(run_dir / "frames.parquet", "capturekit.frames/1")
+    T_meas, T_true = stack("r1_r2", cols), stack("r1_r2", frames)
+    assert ape_translation_rmse(T_meas, T_true) == pytest.approx(
+        results[evo_metrics.PoseRelation.translation_part], rel=1e-9, abs=1e-12
+    )
+    assert ape_rotation_rmse_deg(T_meas, T_true) == pytest.approx(
+        results[evo_metrics.PoseRelation.rotation_angle_deg], rel=1e-6, abs=1e-9
+    )

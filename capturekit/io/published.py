@@ -1,0 +1,22 @@
+"""The paper's published numbers (``data/paper2010-published.toml``), for comparisons."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from capturekit.errors import ArtifactError
+
+PUBLISHED = Path(__file__).resolve().parents[2] / "data" / "paper2010-published.toml"
+
+
+def read_published(path: Path = PUBLISHED) -> dict[str, Any]:
+    """The published values as nested dicts (see the file's comments for units)."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: published values not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ArtifactError(f"{path}: malformed TOML: {exc}") from None

@@ -1,0 +1,318 @@
+"""``capturekit bench vision``: every registered algorithm on the same images, side by side.
+
+Two studies, both written as Markdown and CSV under ``RUN/bench/``:
+
+- ``vision``: the run's recorded stereo pairs (``images.bag``): accuracy of R1→R2 and
+  R1→Cap per axis (mean, RMS, 95th percentile), the SPEED score, the fraction of frames
+  measured, and the speed (ms per stereo pair, pairs/s, and the ratio to the paper's method
+  measured in the same run);
+- ``initial``: the paper's initial state (Eqs. 32–37) rendered once and measured under
+  ``seeds`` independent noise draws, beside the paper's numbers.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from capturekit.core.calibration import StereoCalibration
+from capturekit.core.frames import FloatArray, pose_of_transform, rotation_from_quat_wxyz, transform
+from capturekit.core.measurement import SupportMeasurement
+from capturekit.core.metrics import AXES, ErrorSummary, pose_errors, speed_score
+from capturekit.core.noise import add_noise, frame_rng
+from capturekit.core.scenario import Scenario
+from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.published import read_published
+from capturekit.io.rosbag import read_stereo_frames
+from capturekit.stages.bench import machine
+from capturekit.stages.measure import load_inputs, vision_context
+
+log = logging.getLogger(__name__)
+
+BENCH_DIR = "bench"
+TARGETS = (("r2", "r1_r2", "R1→R2"), ("cap", "r1_cap", "R1→Cap"))
+
+
+@dataclass(frozen=True)
+class BenchVisionConfig:
+    scenario: Scenario
+    run_dir: Path
+    algorithms: tuple[str, ...] = ()  # empty: every registered one
+    initial_seeds: int = 0  # > 0: also the initial-state study with this many noise draws
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class AlgorithmScore:
+    """One algorithm on one image set."""
+
+    algorithm: str
+    frames: int
+    ok: int
+    ms_per_pair: float
+    errors: dict[str, ErrorSummary] = field(default_factory=dict)  # "r2", "cap"
+    speed_score: float = float("nan")
+
+    @property
+    def pairs_per_s(self) -> float:
+        return 1000.0 / self.ms_per_pair if self.ms_per_pair > 0 else float("inf")
+
+
+@dataclass(frozen=True)
+class BenchVisionResult:
+    machine: str
+    recorded: list[AlgorithmScore]
+    initial: list[AlgorithmScore]
+    paths: list[Path]
+
+
+def _true_transforms(frames: dict[str, np.ndarray], prefix: str, rows: np.ndarray) -> FloatArray:
+    out = np.empty((rows.size, 4, 4))
+    for k, r in enumerate(rows):
+        q = [frames[f"{prefix}_quat_{c}"][r] for c in "wxyz"]
+        p = [frames[f"{prefix}_position_{c}"][r] for c in "xyz"]
+        out[k] = transform(rotation_from_quat_wxyz(q).as_matrix(), p)
+    return out
+
+
+def _score(
+    name: str, results: list[SupportMeasurement], ms: list[float], truth: dict[str, FloatArray]
+) -> AlgorithmScore:
+    ok = np.array([m.ok for m in results], bool)
+    errors: dict[str, ErrorSummary] = {}
+    score = float("nan")
+    if ok.any():
+        for key, attr in (("r2", "T_r1_from_r2"), ("cap", "T_r1_from_cap")):
+            T_meas = np.stack(
+                [getattr(m, attr) for m, good in zip(results, ok, strict=True) if good]
+            )
+            errors[key] = ErrorSummary.of(pose_errors(T_meas, truth[key][ok]))
+            if key == "r2":
+                score = float(np.mean(speed_score(T_meas, truth[key][ok])))
+    else:
+        errors = {k: ErrorSummary.of(np.zeros((0, 6))) for k in ("r2", "cap")}
+    return AlgorithmScore(name, len(results), int(ok.sum()), float(np.mean(ms)), errors, score)
+
+
+def _run(
+    factory_name: str, ctx: object, pairs: list[tuple[np.ndarray, np.ndarray]], fresh_each: bool
+) -> tuple[list[SupportMeasurement], list[float]]:
+    from capturekit.vision.algorithms import get_algorithm
+
+    factory = get_algorithm(factory_name)
+    alg = factory(ctx)  # type: ignore[arg-type]
+    results, ms = [], []
+    for left, right in pairs:
+        if fresh_each:
+            alg = factory(ctx)  # type: ignore[arg-type]
+        t0 = time.perf_counter()
+        results.append(alg.measure(left, right))
+        ms.append((time.perf_counter() - t0) * 1e3)
+    return results, ms
+
+
+def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
+    """Run the studies and write ``bench/vision.{md,csv}`` (and ``initial.{md,csv}``)."""
+    from capturekit.vision.algorithms import available
+
+    sc, run_dir = config.scenario, config.run_dir
+    from capturekit.vision.algorithms import get_algorithm
+
+    names = config.algorithms or tuple(available())
+    for name in names:
+        get_algorithm(name)  # an unknown name is one clear error, before any work
+    if "paper" not in names:
+        names = ("paper", *names)  # the speed baseline
+    frames, calibration = load_inputs(sc, run_dir)
+    ctx = vision_context(sc, calibration, frames)
+    # Decode first, so that only the algorithms are timed.
+    pairs = [(f.left, f.right) for f in read_stereo_frames(run_dir / "images.bag")]
+    rows = np.arange(len(pairs))
+    truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
+    recorded = []
+    for name in names:
+        results, ms = _run(name, ctx, pairs, fresh_each=False)
+        recorded.append(_score(name, results, ms, truth))
+        log.info(
+            "%s: %d/%d ok, %.2f ms per pair",
+            name,
+            recorded[-1].ok,
+            len(pairs),
+            recorded[-1].ms_per_pair,
+        )
+    out_dir = ensure_run_folder(run_dir / BENCH_DIR)
+    paths = _write(out_dir, "vision", _recorded_markdown(recorded, len(pairs)), recorded)
+    initial: list[AlgorithmScore] = []
+    if config.initial_seeds > 0:
+        initial = _initial_study(sc, calibration, frames, names, config.initial_seeds)
+        paths += _write(out_dir, "initial", _initial_markdown(sc, initial, frames), initial)
+    return BenchVisionResult(machine(), recorded, initial, paths)
+
+
+def _initial_study(
+    sc: Scenario,
+    calibration: StereoCalibration,
+    frames: dict[str, np.ndarray],
+    names: tuple[str, ...],
+    seeds: int,
+) -> list[AlgorithmScore]:
+    """Frame 0 rendered once, measured under independent noise draws (no tracking)."""
+    from capturekit.render.renderer import Renderer
+    from capturekit.stages.render import scene_at_columns
+
+    state = scene_at_columns(sc, frames, 0)
+    renderer = Renderer(sc)
+    clean = [renderer.render_state(state, cam) for cam in ("base_left", "base_right")]
+    renderer.release()
+    pairs = []
+    for seed in range(seeds):
+        # Streams apart from those of the recorded frames (seed, frame, camera).
+        left, right = (
+            add_noise(img, sc.noise, frame_rng(sc.seed + 1_000_003 * (seed + 1), 0, c))
+            for c, img in enumerate(clean)
+        )
+        pairs.append((left, right))
+    ctx = vision_context(sc, calibration, frames)
+    rows = np.zeros(seeds, int)
+    truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
+    scores = []
+    for name in names:
+        results, ms = _run(name, ctx, pairs, fresh_each=True)
+        scores.append(_score(name, results, ms, truth))
+    return scores
+
+
+def _fmt(v: float, digits: int = 4) -> str:
+    return "—" if not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _recorded_markdown(scores: list[AlgorithmScore], n: int) -> str:
+    base = next(s for s in scores if s.algorithm == "paper")
+    lines = [
+        f"# Vision benchmark: {n} recorded stereo pairs",
+        "",
+        f"Machine: {machine()}. Errors are measured − true, for frames measured `ok`; positions",
+        "in mm, attitudes as the paper's Z-Y-X Euler angles in degrees. Speed: one core,",
+        "ms per stereo pair including the first detection; the speed-up is against the",
+        "paper's method in the same run.",
+        "",
+        "| algorithm | ok | ms/pair | pairs/s | speed-up | SPEED score |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for s in scores:
+        lines.append(
+            f"| {s.algorithm} | {s.ok}/{s.frames} | {s.ms_per_pair:.2f} | "
+            f"{s.pairs_per_s:.0f} | {base.ms_per_pair / s.ms_per_pair:.1f}× | "
+            f"{_fmt(s.speed_score)} |"
+        )
+    for key, _, label in TARGETS:
+        lines += [
+            "",
+            f"## {label} errors (RMS; mean; 95th percentile of |e|)",
+            "",
+            "| algorithm | " + " | ".join(_axis_label(a) for a in AXES) + " |",
+            "|---|" + "---:|" * len(AXES),
+        ]
+        for s in scores:
+            e = s.errors[key]
+            cells = [
+                f"{_fmt(_scale(a) * e.rms[i], 2)}; {_fmt(_scale(a) * e.mean[i], 2)}; "
+                f"{_fmt(_scale(a) * e.p95[i], 2)}"
+                for i, a in enumerate(AXES)
+            ]
+            lines.append(f"| {s.algorithm} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _axis_label(axis: str) -> str:
+    return (
+        f"{axis} (mm)"
+        if axis in "xyz"
+        else {"psi1": "ψ1 (°)", "psi2": "ψ2 (°)", "psi3": "ψ3 (°)"}[axis]
+    )
+
+
+def _scale(axis: str) -> float:
+    return 1000.0 if axis in "xyz" else 1.0
+
+
+def _initial_markdown(
+    sc: Scenario, scores: list[AlgorithmScore], frames: dict[str, np.ndarray]
+) -> str:
+    pub = read_published()
+    truth = {
+        key: pose_of_transform(_true_transforms(frames, prefix, np.zeros(1, int))[0])
+        for key, prefix, _ in TARGETS
+    }
+    n = scores[0].frames if scores else 0
+    lines = [
+        f"# The paper's initial state (Eqs. 32–37): {n} noise draws",
+        "",
+        f"Machine: {machine()}. Truth from the simulation at t = 0; errors measured − true",
+        "(the paper prints true − measured: its signs are flipped here to compare). Positions in",
+        "m, attitudes in degrees; per algorithm: mean, RMS and 95th percentile of |e| over the",
+        "draws, with the calibrated C_L, C_R. The paper's figures are one measurement.",
+    ]
+    for key, prefix, label in TARGETS:
+        p_true, psi_true = truth[key]
+        paper_err = -np.r_[
+            pub["initial_error"][f"{prefix}_position"],
+            pub["initial_error"][f"{prefix}_attitude_deg"],
+        ]
+        paper_truth = np.r_[
+            pub["initial_truth"][f"{prefix}_position"],
+            pub["initial_truth"][f"{prefix}_attitude_deg"],
+        ]
+        lines += [
+            "",
+            f"## {label}",
+            "",
+            "| | " + " | ".join(("x", "y", "z", "ψ1", "ψ2", "ψ3")) + " |",
+            "|---|" + "---:|" * 6,
+            "| truth (ours) | " + " | ".join(_fmt(v) for v in np.r_[p_true, psi_true]) + " |",
+            "| truth (paper, Eqs. 32–33) | " + " | ".join(_fmt(v) for v in paper_truth) + " |",
+            "| error (paper, Eqs. 36–37) | " + " | ".join(_fmt(v) for v in paper_err) + " |",
+        ]
+        for s in scores:
+            e = s.errors[key]
+            for stat in ("mean", "rms", "p95"):
+                vals = getattr(e, stat)
+                lines.append(
+                    f"| {s.algorithm} {stat} ({s.ok}/{s.frames} ok) | "
+                    + " | ".join(_fmt(v) for v in vals)
+                    + " |"
+                )
+    return "\n".join(lines) + "\n"
+
+
+def _write(out_dir: Path, stem: str, markdown: str, scores: list[AlgorithmScore]) -> list[Path]:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    header = ["algorithm", "frames", "ok", "ms_per_pair", "pairs_per_s", "speed_score"]
+    for key in ("r2", "cap"):
+        for stat in ("mean", "rms", "p95"):
+            header += [f"{key}_{axis}_{stat}" for axis in AXES]
+    w.writerow(header)
+    for s in scores:
+        row: list[object] = [
+            s.algorithm,
+            s.frames,
+            s.ok,
+            round(s.ms_per_pair, 4),
+            round(s.pairs_per_s, 2),
+            s.speed_score,
+        ]
+        for key in ("r2", "cap"):
+            for stat in ("mean", "rms", "p95"):
+                row += list(getattr(s.errors[key], stat))
+        w.writerow(row)
+    md, cs = out_dir / f"{stem}.md", out_dir / f"{stem}.csv"
+    atomic_write_bytes(md, markdown.encode())
+    atomic_write_bytes(cs, buf.getvalue().encode())
+    return [md, cs]
