@@ -18,7 +18,11 @@ setup: $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/capturekit simulate --run $(RUN)
+	$(BIN)/capturekit calibrate --run $(RUN)
 	$(BIN)/capturekit render --run $(RUN) --png 0,100,200
+	$(BIN)/capturekit measure --run $(RUN)
+	$(BIN)/capturekit pictures --run $(RUN)
+	$(BIN)/capturekit bench vision --run $(RUN)
 
 lint: $(STAMP)
 	$(BIN)/ruff check capturekit tests

@@ -19,16 +19,14 @@ def triangulate(
     CL, CR = np.asarray(C_left, float), np.asarray(C_right, float)
     uvL = np.atleast_2d(np.asarray(uv_left, float))
     uvR = np.atleast_2d(np.asarray(uv_right, float))
-    rows = []
-    rhs = []
-    for C, uv in ((CL, uvL), (CR, uvR)):
-        for axis in (0, 1):
-            # (C[axis] − c · C[2]) · [X Y Z 1] = 0, c = u or v.
-            row = C[axis][None, :] - uv[:, axis : axis + 1] * C[2][None, :]
-            rows.append(row[:, :3])
-            rhs.append(-row[:, 3])
-    K = np.stack(rows, axis=1)  # (n, 4, 3)
-    U = np.stack(rhs, axis=1)  # (n, 4)
+    # (C[axis] − c · C[2]) · [X Y Z 1] = 0 for (camera, axis, c) = (left, 0, u), (left, 1, v),
+    # (right, 0, u), (right, 1, v): the four rows of every point at once.
+    C_axis = np.stack([CL[0], CL[1], CR[0], CR[1]])  # (4, 4)
+    C_2 = np.stack([CL[2], CL[2], CR[2], CR[2]])
+    uv = np.concatenate([uvL, uvR], axis=1)  # (n, 4): u, v left, u, v right
+    rows = C_axis[None, :, :] - uv[:, :, None] * C_2[None, :, :]  # (n, 4, 4)
+    K = np.ascontiguousarray(rows[:, :, :3])  # (n, 4, 3)
+    U = -rows[:, :, 3]  # (n, 4)
     KtK = np.einsum("nij,nik->njk", K, K)
     KtU = np.einsum("nij,ni->nj", K, U)
     return np.linalg.solve(KtK, KtU[..., None])[..., 0]

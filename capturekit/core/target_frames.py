@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from capturekit.core.frames import FloatArray, transform
+from capturekit.core.frames import FloatArray
 from capturekit.errors import DegenerateGeometryError
 
 
@@ -24,12 +24,41 @@ class SupportFrames:
     T_w_from_cap: FloatArray
     centre_triangle_xyz: FloatArray  # (3, 3): rows Q1, Q2, Q3 (Eqs. 18–20)
 
+    def translated(self, shift_xyz: ArrayLike) -> SupportFrames:
+        """The frames of the corner points all moved by one vector, without recomputing them.
+
+        Eqs. 18–31 build the axes from differences of midpoints of the points, which a common
+        shift leaves unchanged, and the origins from midpoints, which it moves by the shift:
+        ``frames_from_corner_points(P + v)`` is ``frames_from_corner_points(P).translated(v)``
+        to rounding.
+        """
+        v = np.asarray(shift_xyz, dtype=float)
+        T_r2, T_cap = self.T_w_from_r2.copy(), self.T_w_from_cap.copy()
+        T_r2[:3, 3] += v
+        T_cap[:3, 3] += v
+        return SupportFrames(T_r2, T_cap, self.centre_triangle_xyz + v)
+
 
 def _unit(v: FloatArray, what: str) -> FloatArray:
     n = float(np.linalg.norm(v))
     if not np.isfinite(n) or n < 1e-12:
         raise DegenerateGeometryError(f"{what} has zero length: the support triangle is degenerate")
     return v / n
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a × b of two 3-vectors: ``np.cross``'s products and differences in the same order
+    (the same result), without its axis and broadcasting machinery, which took most of this
+    module's time per stereo frame."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _transform(x: FloatArray, y: FloatArray, z: FloatArray, origin: FloatArray) -> FloatArray:
+    """``transform(np.column_stack([x, y, z]), origin)``, in fewer steps."""
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, origin
+    return T
 
 
 def frames_from_corner_points(corners_xyz: ArrayLike) -> SupportFrames:
@@ -41,26 +70,23 @@ def frames_from_corner_points(corners_xyz: ArrayLike) -> SupportFrames:
     P = np.asarray(corners_xyz, dtype=float)
     if P.shape != (6, 3):
         raise DegenerateGeometryError(f"expected 6 corner points of shape (6, 3), got {P.shape}")
-    Q1 = 0.5 * (P[0] + P[1])
-    Q2 = 0.5 * (P[2] + P[3])
-    Q3 = 0.5 * (P[4] + P[5])
+    Q = 0.5 * (P[0::2] + P[1::2])  # rows Q1, Q2, Q3
+    Q1, Q2, Q3 = Q
     M = 0.5 * (Q1 + Q2)
     r_r2 = 0.5 * (Q3 + M)
-    n_r2 = _unit(np.cross(Q1 - Q3, Q2 - Q3), "Q3Q1 × Q3Q2")
+    n_r2 = _unit(_cross(Q1 - Q3, Q2 - Q3), "Q3Q1 × Q3Q2")
     o_r2 = _unit(M - Q3, "Q3M")
-    a_r2 = np.cross(n_r2, o_r2)
+    a_r2 = _cross(n_r2, o_r2)
     # Q3M lies in the triangle's plane, so n ⟂ o exactly; the cross product keeps it a rotation.
-    R_r2 = np.column_stack([n_r2, o_r2, a_r2])
 
     r_cap = 0.5 * (Q3 + Q2)
     n_cap = _unit(Q2 - Q3, "Q3Q2")
     o_cap = n_r2
-    a_cap = np.cross(n_cap, o_cap)
-    R_cap = np.column_stack([n_cap, o_cap, a_cap])
+    a_cap = _cross(n_cap, o_cap)
     return SupportFrames(
-        T_w_from_r2=transform(R_r2, r_r2),
-        T_w_from_cap=transform(R_cap, r_cap),
-        centre_triangle_xyz=np.vstack([Q1, Q2, Q3]),
+        T_w_from_r2=_transform(n_r2, o_r2, a_r2, r_r2),
+        T_w_from_cap=_transform(n_cap, o_cap, a_cap, r_cap),
+        centre_triangle_xyz=Q,
     )
 
 

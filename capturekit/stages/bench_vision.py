@@ -31,7 +31,7 @@ from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
 from capturekit.stages.bench import machine
-from capturekit.stages.measure import load_inputs, vision_context
+from capturekit.stages.measure import frame_info, load_inputs, vision_context
 
 log = logging.getLogger(__name__)
 
@@ -101,28 +101,31 @@ def _score(
 
 
 def _run(
-    factory_name: str, ctx: object, pairs: list[tuple[np.ndarray, np.ndarray]], fresh_each: bool
+    factory_name: str,
+    ctx: object,
+    pairs: list[tuple[np.ndarray, np.ndarray]],
+    infos: list[object],
+    fresh_each: bool,
 ) -> tuple[list[SupportMeasurement], list[float]]:
     from capturekit.vision.algorithms import get_algorithm
 
     factory = get_algorithm(factory_name)
     alg = factory(ctx)  # type: ignore[arg-type]
     results, ms = [], []
-    for left, right in pairs:
+    for (left, right), info in zip(pairs, infos, strict=True):
         if fresh_each:
             alg = factory(ctx)  # type: ignore[arg-type]
         t0 = time.perf_counter()
-        results.append(alg.measure(left, right))
+        results.append(alg.measure(left, right, info))  # type: ignore[arg-type]
         ms.append((time.perf_counter() - t0) * 1e3)
     return results, ms
 
 
 def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     """Run the studies and write ``bench/vision.{md,csv}`` (and ``initial.{md,csv}``)."""
-    from capturekit.vision.algorithms import available
+    from capturekit.vision.algorithms import available, get_algorithm
 
     sc, run_dir = config.scenario, config.run_dir
-    from capturekit.vision.algorithms import get_algorithm
 
     names = config.algorithms or tuple(available())
     for name in names:
@@ -135,9 +138,10 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     pairs = [(f.left, f.right) for f in read_stereo_frames(run_dir / "images.bag")]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
+    infos = [frame_info(sc, frames, k) for k in range(len(pairs))]
     recorded = []
     for name in names:
-        results, ms = _run(name, ctx, pairs, fresh_each=False)
+        results, ms = _run(name, ctx, pairs, infos, fresh_each=False)
         recorded.append(_score(name, results, ms, truth))
         log.info(
             "%s: %d/%d ok, %.2f ms per pair",
@@ -182,8 +186,9 @@ def _initial_study(
     rows = np.zeros(seeds, int)
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
     scores = []
+    infos = [frame_info(sc, frames, 0)] * seeds
     for name in names:
-        results, ms = _run(name, ctx, pairs, fresh_each=True)
+        results, ms = _run(name, ctx, pairs, infos, fresh_each=True)
         scores.append(_score(name, results, ms, truth))
     return scores
 

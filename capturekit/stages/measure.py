@@ -18,8 +18,8 @@ from scipy.spatial.transform import Rotation
 
 from capturekit.core.calibration import StereoCalibration
 from capturekit.core.camera import PinholeCamera, project, projection_matrix
-from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation
-from capturekit.core.geometry import support_centre_triangle
+from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, rotation_from_quat_wxyz
+from capturekit.core.geometry import support_centre_triangle, target_corner_points
 from capturekit.core.measurement import SupportMeasurement
 from capturekit.core.scenario import Scenario
 from capturekit.core.scene import T_r1_from_camera, scene_state
@@ -134,10 +134,13 @@ def reference_points(
 def vision_context(
     scenario: Scenario, calibration: StereoCalibration, frames: dict[str, np.ndarray]
 ) -> object:
-    """The algorithms' context: calibration, reference points, support geometry."""
+    """The algorithms' context: calibration, reference points, support geometry, and the
+    lighting the chaser knows at the first frame."""
     from capturekit.vision.algorithms import VisionContext
+    from capturekit.vision.walls import Illumination
 
-    cams = scenario.cameras
+    cams, render = scenario.cameras, scenario.render
+    P = target_corner_points(scenario.target)
     return VisionContext(
         calibration,
         cams.width_px,
@@ -145,7 +148,24 @@ def vision_context(
         *reference_points(scenario, frames),
         scenario.target.support.bar_thickness,
         support_centre_triangle(scenario.target),
+        np.linalg.norm(P[0::2] - P[1::2], axis=1),
+        Illumination(sun_direction_r1(scenario, frames, 0), render.ambient, render.sun_irradiance),
     )
+
+
+def sun_direction_r1(scenario: Scenario, frames: dict[str, np.ndarray], row: int) -> FloatArray:
+    """The Sun's direction in Σ_R1 at a frame: the Sun in Σ_O2 seen from the base's attitude
+    (Σ_R1 is parallel to the base), as the chaser's attitude determination knows it."""
+    s = np.asarray(scenario.render.sun_direction, float)
+    R = rotation_from_quat_wxyz([frames[f"base_quat_{c}"][row] for c in "wxyz"]).as_matrix()
+    return np.asarray(R.T @ (s / np.linalg.norm(s)))
+
+
+def frame_info(scenario: Scenario, frames: dict[str, np.ndarray], row: int) -> object:
+    """The per-frame knowledge passed to the algorithms."""
+    from capturekit.vision.algorithms import FrameInfo
+
+    return FrameInfo(sun_direction_r1(scenario, frames, row))
 
 
 def load_inputs(
@@ -186,7 +206,7 @@ def measure(config: MeasureConfig) -> MeasureResult:
                     "does not match frames.parquet"
                 )
             t_frame = time.perf_counter()
-            m = algorithm.measure(frame.left, frame.right)
+            m = algorithm.measure(frame.left, frame.right, frame_info(sc, frames, frame.index))  # type: ignore[arg-type]
             total_ms = (time.perf_counter() - t_frame) * 1e3
             results.append((frame.index, m))
             rows.append(

@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -23,8 +23,9 @@ from capturekit.core.stereo import triangulate
 from capturekit.core.target_frames import frames_from_corner_points
 from capturekit.errors import CaptureKitError, DegenerateGeometryError, ScenarioError
 from capturekit.vision import steps
-from capturekit.vision.refine import refine_lines
+from capturekit.vision.refine import check_edge_points, refine_line_arrays
 from capturekit.vision.steps import Line, NotRecognisedError
+from capturekit.vision.walls import Illumination, front_face_lines
 
 
 @dataclass(frozen=True)
@@ -42,12 +43,26 @@ class VisionContext:
     pr2_right: FloatArray
     bar_thickness_m: float
     centre_triangle_xyz: FloatArray  # Q1, Q2, Q3 in the target body frame (size check)
+    # |P1P2|, |P3P4|, |P5P6|: the outer-to-inner corner distances of the true frame (check).
+    corner_pair_distances_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    # The lighting the chaser knows at the first frame (None: no side-wall correction).
+    illumination: Illumination | None = None
+
+
+@dataclass(frozen=True)
+class FrameInfo:
+    """What the chaser knows at an image's time besides the images: the Sun's direction in
+    Σ_R1 (from its attitude determination and the ephemeris)."""
+
+    sun_direction_r1: FloatArray | None = None
 
 
 class Algorithm(Protocol):
     """One stereo pair in, one measurement out; may track state between frames."""
 
-    def measure(self, left: np.ndarray, right: np.ndarray) -> SupportMeasurement: ...
+    def measure(
+        self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
+    ) -> SupportMeasurement: ...
 
 
 AlgorithmFactory = Callable[[VisionContext], Algorithm]
@@ -90,14 +105,16 @@ class _Timer:
 
 
 def _in_image(uv: np.ndarray, w: int, h: int, margin: float = 2.0) -> bool:
+    """All points more than ``margin`` px inside the image (False if any is NaN)."""
+    # Bounds of the (6, 2) points against the limits: the same test as comparing every
+    # point, in four scalar comparisons (a NaN makes min and max NaN, and fails them).
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
     return bool(
-        np.all(
-            (uv[:, 0] > margin)
-            & (uv[:, 0] < w - 1 - margin)
-            & (uv[:, 1] > margin)
-            & (uv[:, 1] < h - 1 - margin)
-        )
+        lo[0] > margin and hi[0] < w - 1 - margin and lo[1] > margin and hi[1] < h - 1 - margin
     )
+
+
+_NEXT_VERTEX = [1, 2, 0]  # np.roll(Q, -1, axis=0) as an index
 
 
 def pose_from_corners(
@@ -106,8 +123,12 @@ def pose_from_corners(
     uv_right: np.ndarray,
     thickness_correction: bool,
     timer: _Timer,
+    check_bar_widths: bool = False,
 ) -> SupportMeasurement:
-    """Triangulation (Eqs. 9–11), frames (Eqs. 18–31) and a geometric sanity check."""
+    """Triangulation (Eqs. 9–11), frames (Eqs. 18–31) and geometric sanity checks: the
+    centre triangle's size always; the bars' widths (outer and inner corners as far apart as
+    on the true frame, within 50 %) on request — the paper's method as published has only
+    the first, and its Hough lines miss the second often (docs/vision.md)."""
     cal = ctx.calibration
     P = triangulate(cal.C_left, cal.C_right, uv_left, uv_right)
     timer.lap("triangulate")
@@ -116,9 +137,11 @@ def pose_from_corners(
         if thickness_correction:
             # The cameras see the bars' front faces, half a thickness in front of the centre
             # plane on which P1–P6 are defined: move the points back along the normal.
-            n = frames.T_w_from_r2[:3, 0]
-            P = P + 0.5 * ctx.bar_thickness_m * n[None, :]
-            frames = frames_from_corner_points(P)
+            shift = 0.5 * ctx.bar_thickness_m * frames.T_w_from_r2[:3, 0]
+            P = P + shift[None, :]
+            # One shift of all six points moves both frames by it and turns neither: the
+            # frames of the moved points, without computing Eqs. 18–31 again.
+            frames = frames.translated(shift)
     except DegenerateGeometryError as exc:
         return SupportMeasurement(
             MeasurementStatus.DEGENERATE, timings_ms=timer.ms, detail=str(exc)
@@ -126,10 +149,22 @@ def pose_from_corners(
     # Never a wrong pose: the reconstructed centre triangle must have the support's size.
     Q = frames.centre_triangle_xyz
     Q_true = ctx.centre_triangle_xyz
-    sides = np.linalg.norm(Q - np.roll(Q, -1, axis=0), axis=1)
-    sides_true = np.linalg.norm(Q_true - np.roll(Q_true, -1, axis=0), axis=1)
+    sides = np.linalg.norm(Q - Q[_NEXT_VERTEX], axis=1)
+    sides_true = np.linalg.norm(Q_true - Q_true[_NEXT_VERTEX], axis=1)
     worst = float(np.max(np.abs(sides / sides_true - 1.0)))
+    # … and its bars their width: outer and inner corners as far apart as on the frame.
+    pairs = np.linalg.norm(P[0::2] - P[1::2], axis=1)
+    pair_error = np.abs(pairs / ctx.corner_pair_distances_m - 1.0)
+    worst_pair = float(np.max(pair_error)) if np.isfinite(pair_error).all() else 0.0
     timer.lap("frames")
+    if check_bar_widths and worst_pair > 0.5:
+        return SupportMeasurement(
+            MeasurementStatus.DEGENERATE,
+            corners_left_uv=uv_left,
+            corners_right_uv=uv_right,
+            timings_ms=timer.ms,
+            detail=f"bar widths off by {worst_pair:.0%}",
+        )
     if worst > 0.1:
         return SupportMeasurement(
             MeasurementStatus.DEGENERATE,
@@ -149,12 +184,12 @@ def pose_from_corners(
     )
 
 
-def _reference_points(lines: dict[str, Line], corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _reference_points(ro: Line, ri: Line, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pr1 and Pr2 tracked from a frame's result: the centre triangle's centroid, and a point
-    beyond the right edge, three bar widths out (on the panel)."""
+    beyond the right edge (outer line ``ro``, inner ``ri``), three bar widths out (on the
+    panel)."""
     q = 0.5 * (corners[0::2] + corners[1::2])
     pr1 = q.mean(axis=0)
-    ro, ri = lines["right_outer"], lines["right_inner"]
     mid = 0.5 * (q[0] + q[1])  # on the right bar's centre line
     d_out = float(ro.signed_distance(mid[None])[0])
     width = abs(d_out) + abs(float(ri.signed_distance(mid[None])[0]))
@@ -164,12 +199,11 @@ def _reference_points(lines: dict[str, Line], corners: np.ndarray) -> tuple[np.n
 
 
 class _Tracked:
-    """Shared frame-to-frame bookkeeping: reference points per image, last lines."""
+    """Shared frame-to-frame bookkeeping: reference points per image."""
 
     def __init__(self, ctx: VisionContext):
         self.ctx = ctx
         self.refs = {"left": (ctx.pr1_left, ctx.pr2_left), "right": (ctx.pr1_right, ctx.pr2_right)}
-        self.lines: dict[str, dict[str, Line]] | None = None
 
     def detect(
         self, image: np.ndarray, side: str, timer: _Timer, rho_px: float, theta_deg: float
@@ -196,7 +230,9 @@ class PaperAlgorithm(_Tracked):
 
     HOUGH = (0.5, 0.25)  # ρ bin (px), θ bin (°): NOTES.md, near the paper's accuracy
 
-    def measure(self, left: np.ndarray, right: np.ndarray) -> SupportMeasurement:
+    def measure(
+        self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
+    ) -> SupportMeasurement:
         timer = _Timer()
         ctx = self.ctx
         found: dict[str, tuple[dict[str, Line], np.ndarray]] = {}
@@ -216,8 +252,23 @@ class PaperAlgorithm(_Tracked):
         result = pose_from_corners(ctx, uv_l, uv_r, False, timer)
         if result.ok:
             for side in ("left", "right"):
-                self.refs[side] = _reference_points(*found[side])
+                lines, corners = found[side]
+                self.refs[side] = _reference_points(
+                    lines["right_outer"], lines["right_inner"], corners
+                )
         return result
+
+
+_SIDES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class _LineTracks:
+    """The six lines of K images in array form (``steps.line_arrays``) and their corners."""
+
+    normals: np.ndarray  # (K, 6, 2)
+    offsets: np.ndarray  # (K, 6)
+    corners: np.ndarray  # (K, 6, 2): P1–P6 of the lines (steps.intersect_arrays)
 
 
 @register("subpixel")
@@ -230,46 +281,122 @@ class SubpixelAlgorithm(_Tracked):
     HOUGH = PaperAlgorithm.HOUGH  # only to start (and restart) the tracking
     ITERATIONS = 1  # per tracked frame; a fresh detection gets two
 
-    def measure(self, left: np.ndarray, right: np.ndarray) -> SupportMeasurement:
+    def __init__(self, ctx: VisionContext):
+        super().__init__(ctx)
+        self.tracks: _LineTracks | None = None  # the last frame's lines, left and right
+
+    def measure(
+        self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
+    ) -> SupportMeasurement:
         timer = _Timer()
         ctx = self.ctx
-        uv: dict[str, np.ndarray] = {}
-        new_lines: dict[str, dict[str, Line]] = {}
-        for side, img in (("left", left), ("right", right)):
+        if self.tracks is None:
+            found = self._start((left, right), timer)
+        else:
+            # Both images' lines in one batch, as cheap as one image's. Each image's lines
+            # are checked as if one image after the other was refined (the same outcome and
+            # message), and the last frame's corners need no new check: they passed
+            # _in_image at its end.
+            found = self._refine((left, right), self.tracks, _SIDES, self.ITERATIONS, timer)
+        if isinstance(found, SupportMeasurement):
+            self.tracks = None
+            return found
+        uv_l, uv_r = found.corners
+        if not (
+            _in_image(uv_l, ctx.width_px, ctx.height_px)
+            and _in_image(uv_r, ctx.width_px, ctx.height_px)
+        ):
+            self.tracks = None
+            return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
+        light = ctx.illumination
+        if light is not None and info is not None and info.sun_direction_r1 is not None:
+            light = replace(light, sun_direction_r1=np.asarray(info.sun_direction_r1, float))
+        if light is not None:
+            uv_l, uv_r = self._front_face_corners(found, light)
+            timer.lap("walls")
+        result = pose_from_corners(ctx, uv_l, uv_r, True, timer, check_bar_widths=True)
+        self.tracks = found if result.ok else None
+        if result.ok:
+            n, c = found.normals, found.offsets
+            for k, side in enumerate(_SIDES):
+                # LINE_NAMES[0] and [1]: the right edge's outer and inner lines.
+                ro, ri = Line(n[k, 0], float(c[k, 0])), Line(n[k, 1], float(c[k, 1]))
+                self.refs[side] = _reference_points(ro, ri, found.corners[k])
+        return result
+
+    def _front_face_corners(
+        self, found: _LineTracks, light: Illumination
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of the front faces' edges: each measured line moved by its visible side
+        wall (``vision.walls``), the walls placed from a first triangulation."""
+        cal, t = self.ctx.calibration, self.ctx.bar_thickness_m
+        P_seen = triangulate(cal.C_left, cal.C_right, found.corners[0], found.corners[1])
+        try:
+            normal = frames_from_corner_points(P_seen).T_w_from_r2[:3, 0]
+        except DegenerateGeometryError:
+            return found.corners[0], found.corners[1]
+        out = []
+        for k, (C, T_cam) in enumerate(
+            ((cal.C_left, cal.T_r1_from_left), (cal.C_right, cal.T_r1_from_right))
+        ):
+            lines = steps.lines_from_arrays(found.normals[k], found.offsets[k])
+            moved = front_face_lines(lines, C, P_seen, normal, t, T_cam[:3, 3], light)
+            out.append(steps.corner_points(moved))
+        return out[0], out[1]
+
+    def _start(
+        self, images: tuple[np.ndarray, np.ndarray], timer: _Timer
+    ) -> _LineTracks | SupportMeasurement:
+        """The paper's detection and two refinements, one image after the other."""
+        ctx = self.ctx
+        tracks: list[_LineTracks] = []
+        for side, img in zip(_SIDES, images, strict=True):
             try:
-                iterations = self.ITERATIONS
-                if self.lines is not None:
-                    lines = self.lines[side]
-                    corners = steps.corner_points(lines)
-                else:
-                    lines, corners = self.detect(img, side, timer, *self.HOUGH)
-                    iterations += 1
-                if not _in_image(corners, ctx.width_px, ctx.height_px):
-                    self.lines = None
-                    return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
-                img_f = img.astype(np.float32)
-                for _ in range(iterations):
-                    lines = refine_lines(img_f, lines, corners)
-                    corners = steps.corner_points(lines)
-                timer.lap("refine")
+                lines, corners = self.detect(img, side, timer, *self.HOUGH)
             except NotRecognisedError as exc:
-                self.lines = None
                 return SupportMeasurement(
                     MeasurementStatus.NOT_RECOGNISED, timings_ms=timer.ms, detail=f"{side}: {exc}"
                 )
-            uv[side], new_lines[side] = corners, lines
-        if not (
-            _in_image(uv["left"], ctx.width_px, ctx.height_px)
-            and _in_image(uv["right"], ctx.width_px, ctx.height_px)
-        ):
-            self.lines = None
-            return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
-        result = pose_from_corners(ctx, uv["left"], uv["right"], True, timer)
-        self.lines = new_lines if result.ok else None
-        if result.ok:
-            for side in ("left", "right"):
-                self.refs[side] = _reference_points(new_lines[side], uv[side])
-        return result
+            if not _in_image(corners, ctx.width_px, ctx.height_px):
+                return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
+            n, c = steps.line_arrays(lines)
+            one = _LineTracks(n[None], c[None], corners[None])
+            refined = self._refine((img,), one, (side,), self.ITERATIONS + 1, timer)
+            if isinstance(refined, SupportMeasurement):
+                return refined
+            tracks.append(refined)
+        return _LineTracks(
+            np.concatenate([t.normals for t in tracks]),
+            np.concatenate([t.offsets for t in tracks]),
+            np.concatenate([t.corners for t in tracks]),
+        )
+
+    @staticmethod
+    def _refine(
+        images: tuple[np.ndarray, ...],
+        tracks: _LineTracks,
+        sides: tuple[str, ...],
+        iterations: int,
+        timer: _Timer,
+    ) -> _LineTracks | SupportMeasurement:
+        """Refine the lines of each image ``iterations`` times, and intersect them."""
+        n, c, corners = tracks.normals, tracks.offsets, tracks.corners
+        for _ in range(iterations):
+            n, c, count = refine_line_arrays(images, n, c, corners)
+            corners, parallel = steps.intersect_arrays(n, c)
+            for k, side in enumerate(sides):
+                try:
+                    check_edge_points(count[k])
+                    if parallel[k].any():
+                        raise NotRecognisedError("parallel lines have no corner")
+                except NotRecognisedError as exc:
+                    return SupportMeasurement(
+                        MeasurementStatus.NOT_RECOGNISED,
+                        timings_ms=timer.ms,
+                        detail=f"{side}: {exc}",
+                    )
+        timer.lap("refine")
+        return _LineTracks(n, c, corners)
 
 
 def available() -> list[str]:

@@ -220,3 +220,50 @@ def recognise_support(
 def corner_points(lines: dict[str, Line]) -> np.ndarray:
     """P1–P6 (6, 2) as the intersections of the six lines."""
     return np.array([intersect(lines[a], lines[b]) for a, b in CORNER_LINES])
+
+
+# The two lines of each corner as indices into LINE_NAMES, for the array form below.
+_CORNER_A = np.array([LINE_NAMES.index(a) for a, _ in CORNER_LINES])
+_CORNER_B = np.array([LINE_NAMES.index(b) for _, b in CORNER_LINES])
+
+
+def line_arrays(lines: dict[str, Line]) -> tuple[np.ndarray, np.ndarray]:
+    """The six lines in array form: normals (6, 2) and offsets (6,), in LINE_NAMES order."""
+    return (
+        np.array([lines[name].n for name in LINE_NAMES], dtype=float),
+        np.array([lines[name].c for name in LINE_NAMES], dtype=float),
+    )
+
+
+def lines_from_arrays(normals: np.ndarray, offsets: np.ndarray) -> dict[str, Line]:
+    """The inverse of ``line_arrays``."""
+    return {name: Line(normals[i], float(offsets[i])) for i, name in enumerate(LINE_NAMES)}
+
+
+def intersect_arrays(normals: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P1–P6 of lines in array form, and which of them are intersections of parallel lines.
+
+    ``normals`` (..., 6, 2) and ``offsets`` (..., 6) hold one or more sets of the six lines
+    (``line_arrays``); returns the corners (..., 6, 2), NaN where ``parallel`` (..., 6).
+    The tracker's fast path for ``corner_points``: the 2×2 systems n_a · p = c_a,
+    n_b · p = c_b all solved at once by Cramer's rule instead of one ``np.linalg.solve``
+    each, with the same determinant test. The support's lines meet at large angles
+    (well-conditioned systems), so the corners agree with ``corner_points`` to rounding.
+    """
+    na, nb = normals[..., _CORNER_A, :], normals[..., _CORNER_B, :]
+    ca, cb = offsets[..., _CORNER_A], offsets[..., _CORNER_B]
+    det = na[..., 0] * nb[..., 1] - na[..., 1] * nb[..., 0]
+    parallel = np.abs(det) < 1e-9
+    det = np.where(parallel, np.nan, det)
+    out = np.empty(na.shape)
+    out[..., 0] = (ca * nb[..., 1] - cb * na[..., 1]) / det
+    out[..., 1] = (na[..., 0] * cb - nb[..., 0] * ca) / det
+    return out, parallel
+
+
+def corner_points_from_arrays(normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``corner_points`` of the lines in array form (``intersect_arrays``)."""
+    corners, parallel = intersect_arrays(normals, offsets)
+    if parallel.any():
+        raise NotRecognisedError("parallel lines have no corner")
+    return corners

@@ -15,7 +15,7 @@ class ConstantGuess:
     def __init__(self, ctx):
         self.ctx = ctx
 
-    def measure(self, left, right):
+    def measure(self, left, right, info=None):
         from capturekit.core.measurement import SupportMeasurement
 
         return SupportMeasurement(MeasurementStatus.NOT_RECOGNISED, detail="constant")
@@ -91,3 +91,18 @@ def test_drowned_in_noise_is_never_a_wrong_pose(scene, name):
     if m.ok:
         dp, da = pose_error(m.T_r1_from_r2, truth_r1_r2(scene))
         assert np.abs(dp).max() < 0.1 and np.abs(da).max() < 10.0
+
+
+def test_side_wall_correction_removes_the_thickness_bias(scene):
+    """On the clean image of the initial state, the visible side walls bias depth and yaw
+    unless they are modelled (vision/walls.py)."""
+    from dataclasses import replace
+
+    pair = clean_pair(scene)
+    T_true = truth_r1_r2(scene)
+    with_walls = get_algorithm("subpixel")(scene["ctx"]).measure(*pair)
+    without = get_algorithm("subpixel")(replace(scene["ctx"], illumination=None)).measure(*pair)
+    dp, da = pose_error(with_walls.T_r1_from_r2, T_true)
+    dp0, da0 = pose_error(without.T_r1_from_r2, T_true)
+    assert abs(dp[0]) < 2.5e-3 and abs(da[0]) < 0.3
+    assert abs(dp0[0]) > 3e-3 and abs(da0[0]) > 0.5
