@@ -55,9 +55,10 @@ class AlgorithmScore:
     algorithm: str
     frames: int
     ok: int
-    ms_per_pair: float
+    ms_per_pair: float  # mean, detections included
     errors: dict[str, ErrorSummary] = field(default_factory=dict)  # "r2", "cap"
     speed_score: float = float("nan")
+    ms_median: float = float("nan")  # the typical (steady-state, tracking) frame
 
     @property
     def pairs_per_s(self) -> float:
@@ -97,7 +98,9 @@ def _score(
                 score = float(np.mean(speed_score(T_meas, truth[key][ok])))
     else:
         errors = {k: ErrorSummary.of(np.zeros((0, 6))) for k in ("r2", "cap")}
-    return AlgorithmScore(name, len(results), int(ok.sum()), float(np.mean(ms)), errors, score)
+    return AlgorithmScore(
+        name, len(results), int(ok.sum()), float(np.mean(ms)), errors, score, float(np.median(ms))
+    )
 
 
 def _run(
@@ -204,17 +207,20 @@ def _recorded_markdown(scores: list[AlgorithmScore], n: int) -> str:
         "",
         f"Machine: {machine()}. Errors are measured − true, for frames measured `ok`; positions",
         "in mm, attitudes as the paper's Z-Y-X Euler angles in degrees. Speed: one core,",
-        "ms per stereo pair including the first detection; the speed-up is against the",
-        "paper's method in the same run.",
+        "ms per stereo pair: the mean includes the (re)detections, the median is the typical",
+        "frame (tracking, for trackers); speed-ups are against the paper's method in the same",
+        "run.",
         "",
-        "| algorithm | ok | ms/pair | pairs/s | speed-up | SPEED score |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| algorithm | ok | ms/pair | pairs/s | speed-up | median ms/pair | median pairs/s "
+        "| median speed-up | SPEED score |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s in scores:
         lines.append(
             f"| {s.algorithm} | {s.ok}/{s.frames} | {s.ms_per_pair:.2f} | "
             f"{s.pairs_per_s:.0f} | {base.ms_per_pair / s.ms_per_pair:.1f}× | "
-            f"{_fmt(s.speed_score)} |"
+            f"{s.ms_median:.2f} | {1000.0 / s.ms_median:.0f} | "
+            f"{base.ms_median / s.ms_median:.1f}× | {_fmt(s.speed_score)} |"
         )
     for key, _, label in TARGETS:
         lines += [
@@ -299,7 +305,7 @@ def _initial_markdown(
 def _write(out_dir: Path, stem: str, markdown: str, scores: list[AlgorithmScore]) -> list[Path]:
     buf = io.StringIO()
     w = csv.writer(buf)
-    header = ["algorithm", "frames", "ok", "ms_per_pair", "pairs_per_s", "speed_score"]
+    header = ["algorithm", "frames", "ok", "ms_per_pair", "pairs_per_s", "ms_median", "speed_score"]
     for key in ("r2", "cap"):
         for stat in ("mean", "rms", "p95"):
             header += [f"{key}_{axis}_{stat}" for axis in AXES]
@@ -311,6 +317,7 @@ def _write(out_dir: Path, stem: str, markdown: str, scores: list[AlgorithmScore]
             s.ok,
             round(s.ms_per_pair, 4),
             round(s.pairs_per_s, 2),
+            round(s.ms_median, 4),
             s.speed_score,
         ]
         for key in ("r2", "cap"):
