@@ -35,6 +35,7 @@ class Material(enum.IntEnum):
     ARM = 3
     BASE = 4
     BOARD = 5  # calibration board: white with black circular markers
+    EARTH = 6
 
 
 _MATERIAL_OF = {
@@ -206,3 +207,23 @@ def board_mesh(width_m: float, height_m: float) -> Mesh:
     )
     uv = corners[:, :2].copy()
     return _from_quads([(corners, uv)], Material.BOARD)
+
+
+def sphere_mesh(material: int, stacks: int = 24, slices: int = 48) -> Mesh:
+    """Unit sphere centred on the origin, flat-shaded facets."""
+    th = np.linspace(0.0, np.pi, stacks + 1)
+    ph = np.linspace(0.0, 2.0 * np.pi, slices + 1)
+
+    def point(i: int, j: int) -> np.ndarray:
+        return np.array(
+            [np.sin(th[i]) * np.cos(ph[j]), np.sin(th[i]) * np.sin(ph[j]), np.cos(th[i])]
+        )
+
+    quads = []
+    for i in range(stacks):
+        for j in range(slices):
+            corners = np.array([point(i, j), point(i + 1, j), point(i + 1, j + 1), point(i, j + 1)])
+            if np.linalg.norm(np.cross(corners[1] - corners[0], corners[2] - corners[0])) < 1e-12:
+                corners = corners[[0, 2, 3, 1]]  # a pole: the degenerate edge last
+            quads.append((corners, np.zeros((4, 2))))
+    return _from_quads(quads, material)

@@ -22,7 +22,14 @@ import numpy as np
 
 from capturekit.core.camera import PinholeCamera
 from capturekit.core.frames import FloatArray, invert_transform
-from capturekit.core.mesh import Material, Mesh, board_mesh, chaser_meshes, target_mesh
+from capturekit.core.mesh import (
+    Material,
+    Mesh,
+    board_mesh,
+    chaser_meshes,
+    sphere_mesh,
+    target_mesh,
+)
 from capturekit.core.scenario import RenderConfig, Scenario
 from capturekit.core.scene import SceneState
 from capturekit.errors import CaptureKitError
@@ -193,6 +200,8 @@ class Renderer:
         for i, mesh in enumerate(chaser_meshes(scenario.chaser)):
             self.add_mesh("base" if i == 0 else f"link{i}", mesh)
         self._stars = self._make_stars()
+        if self.config.earth:
+            self.add_mesh("earth", sphere_mesh(Material.EARTH))
         w, h = self.camera.width_px, self.camera.height_px
         samples = min(self.config.msaa_samples, ctx.max_samples)
         self._fbo_ms = ctx.framebuffer(
@@ -239,6 +248,7 @@ class Renderer:
         values[Material.BUS], values[Material.PANEL] = alb.bus, alb.panel
         values[Material.SUPPORT], values[Material.ARM] = alb.support, alb.arm
         values[Material.BASE], values[Material.BOARD] = alb.base, alb.board_white
+        values[Material.EARTH] = c.earth_albedo
         _set(prog, "albedo", values)
         _set(prog, "panel_grid_albedo", alb.panel_grid)
         _set(prog, "panel_cell", c.panel_cell)
@@ -274,6 +284,8 @@ class Renderer:
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE)
         _set(self.program, "eye", tuple(T_o2_from_camera[:3, 3]))
+        if self.config.earth:
+            items = [RenderItem("earth", self._earth_model(T_o2_from_camera)), *items]
         for item in items:
             model = item.T_o2_from_body
             _write(self.program, "model", model.T.astype("f4").tobytes())
@@ -285,6 +297,18 @@ class Renderer:
             self.camera.height_px, self.camera.width_px
         )
         return np.ascontiguousarray(img[::-1])
+
+    def _earth_model(self, T_o2_from_camera: FloatArray) -> FloatArray:
+        """The Earth at nadir (+z of Σ_O2) with its true angular size, drawn as a sphere far
+        behind the scene (a sphere of radius ρ·D at distance D subtends the same angle as
+        the Earth's R at the orbit's radius R + h, for ρ = R / (R + h))."""
+        orbit = self.scenario.orbit
+        rho = orbit.earth_radius_km / (orbit.earth_radius_km + orbit.altitude_km)
+        distance = 0.5 * self.config.far
+        model = np.eye(4)
+        model[:3, :3] *= rho * distance
+        model[:3, 3] = T_o2_from_camera[:3, 3] + np.array([0.0, 0.0, distance])
+        return model
 
     def render_state(self, state: SceneState, camera: str) -> np.ndarray:
         """The image of one of the scene's cameras (see ``core.scene``)."""

@@ -110,17 +110,24 @@ def _run(
     infos: list[object],
     fresh_each: bool,
 ) -> tuple[list[SupportMeasurement], list[float]]:
+    import cv2
+
     from capturekit.vision.algorithms import get_algorithm
 
     factory = get_algorithm(factory_name)
     alg = factory(ctx)  # type: ignore[arg-type]
     results, ms = [], []
-    for (left, right), info in zip(pairs, infos, strict=True):
-        if fresh_each:
-            alg = factory(ctx)  # type: ignore[arg-type]
-        t0 = time.perf_counter()
-        results.append(alg.measure(left, right, info))  # type: ignore[arg-type]
-        ms.append((time.perf_counter() - t0) * 1e3)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # speed is quoted for one core
+    try:
+        for (left, right), info in zip(pairs, infos, strict=True):
+            if fresh_each:
+                alg = factory(ctx)  # type: ignore[arg-type]
+            t0 = time.perf_counter()
+            results.append(alg.measure(left, right, info))  # type: ignore[arg-type]
+            ms.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        cv2.setNumThreads(threads)
     return results, ms
 
 

@@ -127,3 +127,20 @@ def test_rendered_scene_content(thin, renderer):
     assert img.shape == (512, 512) and img.dtype == np.float32
     assert img.max() > 100  # the lit support
     assert (img == 0).mean() > 0.3  # black space
+
+
+def test_optional_earth_at_nadir_with_its_angular_size():
+    from capturekit.core.frames import transform
+
+    sc = load_scenario(None, ["render.earth=true", "render.stars=0"])
+    r = Renderer(sc)
+    K = PinholeCamera.from_config(sc.cameras).K
+    # A camera at the origin of Σ_O2 looking at nadir (+z): optical z = +z, x = +x, y = +y.
+    img = r.render(transform(np.eye(3), [0.0, 0.0, 0.0]), [])
+    r.release()
+    lit = img > 1.0
+    assert lit.mean() > 0.1
+    # GEO: the Earth's disc has a radius of asin(R / (R + h)) = 8.7°, about 121 px.
+    radius_px = np.sqrt(lit.sum() / np.pi)
+    expected = K[0, 0] * np.tan(np.arcsin(6378.137 / (6378.137 + 35786.0)))
+    assert abs(radius_px - expected) / expected < 0.08  # the unlit part of the disc is dark
