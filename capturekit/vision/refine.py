@@ -21,21 +21,12 @@ import numpy as np
 from capturekit.vision.steps import (
     CORNER_LINES,
     LINE_NAMES,
+    SEGMENTS,
     Line,
     NotRecognisedError,
     line_arrays,
     lines_from_arrays,
 )
-
-# The segment of each line between two of the corners P1–P6 (0-based).
-SEGMENTS = {
-    "right_outer": (0, 2),
-    "right_inner": (1, 3),
-    "upper_outer": (0, 4),
-    "upper_inner": (1, 5),
-    "lower_outer": (2, 4),
-    "lower_inner": (3, 5),
-}
 
 _OFFSETS = np.arange(-4.0, 4.0001, 0.5)
 _STEP = _OFFSETS[1] - _OFFSETS[0]

@@ -22,6 +22,15 @@ LINE_NAMES = (
     "lower_outer",
     "lower_inner",
 )
+# Each line runs between two of the corners P1–P6 (0-based indices).
+SEGMENTS = {
+    "right_outer": (0, 2),
+    "right_inner": (1, 3),
+    "upper_outer": (0, 4),
+    "upper_inner": (1, 5),
+    "lower_outer": (2, 4),
+    "lower_inner": (3, 5),
+}
 # Corner k (P1..P6) is the intersection of these two lines (Section 4.2.4).
 CORNER_LINES = (
     ("right_outer", "upper_outer"),

@@ -18,17 +18,7 @@ import numpy as np
 
 from capturekit.core.camera import project
 from capturekit.core.frames import FloatArray
-from capturekit.vision.steps import LINE_NAMES, Line
-
-# Corner indices (P1..P6, 0-based) at the two ends of each line.
-_ENDS = {
-    "right_outer": (0, 2),
-    "right_inner": (1, 3),
-    "upper_outer": (0, 4),
-    "upper_inner": (1, 5),
-    "lower_outer": (2, 4),
-    "lower_inner": (3, 5),
-}
+from capturekit.vision.steps import LINE_NAMES, SEGMENTS, Line
 
 
 @dataclass(frozen=True)
@@ -57,7 +47,7 @@ def wall_fractions(
     face = light.brightness(-normal_away)
     out = {}
     for name in LINE_NAMES:
-        i, j = _ENDS[name]
+        i, j = SEGMENTS[name]
         a, b = corners_front_xyz[i], corners_front_xyz[j]
         mid = 0.5 * (a + b)
         w = np.cross(normal_away, (b - a) / np.linalg.norm(b - a))
@@ -90,7 +80,7 @@ def front_face_lines(
         if f == 0.0:
             out[name] = line
             continue
-        i, j = _ENDS[name]
+        i, j = SEGMENTS[name]
         front = corners_front_xyz[[i, j]]
         back = front + thickness_m * normal_away[None, :]
         delta = float(

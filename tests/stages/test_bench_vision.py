@@ -5,12 +5,11 @@ import csv
 import pytest
 
 from capturekit.stages.bench_vision import BenchVisionConfig, bench_vision
-from tests.stages.test_measure import run  # noqa: F401  (the module fixture)
 
 pytest.importorskip("moderngl")
 
 
-def test_bench_vision_tables(run):  # noqa: F811
+def test_bench_vision_tables(run):
     sc, run_dir = run
     result = bench_vision(
         BenchVisionConfig(sc, run_dir, ("subpixel",), initial_seeds=4, quiet=True)

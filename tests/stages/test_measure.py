@@ -12,25 +12,10 @@ from capturekit.stages.measure import (
     measure,
     measurement_columns,
 )
-from tests.conftest import short
 
 pytest.importorskip("moderngl")
 pytest.importorskip("dartpy")
 pytest.importorskip("cv2")
-
-
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    from capturekit.stages.calibrate import CalibrateConfig, calibrate
-    from capturekit.stages.render import RenderImagesConfig, render_images
-    from capturekit.stages.simulate import SimulateConfig, simulate
-
-    sc = short(2.0)
-    run = tmp_path_factory.mktemp("measure") / "run"
-    simulate(SimulateConfig(sc, run, quiet=True))
-    calibrate(CalibrateConfig(sc, run, quiet=True))
-    render_images(RenderImagesConfig(sc, run, quiet=True, workers=1))
-    return sc, run
 
 
 @pytest.mark.parametrize("algorithm", ["paper", "subpixel"])

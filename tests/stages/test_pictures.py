@@ -23,20 +23,6 @@ pytest.importorskip("cv2")
 pytest.importorskip("matplotlib")
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    from capturekit.stages.calibrate import CalibrateConfig, calibrate
-    from capturekit.stages.render import RenderImagesConfig, render_images
-    from capturekit.stages.simulate import SimulateConfig, simulate
-
-    sc = short(2.0)
-    run = tmp_path_factory.mktemp("pictures") / "run"
-    simulate(SimulateConfig(sc, run, quiet=True))
-    calibrate(CalibrateConfig(sc, run, quiet=True))
-    render_images(RenderImagesConfig(sc, run, quiet=True, workers=1))
-    return sc, run
-
-
 def _rgb(path):
     img = read_png(path)
     assert img.ndim == 3 and img.shape[2] in (3, 4), path
