@@ -25,7 +25,7 @@ from capturekit.errors import CaptureKitError, DegenerateGeometryError, Scenario
 from capturekit.vision import steps
 from capturekit.vision.refine import check_edge_points, refine_line_arrays
 from capturekit.vision.steps import Line, NotRecognisedError
-from capturekit.vision.walls import Illumination, front_face_lines
+from capturekit.vision.walls import Illumination, front_face_offsets
 
 
 @dataclass(frozen=True)
@@ -335,14 +335,18 @@ class SubpixelAlgorithm(_Tracked):
             normal = frames_from_corner_points(P_seen).T_w_from_r2[:3, 0]
         except DegenerateGeometryError:
             return found.corners[0], found.corners[1]
-        out = []
-        for k, (C, T_cam) in enumerate(
-            ((cal.C_left, cal.T_r1_from_left), (cal.C_right, cal.T_r1_from_right))
-        ):
-            lines = steps.lines_from_arrays(found.normals[k], found.offsets[k])
-            moved = front_face_lines(lines, C, P_seen, normal, t, T_cam[:3, 3], light)
-            out.append(steps.corner_points(moved))
-        return out[0], out[1]
+        offsets = np.stack(
+            [
+                front_face_offsets(
+                    found.normals[k], found.offsets[k], C, P_seen, normal, t, T_cam[:3, 3], light
+                )
+                for k, (C, T_cam) in enumerate(
+                    ((cal.C_left, cal.T_r1_from_left), (cal.C_right, cal.T_r1_from_right))
+                )
+            ]
+        )
+        corners, _parallel = steps.intersect_arrays(found.normals, offsets)
+        return corners[0], corners[1]
 
     def _start(
         self, images: tuple[np.ndarray, np.ndarray], timer: _Timer
