@@ -27,6 +27,8 @@ DEPENDENCIES = (
     "tomli-w",
     "opencv-python-headless",
     "matplotlib",
+    "moderngl",
+    "tqdm",
 )
 
 
