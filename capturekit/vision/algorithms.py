@@ -124,13 +124,20 @@ def pose_from_corners(
     thickness_correction: bool,
     timer: _Timer,
     check_bar_widths: bool = False,
+    inner_only: bool = False,
 ) -> SupportMeasurement:
     """Triangulation (Eqs. 9–11), frames (Eqs. 18–31) and geometric sanity checks: the
     centre triangle's size always; the bars' widths (outer and inner corners as far apart as
     on the true frame, within 50 %) on request — the paper's method as published has only
-    the first, and its Hough lines miss the second often (docs/vision.md)."""
+    the first, and its Hough lines miss the second often (docs/vision.md).
+
+    ``inner_only``: the outer corners are outside the images (close range); they are
+    rebuilt from the inner triangle and the support's known bar width.
+    """
     cal = ctx.calibration
     P = triangulate(cal.C_left, cal.C_right, uv_left, uv_right)
+    if inner_only:
+        P = outer_from_inner(P, ctx.corner_pair_distances_m)
     timer.lap("triangulate")
     try:
         frames = frames_from_corner_points(P)
@@ -182,6 +189,26 @@ def pose_from_corners(
         P,
         timer.ms,
     )
+
+
+_OUTER_LINES = np.array([name.endswith("outer") for name in steps.LINE_NAMES])
+
+
+def outer_from_inner(P: np.ndarray, pair_distances_m: np.ndarray) -> np.ndarray:
+    """P1–P6 with the outer corners P1, P3, P5 rebuilt from the inner ones P2, P4, P6.
+
+    The inner, centre-line and outer triangles of a frame of bars of constant width are
+    parallel offsets of one another: each outer corner lies on the inner triangle's outward
+    angle bisector, at the known outer-to-inner distance w / sin(α/2).
+    """
+    inner = P[1::2]
+    out = P.copy()
+    for k in range(3):
+        e1 = inner[(k + 1) % 3] - inner[k]
+        e2 = inner[(k + 2) % 3] - inner[k]
+        bisector = e1 / np.linalg.norm(e1) + e2 / np.linalg.norm(e2)
+        out[2 * k] = inner[k] - pair_distances_m[k] * bisector / np.linalg.norm(bisector)
+    return out
 
 
 def _reference_points(ro: Line, ri: Line, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -302,19 +329,21 @@ class SubpixelAlgorithm(_Tracked):
             self.tracks = None
             return found
         uv_l, uv_r = found.corners
-        if not (
-            _in_image(uv_l, ctx.width_px, ctx.height_px)
-            and _in_image(uv_r, ctx.width_px, ctx.height_px)
-        ):
+        w, h = ctx.width_px, ctx.height_px
+        if not (_in_image(uv_l[1::2], w, h) and _in_image(uv_r[1::2], w, h)):
             self.tracks = None
             return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
+        # At close range the outer corners leave the images while the inner triangle stays.
+        inner_only = not (_in_image(uv_l, w, h) and _in_image(uv_r, w, h))
         light = ctx.illumination
         if light is not None and info is not None and info.sun_direction_r1 is not None:
             light = replace(light, sun_direction_r1=np.asarray(info.sun_direction_r1, float))
         if light is not None:
             uv_l, uv_r = self._front_face_corners(found, light)
             timer.lap("walls")
-        result = pose_from_corners(ctx, uv_l, uv_r, True, timer, check_bar_widths=True)
+        result = pose_from_corners(
+            ctx, uv_l, uv_r, True, timer, check_bar_widths=True, inner_only=inner_only
+        )
         self.tracks = found if result.ok else None
         if result.ok:
             n, c = found.normals, found.offsets
@@ -386,7 +415,14 @@ class SubpixelAlgorithm(_Tracked):
         """Refine the lines of each image ``iterations`` times, and intersect them."""
         n, c, corners = tracks.normals, tracks.offsets, tracks.corners
         for _ in range(iterations):
+            n_prev, c_prev = n, c
             n, c, count = refine_line_arrays(images, n, c, corners)
+            # Close in, an outer line runs mostly outside the image: it keeps its last fit
+            # (only the inner triangle is then used, see outer_from_inner).
+            coast = (count < 6) & _OUTER_LINES[None, :]
+            if coast.any():
+                n, c, count = n.copy(), c.copy(), count.copy()
+                n[coast], c[coast], count[coast] = n_prev[coast], c_prev[coast], 6
             corners, parallel = steps.intersect_arrays(n, c)
             for k, side in enumerate(sides):
                 try:

@@ -106,3 +106,65 @@ def test_side_wall_correction_removes_the_thickness_bias(scene):
     dp0, da0 = pose_error(without.T_r1_from_r2, T_true)
     assert abs(dp[0]) < 2.5e-3 and abs(da[0]) < 0.3
     assert abs(dp0[0]) > 3e-3 and abs(da0[0]) > 0.5
+
+
+def test_outer_corners_rebuilt_from_the_inner_triangle(scene):
+    from capturekit.core.frames import transform_from_pose
+    from capturekit.core.geometry import target_corner_points
+    from capturekit.vision.algorithms import outer_from_inner
+
+    P = target_corner_points(scene["scenario"].target)
+    T = transform_from_pose([1.0, -2.0, 3.0], [30.0, -20.0, 70.0])
+    P = P @ T[:3, :3].T + T[:3, 3]
+    garbage = P.copy()
+    garbage[0::2] = 0.0
+    rebuilt = outer_from_inner(garbage, scene["ctx"].corner_pair_distances_m)
+    np.testing.assert_allclose(rebuilt, P, atol=1e-12)
+
+
+def test_close_range_measured_from_the_inner_triangle():
+    """Approaching the desired rendezvous pose, the outer corners leave the images; the
+    tracked pose still comes, from the inner triangle and the known bar width."""
+    from capturekit.core.calibration import true_calibration
+    from capturekit.core.noise import add_noise, frame_rng
+    from capturekit.core.scene import initial_state
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.render.renderer import Renderer
+    from capturekit.stages.measure import vision_context
+    from tests.vision.conftest import _frames_of
+
+    def at(distance):
+        # R1 `distance` in front of R2, attitudes aligned (Eq. 49 at 1.6 m).
+        return load_scenario(
+            None,
+            [
+                f"chaser.initial.position=[{-distance - 0.75}, 0.75, 0.0]",
+                "chaser.initial.attitude_deg=[0.0, 0.0, 0.0]",
+                "target.initial.attitude_deg=[0.0, 0.0, 0.0]",
+            ],
+        )
+
+    renderer, alg = None, None
+    # 2 cm per frame, as the approach moves between 4 Hz images near the end, on to 1.5 m
+    # (the paper run overshoots to 1.56 m with the support off-centre).
+    for k, distance in enumerate(np.round(np.arange(3.0, 1.4999, -0.02), 3)):
+        sc = at(distance)
+        state = initial_state(sc)
+        renderer = renderer or Renderer(sc)
+        pair = [
+            add_noise(renderer.render_state(state, cam), sc.noise, frame_rng(5, k, i))
+            for i, cam in enumerate(("base_left", "base_right"))
+        ]
+        if alg is None:
+            alg = get_algorithm("subpixel")(
+                vision_context(sc, true_calibration(sc), _frames_of(state, sc))
+            )
+        m = alg.measure(*pair)
+        assert m.ok, (distance, m.detail)
+    renderer.release()
+    outside = (m.corners_left_uv < 0) | (m.corners_left_uv > 511)
+    outside |= (m.corners_right_uv < 0) | (m.corners_right_uv > 511)
+    assert outside[0::2].any() and not outside[1::2].any()  # outer corners out, inner in
+    scene = {"scenario": sc, "state": state, "T_target": state.bodies["target"]}
+    dp, da = pose_error(m.T_r1_from_r2, truth_r1_r2(scene))
+    assert np.abs(dp).max() < 0.005 and np.abs(da).max() < 0.5
