@@ -14,12 +14,17 @@ along +z, origin at the board's top-left corner; marker (r, c) is centred at
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from capturekit.core.camera import PinholeCamera, normalized_projection, projection_matrix
+from capturekit.core.camera import (
+    PinholeCamera,
+    distort_pixels,
+    normalized_projection,
+    projection_matrix,
+)
 from capturekit.core.frames import FloatArray, invert_transform, transform
 from capturekit.core.scenario import CalibrationConfig, Scenario
 from capturekit.core.scene import T_r1_from_camera
@@ -29,7 +34,11 @@ BASE_CAMERAS = ("base_left", "base_right")
 
 @dataclass(frozen=True)
 class StereoCalibration:
-    """The calibrated base stereo pair; C maps homogeneous Σ_R1 points to pixels."""
+    """The calibrated base stereo pair; C maps homogeneous Σ_R1 points to pixels.
+
+    With lens distortion (``dist_left``/``dist_right``: k1, k2, p1, p2, k3, OpenCV's model,
+    not all zero) C maps to the pixels of the *undistorted* image (``vision.undistort``).
+    """
 
     C_left: FloatArray  # 3×4, normalized (C[0, 0] = 1, Eqs. 7–8)
     C_right: FloatArray
@@ -40,6 +49,8 @@ class StereoCalibration:
     left_rms_px: float
     right_rms_px: float
     stereo_rms_px: float
+    dist_left: FloatArray = field(default_factory=lambda: np.zeros(5))  # k1, k2, p1, p2, k3
+    dist_right: FloatArray = field(default_factory=lambda: np.zeros(5))
 
     @classmethod
     def from_parts(
@@ -49,6 +60,8 @@ class StereoCalibration:
         T_r1_from_left: ArrayLike,
         T_r1_from_right: ArrayLike,
         rms_px: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        dist_left: ArrayLike = (0.0, 0.0, 0.0, 0.0, 0.0),
+        dist_right: ArrayLike = (0.0, 0.0, 0.0, 0.0, 0.0),
     ) -> StereoCalibration:
         """A record whose C_L, C_R are built from intrinsics and poses."""
         K_l, K_r = np.asarray(K_left, float), np.asarray(K_right, float)
@@ -63,7 +76,14 @@ class StereoCalibration:
             float(rms_px[0]),
             float(rms_px[1]),
             float(rms_px[2]),
+            np.asarray(dist_left, float).reshape(5),
+            np.asarray(dist_right, float).reshape(5),
         )
+
+    @property
+    def distorted(self) -> bool:
+        """Whether either camera has non-zero lens distortion."""
+        return bool(np.any(self.dist_left != 0.0) or np.any(self.dist_right != 0.0))
 
     @property
     def baseline_m(self) -> float:
@@ -72,9 +92,10 @@ class StereoCalibration:
 
 def true_calibration(scenario: Scenario) -> StereoCalibration:
     """The exact model of the base pair (what a perfect calibration would give)."""
-    K = PinholeCamera.from_config(scenario.cameras).K
+    camera = PinholeCamera.from_config(scenario.cameras)
+    K, dist = camera.K, camera.distortion
     left, right = (T_r1_from_camera(scenario, name) for name in BASE_CAMERAS)
-    return StereoCalibration.from_parts(K, K, left, right)
+    return StereoCalibration.from_parts(K, K, left, right, dist_left=dist, dist_right=dist)
 
 
 def board_size_m(cal: CalibrationConfig) -> tuple[float, float]:
@@ -190,6 +211,8 @@ def _fully_visible(
     if np.any(p[2] <= 0.0):
         return False
     u, v = p[0] / p[2], p[1] / p[2]
+    if camera.distorted:  # where the lens puts them
+        u, v = distort_pixels(camera.K, camera.distortion, np.column_stack([u, v])).T
     m = edge_margin_px
     return bool(
         u.min() >= m
@@ -267,7 +290,7 @@ def canonical_grid_order(centres_px: ArrayLike, rows: int, cols: int) -> FloatAr
     return np.ascontiguousarray(best).reshape(-1, 2)
 
 
-def _conic_centre(xy: FloatArray) -> FloatArray:
+def conic_centre(xy: FloatArray) -> FloatArray:
     """Centre of the least-squares conic through points (n, 2) (algebraic fit, normalized
     coordinates for conditioning)."""
     m = xy.mean(axis=0)
@@ -347,6 +370,6 @@ def refine_marker_centres(
             if sel.mean() < min_edge_fraction or bg[i] - fg[i] < min_contrast:
                 ok[i] = False
                 continue
-            centres[i] = _conic_centre(centres[i] + t[i, sel, None] * dirs[i, sel])
+            centres[i] = conic_centre(centres[i] + t[i, sel, None] * dirs[i, sel])
     centres[~ok] = np.nan
     return centres

@@ -1,7 +1,8 @@
 """Pinhole camera geometry: intrinsics from the field of view, mounts, projection.
 
 Optical frame: x right, y down, z along the line of sight (OpenCV's convention); pixel
-(0, 0) is the centre of the top-left pixel.
+(0, 0) is the centre of the top-left pixel. The optional lens distortion is OpenCV's
+radial-tangential model (k1, k2, p1, p2, k3), applied to normalized image coordinates.
 """
 
 from __future__ import annotations
@@ -20,10 +21,15 @@ class PinholeCamera:
     width_px: int
     height_px: int
     fov_deg: float  # horizontal
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)  # k1, k2, p1, p2, k3
 
     @classmethod
     def from_config(cls, cams: CamerasConfig) -> PinholeCamera:
-        return cls(cams.width_px, cams.height_px, cams.fov_deg)
+        return cls(cams.width_px, cams.height_px, cams.fov_deg, tuple(cams.distortion))
+
+    @property
+    def distorted(self) -> bool:
+        return any(k != 0.0 for k in self.distortion)
 
     @property
     def focal_px(self) -> float:
@@ -76,3 +82,18 @@ def project(C: ArrayLike, points_xyz: ArrayLike) -> FloatArray:
     P = np.atleast_2d(np.asarray(points_xyz, dtype=float))
     h = np.hstack([P, np.ones((P.shape[0], 1))]) @ np.asarray(C, dtype=float).T
     return h[:, :2] / h[:, 2:3]
+
+
+def distort_pixels(K: ArrayLike, dist: ArrayLike, uv: ArrayLike) -> FloatArray:
+    """Pixels (n, 2) of the ideal pinhole pixels ``uv`` (n, 2) through the lens distortion
+    ``dist`` = (k1, k2, p1, p2, k3) (OpenCV's model; what cv2.projectPoints applies)."""
+    K = np.asarray(K, dtype=float)
+    k1, k2, p1, p2, k3 = np.asarray(dist, dtype=float)
+    p = np.atleast_2d(np.asarray(uv, dtype=float))
+    x = (p[:, 0] - K[0, 2]) / K[0, 0]
+    y = (p[:, 1] - K[1, 2]) / K[1, 1]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.column_stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]])

@@ -196,10 +196,22 @@ class CamerasConfig:
     width_px: int = param(512, ge=16, le=8192)
     height_px: int = param(512, ge=16, le=8192)
     fov_deg: float = param(36.0, gt=1.0, lt=170.0, doc="horizontal field of view")
+    distortion: Vec3 = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0),
+        shape=(5,),
+        ge=-1.0,
+        le=1.0,
+        doc="lens distortion k1, k2, p1, p2, k3 (OpenCV's model), all four cameras; 0 = none",
+    )
     base_left: CameraMount = param()
     base_right: CameraMount = param()
     ee_left: CameraMount = param()
     ee_right: CameraMount = param()
+
+    @property
+    def distorted(self) -> bool:
+        """Whether the lens has any distortion (every distortion step is skipped if not)."""
+        return any(k != 0.0 for k in self.distortion)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -23,15 +23,16 @@ from capturekit.io.atomic import atomic_write_bytes
 FORMAT = "capturekit.calibration/1"
 
 
-def _intrinsics(K: FloatArray) -> dict[str, Any]:
+def _intrinsics(K: FloatArray, dist: FloatArray) -> dict[str, Any]:
     return {
         "K": K.tolist(),
         "fx": float(K[0, 0]),
         "fy": float(K[1, 1]),
         "cx": float(K[0, 2]),
         "cy": float(K[1, 2]),
-        # The camera model is distortion-free and the calibration fixes k1..k3, p1, p2 at 0.
-        "dist": [0.0] * 5,
+        # k1, k2, p1, p2, k3 (OpenCV's order); zeros for the distortion-free camera model,
+        # where the calibration fixes them at 0.
+        "dist": [float(k) for k in dist],
     }
 
 
@@ -41,7 +42,10 @@ def calibration_dict(calib: StereoCalibration) -> dict[str, Any]:
         "format": FORMAT,
         "C_L": calib.C_left.tolist(),
         "C_R": calib.C_right.tolist(),
-        "intrinsics": {"left": _intrinsics(calib.K_left), "right": _intrinsics(calib.K_right)},
+        "intrinsics": {
+            "left": _intrinsics(calib.K_left, calib.dist_left),
+            "right": _intrinsics(calib.K_right, calib.dist_right),
+        },
         "extrinsics": {
             "T_r1_from_left": calib.T_r1_from_left.tolist(),
             "T_r1_from_right": calib.T_r1_from_right.tolist(),
@@ -102,6 +106,21 @@ def _number(data: Any, path: Path, key: str) -> float:
     return float(value)
 
 
+def _dist(data: Any, path: Path, key: str) -> FloatArray:
+    """5 distortion coefficients; a file without them (older ones) reads as zeros."""
+    try:
+        value = _get(data, path, key)
+    except ArtifactError:
+        return np.zeros(5)
+    try:
+        d = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        d = np.empty(0)
+    if d.shape != (5,) or not np.all(np.isfinite(d)):
+        raise ArtifactError(f"{path}: key {key}: expected 5 finite numbers, got {value!r:.80}")
+    return d
+
+
 def read_calibration(path: Path) -> StereoCalibration:
     """The calibrated pair from calibration.json; ArtifactError if missing or malformed."""
     try:
@@ -132,4 +151,6 @@ def read_calibration(path: Path) -> StereoCalibration:
         left_rms_px=_number(data, path, "reprojection.left_rms_px"),
         right_rms_px=_number(data, path, "reprojection.right_rms_px"),
         stereo_rms_px=_number(data, path, "reprojection.stereo_rms_px"),
+        dist_left=_dist(data, path, "intrinsics.left.dist"),
+        dist_right=_dist(data, path, "intrinsics.right.dist"),
     )

@@ -8,7 +8,8 @@ code runs on the GPU. No display is needed. The illumination model (docs/renderi
 with n the outward surface normal and s the unit vector towards the Sun, both in Σ_O2:
 Lambertian surfaces lit by a directional Sun and a uniform diffuse fill. Stars are point
 sources at infinity; the optional Earth is a Lambertian sphere at nadir. Output images are
-float32 grey levels before noise and quantization (``core.noise``).
+float32 grey levels before noise and quantization (``core.noise``). A camera with lens
+distortion gets the ideal image resampled through its lens model (``render.distortion``).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from capturekit.core.mesh import (
 from capturekit.core.scenario import RenderConfig, Scenario
 from capturekit.core.scene import SceneState
 from capturekit.errors import CaptureKitError
+from capturekit.render.distortion import distortion_maps, ideal_margin_px
 
 log = logging.getLogger(__name__)
 
@@ -203,13 +205,26 @@ class Renderer:
         if self.config.earth:
             self.add_mesh("earth", sphere_mesh(Material.EARTH))
         w, h = self.camera.width_px, self.camera.height_px
+        K = self.camera.K
+        # A distorted camera: the ideal pinhole image is drawn with a margin wide enough for
+        # every distorted pixel's ray, and resampled (docs/rendering.md, camera model).
+        self._maps: tuple[np.ndarray, np.ndarray] | None = None
+        if self.camera.distorted:
+            map_x, map_y = distortion_maps(K, self.camera.distortion, w, h)
+            m = ideal_margin_px(map_x, map_y, w, h)
+            self._maps = (map_x + np.float32(m), map_y + np.float32(m))
+            w, h = w + 2 * m, h + 2 * m
+            K = K.copy()
+            K[0, 2] += m
+            K[1, 2] += m
+        self._size = (w, h)
         samples = min(self.config.msaa_samples, ctx.max_samples)
         self._fbo_ms = ctx.framebuffer(
             [ctx.renderbuffer((w, h), components=1, samples=samples, dtype="f4")],
             ctx.depth_renderbuffer((w, h), samples=samples),
         )
         self._fbo = ctx.framebuffer([ctx.renderbuffer((w, h), components=1, dtype="f4")])
-        self.P = gl_projection(self.camera.K, w, h, self.config.near, self.config.far)
+        self.P = gl_projection(K, w, h, self.config.near, self.config.far)
         self._set_lighting()
 
     def add_mesh(self, name: str, mesh: Mesh) -> None:
@@ -293,10 +308,20 @@ class Renderer:
             self._vaos[item.name].render(moderngl.TRIANGLES)
         ctx.copy_framebuffer(self._fbo, self._fbo_ms)
         raw = self._fbo.read(components=1, dtype="f4")
-        img = np.frombuffer(raw, dtype=np.float32).reshape(
-            self.camera.height_px, self.camera.width_px
+        img = np.frombuffer(raw, dtype=np.float32).reshape(self._size[1], self._size[0])
+        if self._maps is None:
+            return np.ascontiguousarray(img[::-1])
+        import cv2
+
+        return np.asarray(
+            cv2.remap(
+                np.ascontiguousarray(img[::-1]),
+                *self._maps,
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0.0,
+            )
         )
-        return np.ascontiguousarray(img[::-1])
 
     def _earth_model(self, T_o2_from_camera: FloatArray) -> FloatArray:
         """The Earth at nadir (+z of Σ_O2) with its true angular size, drawn as a sphere far

@@ -31,7 +31,7 @@ from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
 from capturekit.stages.bench import machine
-from capturekit.stages.measure import frame_info, load_inputs, vision_context
+from capturekit.stages.measure import frame_info, load_inputs, undistorter, vision_context
 
 log = logging.getLogger(__name__)
 
@@ -144,8 +144,9 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
         names = ("paper", *names)  # the speed baseline
     frames, calibration = load_inputs(sc, run_dir)
     ctx = vision_context(sc, calibration, frames)
-    # Decode first, so that only the algorithms are timed.
-    pairs = [(f.left, f.right) for f in read_stereo_frames(run_dir / "images.bag")]
+    # Decode (and undistort, as measure does) first, so that only the algorithms are timed.
+    undistort = undistorter(sc, calibration)
+    pairs = [undistort.pair(f.left, f.right) for f in read_stereo_frames(run_dir / "images.bag")]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
     infos = [frame_info(sc, frames, k) for k in range(len(pairs))]
@@ -184,6 +185,7 @@ def _initial_study(
     renderer = Renderer(sc)
     clean = [renderer.render_state(state, cam) for cam in ("base_left", "base_right")]
     renderer.release()
+    undistort = undistorter(sc, calibration)
     pairs = []
     for seed in range(seeds):
         # Streams apart from those of the recorded frames (seed, frame, camera).
@@ -191,7 +193,7 @@ def _initial_study(
             add_noise(img, sc.noise, frame_rng(sc.seed + 1_000_003 * (seed + 1), 0, c))
             for c, img in enumerate(clean)
         )
-        pairs.append((left, right))
+        pairs.append(undistort.pair(left, right))
     ctx = vision_context(sc, calibration, frames)
     rows = np.zeros(seeds, int)
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}

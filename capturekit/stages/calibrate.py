@@ -24,6 +24,7 @@ from capturekit.core.calibration import (
     board_poses,
     canonical_grid_order,
     circle_centre_shift_px,
+    conic_centre,
     marker_points_board,
     refine_marker_centres,
     reprojection_difference_px,
@@ -52,6 +53,9 @@ MIN_VIEWS = 6
 """Fewest views seen by both cameras accepted for a calibration."""
 MAX_HOMOGRAPHY_RESIDUAL_PX = 1.0
 """A planar grid's image is a homography of it: a worse fit is a wrong detection."""
+MAX_HOMOGRAPHY_RESIDUAL_DISTORTED_PX = 5.0
+"""With lens distortion the grid's image is a homography only up to the distortion's
+curvature (a few px at the image edges for |k1| ~ 0.1): a looser check."""
 MAX_FIXTURE_RMS_PX = 1.0
 """A fixture fit worse than this means detections and board poses disagree."""
 
@@ -84,6 +88,14 @@ def _no_distortion(cv2: Any) -> int:
     return int(cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST)
 
 
+def _distortion_flags(cv2: Any, distorted: bool) -> int:
+    """Calibration flags: the distortion fixed at zero for the ideal pinhole; for a lens
+    with distortion k1, k2, p1, p2 are estimated and k3 stays fixed at zero (the markers
+    reach r ≈ 0.35 of the normalized image, where k3·r⁶ is 0.002·k3 and k3 would only
+    trade off against k1 and k2)."""
+    return int(cv2.CALIB_FIX_K3) if distorted else _no_distortion(cv2)
+
+
 def _criteria(cv2: Any) -> tuple[int, int, float]:
     return (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
@@ -94,7 +106,12 @@ def _grid_indices(rows: int, cols: int) -> FloatArray:
 
 
 def detect_markers(
-    cv2: Any, image: np.ndarray, rows: int, cols: int, radius_over_spacing: float
+    cv2: Any,
+    image: np.ndarray,
+    rows: int,
+    cols: int,
+    radius_over_spacing: float,
+    max_homography_residual_px: float = MAX_HOMOGRAPHY_RESIDUAL_PX,
 ) -> FloatArray | None:
     """Sub-pixel marker centres (rows·cols, 2) in board order, or None if not found."""
     # The blob detector behind findCirclesGrid thresholds at fixed levels: on images with
@@ -112,7 +129,7 @@ def detect_markers(
     if H is None:
         return None
     pred = np.column_stack([grid, np.ones(len(grid))]) @ H.T
-    if np.linalg.norm(pred[:, :2] / pred[:, 2:] - fine, axis=1).max() > MAX_HOMOGRAPHY_RESIDUAL_PX:
+    if np.linalg.norm(pred[:, :2] / pred[:, 2:] - fine, axis=1).max() > max_homography_residual_px:
         return None
     return fine
 
@@ -127,56 +144,106 @@ def _calibrate_planar(
     size: tuple[int, int],
     pts_board: FloatArray,
     radius_m: float,
-) -> tuple[float, FloatArray, list[FloatArray]]:
-    """Zhang's calibration, board poses free: (rms, K, perspective-corrected centres)."""
+    distorted: bool = False,
+) -> tuple[float, FloatArray, list[FloatArray], FloatArray]:
+    """Zhang's calibration, board poses free: (rms, K, perspective-corrected centres, dist)."""
     obj = [pts_board.astype(np.float32)] * len(pixels)
-    rms, K, _, rvecs, tvecs = cv2.calibrateCamera(
+    flags = _distortion_flags(cv2, distorted)
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
         obj,
         [p.astype(np.float32) for p in pixels],
         size,
         None,
         np.zeros(5),
-        flags=_no_distortion(cv2),
+        flags=flags,
         criteria=_criteria(cv2),
     )
     # Detectors measure the centre of each marker's image ellipse, off the image of the
     # marker's centre by up to ~0.03 px here (Heikkilä 2000): correct with this first
     # estimate and calibrate again.
-    corrected = [
-        p + circle_centre_shift_px(K, _pose(cv2, rv, tv), pts_board, radius_m)
-        for p, rv, tv in zip(pixels, rvecs, tvecs, strict=True)
-    ]
-    rms, K, *_ = cv2.calibrateCamera(
-        obj,
-        [p.astype(np.float32) for p in corrected],
-        size,
-        K,
-        np.zeros(5),
-        flags=_no_distortion(cv2) | cv2.CALIB_USE_INTRINSIC_GUESS,
-        criteria=_criteria(cv2),
-    )
-    return float(rms), np.asarray(K, float), corrected
+    if not distorted:
+        corrected = [
+            p + circle_centre_shift_px(K, _pose(cv2, rv, tv), pts_board, radius_m)
+            for p, rv, tv in zip(pixels, rvecs, tvecs, strict=True)
+        ]
+        rms, K, dist, *_ = cv2.calibrateCamera(
+            obj,
+            [p.astype(np.float32) for p in corrected],
+            size,
+            K,
+            np.zeros(5),
+            flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS,
+            criteria=_criteria(cv2),
+        )
+        return float(rms), np.asarray(K, float), corrected, np.zeros(5)
+    # Through a distorting lens the marker's image is no longer an ellipse, and the centre
+    # of the conic the detector fits to its outline moves further (by up to ~0.02 px for
+    # k1 = -0.08): the shift is computed from the imaged outline itself, twice.
+    for _ in range(2):
+        corrected = [
+            p + _distorted_centre_shift_px(cv2, K, dist, rv, tv, pts_board, radius_m)
+            for p, rv, tv in zip(pixels, rvecs, tvecs, strict=True)
+        ]
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+            obj,
+            [p.astype(np.float32) for p in corrected],
+            size,
+            K,
+            np.asarray(dist, float).ravel()[:5].copy(),
+            flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS,
+            criteria=_criteria(cv2),
+        )
+    return float(rms), np.asarray(K, float), corrected, np.asarray(dist, float).ravel()[:5]
+
+
+def _distorted_centre_shift_px(
+    cv2: Any,
+    K: FloatArray,
+    dist: FloatArray,
+    rvec: np.ndarray,
+    tvec: np.ndarray,
+    pts_board: FloatArray,
+    radius_m: float,
+    samples: int = 64,
+) -> FloatArray:
+    """Image of each marker's centre minus the centre of the conic fitted to its imaged
+    outline (what ``refine_marker_centres`` measures), under the lens distortion."""
+    ang = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    ring = radius_m * np.column_stack([np.cos(ang), np.sin(ang), np.zeros(samples)])
+    outline = (pts_board[:, None, :] + ring[None]).reshape(-1, 3)
+    d = np.asarray(dist, float).ravel()[:5]
+    uv_out = cv2.projectPoints(outline, rvec, tvec, K, d)[0].reshape(len(pts_board), samples, 2)
+    uv_c = cv2.projectPoints(pts_board, rvec, tvec, K, d)[0].reshape(-1, 2)
+    return np.asarray(uv_c - np.array([conic_centre(o) for o in uv_out]))
 
 
 def _fit_to_fixture(
-    cv2: Any, K: FloatArray, points_r1: FloatArray, pixels: FloatArray, size: tuple[int, int]
-) -> tuple[float, FloatArray, FloatArray]:
-    """(rms, K, T_r1_from_camera) fitted to every marker at its known Σ_R1 position.
+    cv2: Any,
+    K: FloatArray,
+    points_r1: FloatArray,
+    pixels: FloatArray,
+    size: tuple[int, int],
+    dist: FloatArray | None = None,
+) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+    """(rms, K, T_r1_from_camera, dist) fitted to every marker at its known Σ_R1 position
+    (the distortion too, from ``dist``, when given; else fixed at zero).
 
     The union of the board poses is a 3-D control field about 1 m deep: K and the camera's
     pose in Σ_R1 (10 parameters) are fitted to all of it at once, from the planar K
     (calibrateCamera needs an intrinsic guess for a non-planar object).
     """
-    rms, K, _, rvecs, tvecs = cv2.calibrateCamera(
+    distorted = dist is not None
+    rms, K, d, rvecs, tvecs = cv2.calibrateCamera(
         [points_r1.astype(np.float32)],
         [pixels.astype(np.float32)],
         size,
         K.copy(),
-        np.zeros(5),
-        flags=_no_distortion(cv2) | cv2.CALIB_USE_INTRINSIC_GUESS,
+        np.asarray(dist, float).copy() if distorted else np.zeros(5),
+        flags=_distortion_flags(cv2, distorted) | cv2.CALIB_USE_INTRINSIC_GUESS,
         criteria=_criteria(cv2),
     )
-    return float(rms), np.asarray(K, float), invert_transform(_pose(cv2, rvecs[0], tvecs[0]))
+    T = invert_transform(_pose(cv2, rvecs[0], tvecs[0]))
+    return float(rms), np.asarray(K, float), T, np.asarray(d, float).ravel()[:5]
 
 
 def check_points_r1(scenario: Scenario) -> FloatArray:
@@ -222,6 +289,10 @@ def calibration_errors(
             "rotation_error_deg": rotation_angle_deg(T[:3, :3], T0[:3, :3]),
             "C_vs_true_px": {"mean": float(d.mean()), "max": float(d.max())},
         }
+        if calib.distorted or truth.distorted:
+            dist = calib.dist_left if side == "left" else calib.dist_right
+            dist0 = truth.dist_left if side == "left" else truth.dist_right
+            out[side]["dist_error"] = (np.asarray(dist) - np.asarray(dist0)).tolist()
     X = triangulate(
         calib.C_left, calib.C_right, project(truth.C_left, P), project(truth.C_right, P)
     )
@@ -262,6 +333,8 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
         raise CaptureKitError(str(exc)) from None
     pts_board = marker_points_board(cal)
     radius_m = 0.5 * cal.diameter
+    distorted = scenario.cameras.distorted
+    max_h_px = MAX_HOMOGRAPHY_RESIDUAL_DISTORTED_PX if distorted else MAX_HOMOGRAPHY_RESIDUAL_PX
 
     # The cameras sit where the model mounts them; the board where the fixture puts it.
     views: list[int] = []
@@ -286,7 +359,9 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
                     rng = frame_rng(seed, FRAME_BASE + k, index)
                     image = add_noise(clean, scenario.noise, rng) if cal.noisy else quantize(clean)
                     found.append(
-                        detect_markers(cv2, image, cal.rows, cal.cols, radius_m / cal.spacing)
+                        detect_markers(
+                            cv2, image, cal.rows, cal.cols, radius_m / cal.spacing, max_h_px
+                        )
                     )
                 left, right = found
                 if left is None or right is None:
@@ -305,10 +380,12 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
         )
 
     points_r1 = np.concatenate([pts_board @ poses[k][:3, :3].T + poses[k][:3, 3] for k in views])
-    planar_rms, fixture_rms, Ks, T_r1, corrected = [], [], [], [], []
+    planar_rms, fixture_rms, Ks, T_r1, corrected, dists = [], [], [], [], [], []
     for side, px in zip(("left", "right"), pixels, strict=True):
-        rms0, K0, px_corr = _calibrate_planar(cv2, px, size, pts_board, radius_m)
-        rms1, K, T = _fit_to_fixture(cv2, K0, points_r1, np.concatenate(px_corr), size)
+        rms0, K0, px_corr, d0 = _calibrate_planar(cv2, px, size, pts_board, radius_m, distorted)
+        rms1, K, T, d = _fit_to_fixture(
+            cv2, K0, points_r1, np.concatenate(px_corr), size, d0 if distorted else None
+        )
         if rms1 > MAX_FIXTURE_RMS_PX:
             raise CaptureKitError(
                 f"calibrate: {side} camera: the markers do not fit the fixture's board poses"
@@ -319,15 +396,16 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
         Ks.append(K)
         T_r1.append(T)
         corrected.append(px_corr)
+        dists.append(d if distorted else np.zeros(5))
     obj = [pts_board.astype(np.float32)] * len(views)
     stereo_rms, *_, R_cv, T_cv, _, _ = cv2.stereoCalibrate(
         obj,
         [p.astype(np.float32) for p in corrected[0]],
         [p.astype(np.float32) for p in corrected[1]],
         Ks[0],
-        np.zeros(5),
+        dists[0],
         Ks[1],
-        np.zeros(5),
+        dists[1],
         size,
         flags=cv2.CALIB_FIX_INTRINSIC,
         criteria=_criteria(cv2),
@@ -335,7 +413,13 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
     R: FloatArray = np.asarray(R_cv, dtype=np.float64)
     T_lr: FloatArray = np.asarray(T_cv, dtype=np.float64).ravel()
     calib = StereoCalibration.from_parts(
-        Ks[0], Ks[1], T_r1[0], T_r1[1], (fixture_rms[0], fixture_rms[1], float(stereo_rms))
+        Ks[0],
+        Ks[1],
+        T_r1[0],
+        T_r1[1],
+        (fixture_rms[0], fixture_rms[1], float(stereo_rms)),
+        dist_left=dists[0],
+        dist_right=dists[1],
     )
     errors = calibration_errors(scenario, calib, R, T_lr)
     extra = {

@@ -30,6 +30,7 @@ from capturekit.io.calibration import read_calibration
 from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_table, write_table
 from capturekit.io.rosbag import POSE_STAMPED, open_bag, pose_stamped, read_stereo_frames
+from capturekit.vision.undistort import Undistorter
 
 log = logging.getLogger(__name__)
 
@@ -176,6 +177,13 @@ def load_inputs(
     return frames, read_calibration(run_dir / "calibration.json")
 
 
+def undistorter(scenario: Scenario, calibration: StereoCalibration) -> Undistorter:
+    """The images' undistortion with the calibrated lens model (a pass-through when the
+    calibration has none); measure and bench vision both use it."""
+    cams = scenario.cameras
+    return Undistorter(calibration, cams.width_px, cams.height_px)
+
+
 def measure(config: MeasureConfig) -> MeasureResult:
     """Run one algorithm over the recorded stereo pairs of a run."""
     from tqdm import tqdm
@@ -185,6 +193,7 @@ def measure(config: MeasureConfig) -> MeasureResult:
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     factory = get_algorithm(config.algorithm)
     frames, calibration = load_inputs(sc, run_dir)
+    undistort = undistorter(sc, calibration)
     algorithm = factory(vision_context(sc, calibration, frames))  # type: ignore[arg-type]
     n = int(frames["frame"].size)
     latency_ns = round(sc.vision.latency_s * 1e9)
@@ -205,8 +214,9 @@ def measure(config: MeasureConfig) -> MeasureResult:
                     f"{run_dir / 'images.bag'}: frame {frame.index} (stamp {frame.stamp_ns} ns) "
                     "does not match frames.parquet"
                 )
+            left, right = undistort.pair(frame.left, frame.right)
             t_frame = time.perf_counter()
-            m = algorithm.measure(frame.left, frame.right, frame_info(sc, frames, frame.index))  # type: ignore[arg-type]
+            m = algorithm.measure(left, right, frame_info(sc, frames, frame.index))  # type: ignore[arg-type]
             total_ms = (time.perf_counter() - t_frame) * 1e3
             results.append((frame.index, m))
             rows.append(

@@ -81,3 +81,35 @@ def test_missing_or_unparsable_file(tmp_path):
     bad.write_text("[1, 2]")
     with pytest.raises(ArtifactError, match="expected a JSON object"):
         read_calibration(bad)
+
+
+def test_distortion_round_trip_and_older_files_read_as_zeros(tmp_path, calib):
+    path = tmp_path / "calibration.json"
+    write_calibration(path, calib, {})
+    data = json.loads(path.read_text())
+    assert data["intrinsics"]["left"]["dist"] == [0.0] * 5
+    assert not read_calibration(path).distorted
+    t = calib
+    d = StereoCalibration.from_parts(
+        t.K_left,
+        t.K_right,
+        t.T_r1_from_left,
+        t.T_r1_from_right,
+        dist_left=(-0.08, 0.02, 0.001, -0.0005, 0.0),
+        dist_right=(-0.07, 0.01, 0.0, 0.0, 0.0),
+    )
+    write_calibration(path, d, {})
+    back = read_calibration(path)
+    np.testing.assert_array_equal(back.dist_left, d.dist_left)
+    np.testing.assert_array_equal(back.dist_right, d.dist_right)
+    assert back.distorted
+    for side in ("left", "right"):
+        del data["intrinsics"][side]["dist"]
+    path.write_text(json.dumps(data))
+    old = read_calibration(path)
+    np.testing.assert_array_equal(old.dist_left, np.zeros(5))
+    assert not old.distorted
+    data["intrinsics"]["left"]["dist"] = [0.1, 0.2]
+    path.write_text(json.dumps(data))
+    with pytest.raises(ArtifactError, match="intrinsics.left.dist"):
+        read_calibration(path)
