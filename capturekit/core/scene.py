@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +57,20 @@ def scene_state(
         parent = T_o2_r1 if mount.parent is MountFrame.R1 else T_o2_ee
         cameras[name] = parent @ T_parent_from_camera(mount)
     return SceneState(bodies, cameras)
+
+
+def scene_state_from_columns(
+    scenario: Scenario, cols: Mapping[str, np.ndarray], row: int
+) -> SceneState:
+    """The scene at one row of a table with truth columns (truth.parquet, frames.parquet)."""
+    return scene_state(
+        scenario,
+        [cols[f"base_position_{c}"][row] for c in "xyz"],
+        [cols[f"base_quat_{c}"][row] for c in "wxyz"],
+        [cols[f"joint_angle_{k}"][row] for k in range(1, 7)],
+        [cols[f"target_position_{c}"][row] for c in "xyz"],
+        [cols[f"target_quat_{c}"][row] for c in "wxyz"],
+    )
 
 
 def T_r1_from_camera(scenario: Scenario, name: str) -> FloatArray:

@@ -27,6 +27,7 @@ from capturekit.core.measurement import SupportMeasurement
 from capturekit.core.metrics import AXES, ErrorSummary, pose_errors, speed_score
 from capturekit.core.noise import add_noise, frame_rng
 from capturekit.core.scenario import Scenario
+from capturekit.core.scene import scene_state_from_columns
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
@@ -179,9 +180,8 @@ def _initial_study(
 ) -> list[AlgorithmScore]:
     """Frame 0 rendered once, measured under independent noise draws (no tracking)."""
     from capturekit.render.renderer import Renderer
-    from capturekit.stages.render import scene_at_columns
 
-    state = scene_at_columns(sc, frames, 0)
+    state = scene_state_from_columns(sc, frames, 0)
     renderer = Renderer(sc)
     clean = [renderer.render_state(state, cam) for cam in ("base_left", "base_right")]
     renderer.release()

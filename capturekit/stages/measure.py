@@ -22,7 +22,7 @@ from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, rotation
 from capturekit.core.geometry import support_centre_triangle, target_corner_points
 from capturekit.core.measurement import SupportMeasurement
 from capturekit.core.scenario import Scenario
-from capturekit.core.scene import T_r1_from_camera, scene_state
+from capturekit.core.scene import T_r1_from_camera, scene_state_from_columns
 from capturekit.core.truth import ColumnSpec
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import ensure_run_folder
@@ -105,14 +105,7 @@ def reference_points(
     given = (v.pr1_left, v.pr2_left, v.pr1_right, v.pr2_right)
     if all(p is not None for p in given):
         return tuple(np.asarray(p, float) for p in given)  # type: ignore[return-value]
-    state = scene_state(
-        scenario,
-        [frames[f"base_position_{c}"][0] for c in "xyz"],
-        [frames[f"base_quat_{c}"][0] for c in "wxyz"],
-        [frames[f"joint_angle_{k}"][0] for k in range(1, 7)],
-        [frames[f"target_position_{c}"][0] for c in "xyz"],
-        [frames[f"target_quat_{c}"][0] for c in "wxyz"],
-    )
+    state = scene_state_from_columns(scenario, frames, 0)
     T_t = state.bodies["target"]
     tgt = scenario.target
     Q = support_centre_triangle(tgt)

@@ -99,18 +99,6 @@ def vision_rows(scenario: Scenario, truth: TruthTrajectory) -> np.ndarray:
     return rows
 
 
-def scene_at_columns(scenario: Scenario, cols: dict[str, np.ndarray], row: int) -> SceneState:
-    """The scene at one row of a table with truth columns (truth.parquet, frames.parquet)."""
-    return scene_state(
-        scenario,
-        [cols[f"base_position_{c}"][row] for c in "xyz"],
-        [cols[f"base_quat_{c}"][row] for c in "wxyz"],
-        [cols[f"joint_angle_{k}"][row] for k in range(1, 7)],
-        [cols[f"target_position_{c}"][row] for c in "xyz"],
-        [cols[f"target_quat_{c}"][row] for c in "wxyz"],
-    )
-
-
 def scene_at(scenario: Scenario, truth: TruthTrajectory, row: int) -> SceneState:
     return scene_state(
         scenario,

@@ -11,12 +11,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from capturekit.core.camera import T_parent_from_camera
 from capturekit.core.frames import (
     FloatArray,
     invert_transform,
     quat_wxyz_from_rotation,
-    rotation_from_euler_zyx_deg,
-    transform,
 )
 from capturekit.core.geometry import target_support_frames
 from capturekit.core.kinematics import ArmGeometry
@@ -101,8 +100,8 @@ def tf_tree(
         ("ee_left", cams.ee_left),
         ("ee_right", cams.ee_right),
     ):
-        T = transform(rotation_from_euler_zyx_deg(mount.attitude_deg).as_matrix(), mount.position)
-        statics.append(static("r1" if mount.parent is MountFrame.R1 else "ee", f"camera_{name}", T))
+        parent = "r1" if mount.parent is MountFrame.R1 else "ee"
+        statics.append(static(parent, f"camera_{name}", T_parent_from_camera(mount)))
     return dynamic, statics
 
 
