@@ -154,6 +154,72 @@ def measure(
 @run_option
 @scenario_options
 @click.option(
+    "--sensing",
+    type=click.Choice(["vision", "truth", "recorded"]),
+    default="vision",
+    show_default=True,
+    help="vision: render and measure in the loop; truth: ideal poses; recorded: a recorded "
+    "run's measurement errors (measurements.parquet of --recorded-run).",
+)
+@click.option(
+    "--algorithm",
+    default="subpixel",
+    show_default=True,
+    help="Vision algorithm (--sensing vision).",
+)
+@click.option(
+    "--latency-compensation/--no-latency-compensation",
+    default=None,
+    help="Fuse delayed poses at their image time (default: the scenario's navigation setting).",
+)
+@click.option(
+    "--recorded-run",
+    type=click.Path(path_type=Path, file_okay=False, exists=True),
+    default=None,
+    help="Run folder with measurements.parquet and frames.parquet (default: --run).",
+)
+def replay(
+    run_dir: Path,
+    scenario_path: Path | None,
+    overrides: tuple[str, ...],
+    quiet: bool,
+    sensing: str,
+    algorithm: str,
+    latency_compensation: bool | None,
+    recorded_run: Path | None,
+) -> None:
+    """Closed-loop GNC on the chaser's own measurements: closed_loop.parquet, .bag, events.json."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.replay import ReplayConfig, parse_sensing
+    from capturekit.stages.replay import replay as run_replay
+
+    _logging(quiet)
+    config = ReplayConfig(
+        load_scenario(scenario_path, overrides),
+        run_dir,
+        sensing=parse_sensing(sensing),
+        algorithm=algorithm,
+        latency_compensation=latency_compensation,
+        recorded_run=recorded_run,
+        quiet=quiet,
+    )
+    ev = run_replay(config).events
+    reached = ev["reached_desired_pose_s"]
+    overall = ev["tracking"]["overall"]
+    click.echo(
+        f"replay: {sensing}, desired pose "
+        + (f"reached at {reached:.2f} s (paper: 68.25 s)" if reached is not None else "not reached")
+        + f", tracking max {1e3 * (overall['position_max_m'] or float('nan')):.1f} mm / "
+        f"{overall['attitude_max_deg'] or float('nan'):.2f} deg, "
+        f"propellant {ev['propellant_kg']:.3f} kg, {ev['realtime_factor']:.1f}x real time "
+        f"-> {run_dir / 'events.json'}"
+    )
+
+
+@main.command()
+@run_option
+@scenario_options
+@click.option(
     "--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Frame of images.bag."
 )
 @click.option("--side", type=click.Choice(["left", "right"]), default="left", show_default=True)

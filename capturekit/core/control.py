@@ -64,10 +64,18 @@ class NavState:
 
 @dataclass(frozen=True)
 class ChaserCommand:
-    """Force and torque on the base (base frame, at its CM) and the arm's joint torques."""
+    """Force and torque on the base (base frame, at its CM) until the next GNC instant.
+
+    ``segments``, when given, is the thrusters' piecewise-constant wrench within the period
+    (``core.thrusters``): (control steps, force, torque) in order, nothing after the last;
+    ``force_base_xyz`` and ``torque_base_xyz`` are then its means.
+    """
 
     force_base_xyz: FloatArray
     torque_base_xyz: FloatArray
+    segments: (
+        tuple[tuple[int, tuple[float, float, float], tuple[float, float, float]], ...] | None
+    ) = None
 
 
 class Navigator(Protocol):

@@ -121,10 +121,37 @@ class InitialState:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ThrusterUnit:
+    position: Vec3 = param(shape=(3,), doc="nozzle in the base CM frame, m")
+    direction: Vec3 = param(shape=(3,), doc="direction of the force on the base (unit)")
+
+    def validate(self, prefix: str) -> None:
+        if float(np.linalg.norm(self.direction)) < 1e-9:
+            raise ScenarioError(f"{prefix}.direction: expected a non-zero vector, got [0, 0, 0]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ThrustersConfig:
+    """On/off reaction thrusters of the base (docs/closed-loop.md)."""
+
+    force_n: float = param(gt=0.0, le=1000.0, doc="thrust of one thruster")
+    min_on_time_s: float = param(0.01, ge=0.0, le=1.0, doc="minimum impulse bit / thrust")
+    isp_s: float = param(220.0, gt=0.0, le=5000.0, doc="specific impulse")
+    units: tuple[ThrusterUnit, ...] = param()
+
+    def validate(self, prefix: str) -> None:
+        if len(self.units) < 6:
+            raise ScenarioError(
+                f"{prefix}.units: expected at least 6 thrusters, got {len(self.units)}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
 class ChaserConfig:
     base: BaseConfig = param()
     arm: ArmConfig = param()
     initial: InitialState = param()
+    thrusters: ThrustersConfig = param()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -215,9 +242,24 @@ class CamerasConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class OutageConfig:
+    """A stretch of image times during which the support is out of the cameras' view."""
+
+    start_s: float = param(ge=0.0)
+    end_s: float = param(gt=0.0)
+
+    def validate(self, prefix: str) -> None:
+        if self.end_s <= self.start_s:
+            raise ScenarioError(
+                f"{prefix}.end_s: expected more than start_s ({self.start_s}), got {self.end_s}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
 class VisionConfig:
     rate_hz: float = param(4.0, gt=0.0, le=200.0)
     latency_s: float = param(0.5, ge=0.0, le=10.0, doc="image time to result (Section 6.2.2)")
+    outages: tuple[OutageConfig, ...] = param((), doc="closed loop: support out of view")
     # The operator's reference points (Section 4.2.4) in pixels of the first frame; when
     # absent they are derived from the first frame's truth (the operator's click).
     pr1_left: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, left image")
@@ -333,6 +375,39 @@ class CaptureConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class GyroConfig:
+    """Rate gyro of the base: white noise and a random-walk bias, per axis."""
+
+    noise_density_deg_sqrt_s: float = param(0.001, ge=0.0, doc="angle random walk")
+    bias_initial_deg_s: float = param(0.005, ge=0.0, doc="1σ of the initial bias")
+    bias_walk_deg_s_sqrt_s: float = param(1e-5, ge=0.0, doc="rate random walk of the bias")
+
+
+@dataclass(frozen=True, kw_only=True)
+class NavigationConfig:
+    """The relative-navigation Kalman filter (docs/closed-loop.md)."""
+
+    gyro: GyroConfig = param(GyroConfig())
+    latency_compensation: bool = param(True, doc="fuse at the image time, re-propagate")
+    reference_range_m: float = param(4.6, gt=0.0, doc="range of the vision noise figures")
+    position_std_m: Vec3 = param(shape=(3,), gt=0.0, doc="vision 1σ in Σ_R1 at that range")
+    attitude_std_deg: Vec3 = param(shape=(3,), gt=0.0, doc="vision 1σ in Σ_R2 at that range")
+    min_std_scale: float = param(0.2, gt=0.0, le=1.0, doc="floor of the range scaling")
+    acceleration_noise: float = param(2e-4, ge=0.0, doc="relative acceleration, m/s²/√Hz")
+    target_rate_noise: float = param(3e-4, ge=0.0, doc="target angular rate, rad/s²/√Hz")
+    initial_velocity_std: float = param(0.05, gt=0.0, doc="m/s")
+    initial_rate_std_deg_s: float = param(1.0, gt=0.0)
+    gate_probability: float = param(0.9999, gt=0.5, lt=1.0, doc="χ² gate of the innovations")
+    max_rejections: int = param(8, ge=1, doc="consecutive rejections before a re-initialisation")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClosedLoopConfig:
+    duration_s: float = param(gt=0.0, le=3600.0, doc="length of the closed-loop run")
+    render_workers: int = param(0, ge=0, le=64, doc="rendering processes (0: one per core)")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Scenario:
     """A whole mission scenario; ``pipelines/paper2010.toml`` is the paper's."""
 
@@ -348,6 +423,8 @@ class Scenario:
     calibration: CalibrationConfig = param(CalibrationConfig())
     approach: ApproachConfig = param()
     capture: CaptureConfig = param(CaptureConfig())
+    navigation: NavigationConfig = param()
+    closed_loop: ClosedLoopConfig = param()
 
     @property
     def seed(self) -> int:

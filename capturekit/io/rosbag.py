@@ -7,7 +7,7 @@ Foxglove opens them directly; ``rosbags.rosbag2.Reader`` and evo (``evo_traj bag
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -209,6 +209,83 @@ def write_truth_bag(
                     ]
                 ),
             )
+
+    write_bag(path, fill)
+
+
+def write_closed_loop_bag(
+    path: Path,
+    truth: TruthTrajectory,
+    table: Mapping[str, np.ndarray],
+    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+    static_frames: list[StaticFrame],
+) -> None:
+    """``closed_loop.bag``: truth, navigation estimate and vision poses of Σ_R2 in Σ_R1
+    (``/truth/target_pose``, ``/nav/target_pose``, ``/vision/target_pose`` stamped at the
+    image time), joint states and TF, from the closed-loop table's rows and their truth."""
+    stamps = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
+
+    def pose_at(prefix: str, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+        p = np.array([table[f"{prefix}_position_{c}"][i] for c in "xyz"], float)
+        q = np.array([table[f"{prefix}_quat_{c}"][i] for c in "wxyz"], float)
+        return (p, q) if np.all(np.isfinite(p)) and np.all(np.isfinite(q)) else None
+
+    def fill(bag: BagWriter) -> None:
+        for topic in ("/truth/target_pose", "/nav/target_pose", "/vision/target_pose"):
+            bag.add(topic, POSE_STAMPED)
+        bag.add("/joint_states", JOINT_STATE)
+        bag.add("/tf", TF_MESSAGE)
+        bag.add("/tf_static", TF_MESSAGE, latched=True)
+        t0 = int(stamps[0]) if stamps.size else 0
+        bag.write(
+            "/tf_static",
+            t0,
+            _T[TF_MESSAGE](
+                transforms=[
+                    transform_stamped(t0, s.parent, s.child, s.position_xyz, s.quat_wxyz)
+                    for s in static_frames
+                ]
+            ),
+        )
+        JointState = _T[JOINT_STATE]
+        vision: list[tuple[int, Any]] = []
+        for i, ns in enumerate(stamps.tolist()):
+            for topic, prefix in (
+                ("/truth/target_pose", "r1_r2"),
+                ("/nav/target_pose", "est_r1_r2"),
+            ):
+                pq_ = pose_at(prefix, i)
+                if pq_ is not None:
+                    bag.write(topic, ns, pose_stamped(ns, "r1", *pq_))
+            meas = pose_at("meas_r1_r2", i)
+            if meas is not None:
+                # Stamped with the image time (the measurement's validity), written in
+                # stamp order after the loop.
+                img_ns = round(float(table["meas_time"][i]) * 1e9)
+                vision.append((img_ns, pose_stamped(img_ns, "r1", *meas)))
+            bag.write(
+                "/joint_states",
+                ns,
+                JointState(
+                    header=_header(ns, ""),
+                    name=JOINT_NAMES,
+                    position=truth.joint_angles_rad[i].copy(),
+                    velocity=truth.joint_rates_rad_s[i].copy(),
+                    effort=truth.joint_torques_nm[i].copy(),
+                ),
+            )
+            bag.write(
+                "/tf",
+                ns,
+                _T[TF_MESSAGE](
+                    transforms=[
+                        transform_stamped(ns, parent, child, p[i], q[i])
+                        for child, (parent, p, q) in tf_frames.items()
+                    ]
+                ),
+            )
+        for ns, msg in sorted(vision, key=lambda v: v[0]):
+            bag.write("/vision/target_pose", ns, msg)
 
     write_bag(path, fill)
 

@@ -17,6 +17,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -52,11 +53,24 @@ from capturekit.core.geometry import target_support_frames
 from capturekit.core.orbit import cw_acceleration_xyz
 from capturekit.core.scenario import OrbitModel, Scenario
 from capturekit.core.truth import TruthTrajectory
+from capturekit.errors import ScenarioError
 from capturekit.sim.models import Models, build_models, free_joint_positions
 
 log = logging.getLogger(__name__)
 
 ProgressCallback = Callable[[int, int], None]
+
+
+class Sampler(Protocol):
+    """A sensor sampled from the truth at its own rate (e.g. the cameras in the loop).
+
+    ``sample`` gets the DART positions of both skeletons (root rotation vector, root
+    position, then the joints) before the GNC instant at the same step.
+    """
+
+    rate_hz: float
+
+    def sample(self, time_s: float, chaser_q: FloatArray, target_q: FloatArray) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -215,8 +229,10 @@ class Simulator:
         scenario: Scenario,
         navigator: Navigator | None = None,
         controller: ChaserController | None = None,
+        samplers: Sequence[Sampler] = (),
     ):
         self.scenario = scenario
+        self.samplers = list(samplers)
         self.models: Models = build_models(scenario)
         self._set_initial_state()
         m = self.models
@@ -337,11 +353,21 @@ class Simulator:
         ).tolist()
         qc_l = qc.tolist()
         R_t = _free_joint_rotation(qt_l[:3])
-        force_b: list[float] = [0.0, 0.0, 0.0]
-        torque_b: list[float] = [0.0, 0.0, 0.0]
+        force_b: Sequence[float] = [0.0, 0.0, 0.0]
+        torque_b: Sequence[float] = [0.0, 0.0, 0.0]
         tau_target_body: list[float] = [0.0, 0.0, 0.0]
         zero3: Vec3 = (0.0, 0.0, 0.0)
         report_every = max(1, n_steps // 200)
+        samplers: list[tuple[int, Sampler]] = []
+        for sampler in self.samplers:
+            per = sim.control_rate_hz / sampler.rate_hz
+            if abs(per - round(per)) > 1e-9 or round(per) < 1:
+                raise ScenarioError(
+                    f"vision.rate_hz: expected a divisor of simulation.control_rate_hz "
+                    f"({sim.control_rate_hz}), got {sampler.rate_hz}"
+                )
+            samplers.append((round(per), sampler))
+        step_wrench: list[tuple[Sequence[float], Sequence[float]]] = []
         t_wall = time.perf_counter()
         for k in range(n_rows):
             R_b = _free_joint_rotation(qc_l[:3])
@@ -354,6 +380,9 @@ class Simulator:
             log_ht.append(h_t)
             if k == n_steps:
                 break
+            for every, sampler in samplers:
+                if k % every == 0:
+                    sampler.sample(k * dt_ctrl, qc, np.array(qt_l))
             if k % gnc_every == 0:
                 # The navigation inputs are built as before, from DART's base frame and
                 # scipy's rotation vector map: the guidance differentiates numerically, which
@@ -364,8 +393,17 @@ class Simulator:
                 target_state = _rigid_state(np.array(qt_l), np.array(dqt_l))
                 nav = self.navigator.update(k * dt_ctrl, base_state, target_state)
                 cmd = self.controller.command(nav)
-                force_b = np.asarray(cmd.force_base_xyz, dtype=float).tolist()
-                torque_b = np.asarray(cmd.torque_base_xyz, dtype=float).tolist()
+                if cmd.segments is None:
+                    force_b = np.asarray(cmd.force_base_xyz, dtype=float).tolist()
+                    torque_b = np.asarray(cmd.torque_base_xyz, dtype=float).tolist()
+                    step_wrench = []
+                else:
+                    # Thruster pulses: the wrench of each control step of the period.
+                    step_wrench = [(f, t) for n, f, t in cmd.segments for _ in range(n)]
+                    pad = gnc_every - len(step_wrench)
+                    step_wrench += [((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))] * max(pad, 0)
+            if step_wrench:
+                force_b, torque_b = step_wrench[k % gnc_every]
             if k % tgt_every == 0:
                 omega_body = np.array(mat3_t_vec(R_t, dqt_l[:3]))
                 tau = self.target_controller.torque_body(mat3_array(R_t), omega_body)

@@ -1,0 +1,422 @@
+"""Stage ``replay``: the closed-loop mission on the chaser's own measurements.
+
+DART dynamics, the cameras in the loop at the vision rate (rendered, measured by the
+chosen algorithm, delivered after the latency), the navigation filter, guidance, control
+and thrusters (``core.gnc``). Writes ``closed_loop.parquet``, ``closed_loop.bag`` and
+``events.json`` (docs/closed-loop-schema.md).
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, rotation_from_quat_wxyz
+from capturekit.core.gnc import ClosedLoopGNC, GncRecord
+from capturekit.core.scenario import Scenario
+from capturekit.core.truth import ColumnSpec, TruthTrajectory
+from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.manifest import record_stage
+from capturekit.io.parquet import write_table
+from capturekit.io.rosbag import write_closed_loop_bag
+
+log = logging.getLogger(__name__)
+
+CLOSED_LOOP_PARQUET = "closed_loop.parquet"
+CLOSED_LOOP_SCHEMA = "capturekit.closed_loop/1"
+CLOSED_LOOP_BAG = "closed_loop.bag"
+EVENTS_JSON = "events.json"
+EVENTS_SCHEMA = "capturekit.events/1"
+WITHIN_RANGE_M = 2.0  # the paper's "closer than 2 m" error bounds
+_GYRO_STREAM = 0x6779  # "gy": the gyro's random stream, apart from the images'
+
+
+class Sensing(enum.Enum):
+    """Where the navigation's pose measurements come from."""
+
+    VISION = "vision"  # rendered and measured in the loop
+    TRUTH = "truth"  # ideal measurements
+    RECORDED = "recorded"  # a recorded run's measurement errors (measurements.parquet)
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Inputs of ``replay``."""
+
+    scenario: Scenario
+    run_dir: Path
+    sensing: Sensing = Sensing.VISION
+    algorithm: str = "subpixel"
+    latency_compensation: bool | None = None  # None: the scenario's navigation setting
+    recorded_run: Path | None = None  # --sensing recorded: where measurements.parquet is
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    run_dir: Path
+    events: dict[str, Any]
+    wall_time_s: float
+
+    @property
+    def table_path(self) -> Path:
+        return self.run_dir / CLOSED_LOOP_PARQUET
+
+
+def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
+    """Schema of closed_loop.parquet (docs/closed-loop-schema.md)."""
+    specs = [
+        ColumnSpec("time", "s", "GNC instant"),
+        ColumnSpec("phase", "", "acquire, approach, station_keep, capture, captured", "str"),
+    ]
+
+    def pose(prefix: str, desc: str) -> list[ColumnSpec]:
+        return [ColumnSpec(f"{prefix}_position_{c}", "m", desc) for c in "xyz"] + [
+            ColumnSpec(f"{prefix}_quat_{c}", "1", desc) for c in "wxyz"
+        ]
+
+    def vec(prefix: str, unit: str, desc: str) -> list[ColumnSpec]:
+        return [ColumnSpec(f"{prefix}_{c}", unit, desc) for c in "xyz"]
+
+    specs += pose("r1_r2", "Σ_R2 in Σ_R1, truth") + pose("r1_cap", "Σ_Cap in Σ_R1, truth")
+    specs += pose("base", "base CM in Σ_O2, truth") + pose("target", "target CM in Σ_O2, truth")
+    specs += [ColumnSpec(f"joint_angle_{k}", "rad", "truth") for k in range(1, 7)]
+    specs += [ColumnSpec(f"joint_rate_{k}", "rad/s", "truth") for k in range(1, 7)]
+    specs += pose("ref_r1_r2", "guidance reference of Σ_R2 in Σ_R1")
+    specs += pose("est_r1_r2", "navigation estimate of Σ_R2 in Σ_R1")
+    specs += vec("est_velocity", "m/s", "estimated rate of R2's origin, R1 axes")
+    specs += vec("est_omega", "rad/s", "estimated rate of R2 relative to R1, R1 axes")
+    specs += vec("est_gyro_bias", "rad/s", "estimated gyro bias")
+    for name, unit in (
+        ("position", "m"),
+        ("velocity", "m/s"),
+        ("attitude", "rad"),
+        ("omega", "rad/s"),
+        ("gyro_bias", "rad/s"),
+    ):
+        specs += vec(f"std_{name}", unit, f"1σ of the filter's {name} error state")
+    specs += vec("err_position", "m", "estimate − truth, R1→R2 position, R1 axes")
+    specs += vec("err_attitude", "deg", "rotation vector of R_est R_truthᵀ")
+    specs.append(ColumnSpec("nees", "1", "NEES of the R1→R2 pose (6 dof)"))
+    specs.append(ColumnSpec("meas_time", "s", "image time of the measurement arrived now"))
+    specs.append(ColumnSpec("meas_status", "", "its vision status, none when none", "str"))
+    specs.append(ColumnSpec("meas_accepted", "1", "1 when fused", "int64"))
+    specs += pose("meas_r1_r2", "the measurement")
+    specs += vec("cmd_force", "N", "force asked of the thrusters, base axes")
+    specs += vec("cmd_torque", "N·m", "torque asked of the thrusters, base axes")
+    specs += vec("thrust_force", "N", "mean thruster force over the step, base axes")
+    specs += vec("thrust_torque", "N·m", "mean thruster torque over the step, base axes")
+    specs += [
+        ColumnSpec(f"thruster_on_ms_{i:02d}", "ms", f"on-time of thruster {i}")
+        for i in range(1, n_thrusters + 1)
+    ]
+    specs.append(ColumnSpec("propellant_kg", "kg", "propellant used so far"))
+    return specs
+
+
+def _quat(R: FloatArray) -> FloatArray:
+    if not np.all(np.isfinite(R)):
+        return np.full(4, np.nan)
+    return quat_wxyz_from_rotation(Rotation.from_matrix(R))
+
+
+def _pose_values(T: FloatArray) -> list[float]:
+    return [*np.asarray(T[:3, 3], float).tolist(), *_quat(T[:3, :3]).tolist()]
+
+
+def _row(
+    rec: GncRecord, truth_cols: dict[str, FloatArray], k: int, n_thr: int, step_ms: float
+) -> tuple[list[Any], FloatArray, FloatArray]:
+    """One table row; also the pose error (6,) and its NEES input."""
+    cols = truth_cols
+    T_true = np.eye(4)
+    T_true[:3, 3] = [cols[f"r1_r2_position_{c}"][k] for c in "xyz"]
+    T_true[:3, :3] = rotation_from_quat_wxyz(
+        [cols[f"r1_r2_quat_{c}"][k] for c in "wxyz"]
+    ).as_matrix()
+    err = np.full(6, np.nan)
+    if rec.nav_valid:
+        err[:3] = rec.T_est[:3, 3] - T_true[:3, 3]
+        err[3:] = Rotation.from_matrix(rec.T_est[:3, :3] @ T_true[:3, :3].T).as_rotvec()
+    # NEES in the filter's own error coordinates: attitude right-multiplicative in Σ_R2.
+    nees = np.nan
+    if rec.nav_valid and np.all(np.isfinite(rec.pose_cov)):
+        e = err.copy()
+        e[3:] = Rotation.from_matrix(T_true[:3, :3].T @ rec.T_est[:3, :3]).as_rotvec()
+        nees = float(e @ np.linalg.solve(rec.pose_cov, e))
+    truth_part: list[Any] = []
+    for prefix in ("r1_r2", "r1_cap", "base", "target"):
+        truth_part += [cols[f"{prefix}_position_{c}"][k] for c in "xyz"]
+        truth_part += [cols[f"{prefix}_quat_{c}"][k] for c in "wxyz"]
+    truth_part += [cols[f"joint_angle_{j}"][k] for j in range(1, 7)]
+    truth_part += [cols[f"joint_rate_{j}"][k] for j in range(1, 7)]
+    a = rec.arrival
+    meas_T = a.T_r1_from_r2 if a is not None and a.T_r1_from_r2 is not None else None
+    th = rec.thrusters
+    on_ms = [s * step_ms for s in th.on_steps] if th is not None else [0.0] * n_thr
+    row = [
+        rec.time_s,
+        rec.phase.value,
+        *truth_part,
+        *_pose_values(rec.T_ref),
+        *_pose_values(rec.T_est),
+        *rec.velocity_in_r1.tolist(),
+        *rec.omega_in_r1.tolist(),
+        *rec.gyro_bias.tolist(),
+        *rec.std[0:3].tolist(),
+        *rec.std[3:6].tolist(),
+        *rec.std[6:9].tolist(),
+        *rec.std[9:12].tolist(),
+        *rec.std[12:15].tolist(),
+        *err[:3].tolist(),
+        *np.degrees(err[3:]).tolist(),
+        nees,
+        a.image_time_s if a is not None else np.nan,
+        a.status if a is not None else "none",
+        int(rec.accepted),
+        *(_pose_values(meas_T) if meas_T is not None else [np.nan] * 7),
+        *rec.cmd_force.tolist(),
+        *rec.cmd_torque.tolist(),
+        *(th.mean_force_xyz.tolist() if th is not None else [0.0] * 3),
+        *(th.mean_torque_xyz.tolist() if th is not None else [0.0] * 3),
+        *on_ms,
+        rec.propellant_kg,
+    ]
+    return row, err, np.array([nees])
+
+
+def _tracking(err: FloatArray, mask: np.ndarray) -> dict[str, float | int | None]:
+    e = err[mask]
+    if e.shape[0] == 0:
+        return {"samples": 0, "position_max_m": None, "attitude_max_deg": None,
+                "position_rms_m": None, "attitude_rms_deg": None}  # fmt: skip
+    pos = np.linalg.norm(e[:, :3], axis=1)
+    att = np.degrees(np.linalg.norm(e[:, 3:], axis=1))
+    return {
+        "samples": int(e.shape[0]),
+        "position_max_m": float(pos.max()),
+        "attitude_max_deg": float(att.max()),
+        "position_rms_m": float(np.sqrt(np.mean(pos**2))),
+        "attitude_rms_deg": float(np.sqrt(np.mean(att**2))),
+    }
+
+
+def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
+    from capturekit.stages import sensors
+
+    args = (scenario, sim.T_base_from_r1, sim.T_target_from_r2, sim.T_target_from_cap)
+    if config.sensing is Sensing.TRUTH:
+        return sensors.TruthSource(*args)
+    if config.sensing is Sensing.RECORDED:
+        return sensors.RecordedSource(*args, run_dir=config.recorded_run or config.run_dir)
+    from capturekit.io.calibration import read_calibration
+
+    cal_path = config.run_dir / "calibration.json"
+    if not cal_path.exists():
+        raise ArtifactError(
+            f"{cal_path}: not found (--sensing vision needs the stereo calibration: "
+            "run `capturekit calibrate` first)"
+        )
+    return sensors.VisionSource(
+        *args,
+        calibration=read_calibration(cal_path),
+        algorithm=config.algorithm,
+        workers=sensors.default_workers(scenario.closed_loop.render_workers),
+    )
+
+
+def replay(config: ReplayConfig) -> ReplayResult:
+    """Fly the closed loop and write closed_loop.parquet, closed_loop.bag, events.json."""
+    from tqdm import tqdm
+
+    from capturekit.sim.engine import Simulator
+    from capturekit.stages.simulate import tf_tree
+    from capturekit.vision.algorithms import get_algorithm
+
+    sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    if config.sensing is Sensing.VISION:
+        get_algorithm(config.algorithm)  # an unknown name fails before any work
+    duration = sc0.closed_loop.duration_s
+    sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
+    t_start = time.perf_counter()
+    sim = Simulator(sc)
+    source = _source(config, sim, sc)
+    rng = np.random.default_rng(np.random.SeedSequence([sc.seed, _GYRO_STREAM]))
+    gnc = ClosedLoopGNC(
+        sc,
+        source,
+        sim.T_base_from_r1,
+        sim.T_target_from_r2,
+        sim.chaser_mass_kg,
+        sim.chaser_inertia_base,
+        rng,
+        latency_compensation=config.latency_compensation,
+    )
+    sim.navigator = gnc
+    sim.controller = gnc
+    sim.samplers = [source]
+    n_steps = round(duration * sc.simulation.control_rate_hz)
+    try:
+        with tqdm(
+            total=n_steps,
+            desc=f"replay {config.sensing.value}",
+            unit="step",
+            file=sys.stderr,
+            disable=config.quiet,
+            leave=False,
+        ) as bar:
+            result = sim.run(progress=lambda k, n: bar.update(k - bar.n))
+    finally:
+        source.close()
+    loop_wall = time.perf_counter() - t_start
+    truth = result.truth
+    cols = truth.to_columns()
+    step_s = 1.0 / sc.simulation.control_rate_hz
+    n_thr = gnc.thrusters.count
+    rows, errs, nees = [], [], []
+    ks = []
+    for rec in gnc.records:
+        k = round(rec.time_s / step_s)
+        ks.append(k)
+        row, err, ne = _row(rec, cols, k, n_thr, step_s * 1e3)
+        rows.append(row)
+        errs.append(err)
+        nees.append(ne[0])
+    specs = closed_loop_columns(n_thr)
+    table = {
+        s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)
+        for i, s in enumerate(specs)
+    }
+    err_arr, nees_arr = np.array(errs), np.array(nees)
+    events = _events(config, sc, gnc, table, err_arr, nees_arr, loop_wall, duration)
+    meta = {
+        "scenario": sc.scenario.name,
+        "scenario_sha256": sc.digest(),
+        "seed": sc.seed,
+        "sensing": config.sensing.value,
+        "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
+        "latency_compensation": events["latency_compensation"],
+    }
+    write_table(run_dir / CLOSED_LOOP_PARQUET, table, specs, CLOSED_LOOP_SCHEMA, meta)
+    sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
+    dynamic, statics = tf_tree(sc, sub)
+    write_closed_loop_bag(run_dir / CLOSED_LOOP_BAG, sub, table, dynamic, statics)
+    atomic_write_bytes(
+        run_dir / EVENTS_JSON, (json.dumps(events, indent=2, allow_nan=False) + "\n").encode()
+    )
+    wall = time.perf_counter() - t_start
+    record_stage(
+        run_dir,
+        "replay",
+        scenario_name=sc.scenario.name,
+        scenario_sha256=sc.digest(),
+        seed=sc.seed,
+        wall_time_s=wall,
+        artifacts=[CLOSED_LOOP_PARQUET, CLOSED_LOOP_BAG, EVENTS_JSON],
+        extra={
+            "sensing": config.sensing.value,
+            "algorithm": meta["algorithm"],
+            "latency_compensation": events["latency_compensation"],
+            "realtime_factor": events["realtime_factor"],
+        },
+    )
+    reached = events["reached_desired_pose_s"]
+    log.info(
+        "closed loop (%s): desired pose %s, tracking %.1f mm / %.2f° max, %.1f× real time",
+        config.sensing.value,
+        f"reached at {reached:.2f} s" if reached is not None else "not reached",
+        1e3 * (events["tracking"]["overall"]["position_max_m"] or np.nan),
+        events["tracking"]["overall"]["attitude_max_deg"] or np.nan,
+        events["realtime_factor"],
+    )
+    return ReplayResult(run_dir, events, wall)
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def _events(
+    config: ReplayConfig,
+    sc: Scenario,
+    gnc: ClosedLoopGNC,
+    table: dict[str, np.ndarray],
+    err: FloatArray,
+    nees: FloatArray,
+    loop_wall_s: float,
+    duration_s: float,
+) -> dict[str, Any]:
+    t = table["time"]
+    valid = np.isfinite(err[:, 0])
+    rng_m = np.linalg.norm(np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"]), axis=1)
+    T_true = np.tile(np.eye(4), (t.size, 1, 1))
+    T_true[:, :3, 3] = np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"])
+    q = np.column_stack([table[f"r1_r2_quat_{c}"] for c in "wxyz"])
+    T_true[:, :3, :3] = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    reached_truth = next(
+        (float(t[i]) for i in range(t.size) if gnc.within_thresholds(T_true[i])), None
+    )
+    ok_nees = nees[np.isfinite(nees)]
+    dof = 6
+    n = ok_nees.size
+    statuses = [a.status for a in gnc.arrivals]
+    latency_comp = gnc.filter.config.latency_compensation
+    return {
+        "schema": EVENTS_SCHEMA,
+        "scenario": sc.scenario.name,
+        "seed": sc.seed,
+        "sensing": config.sensing.value,
+        "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
+        "latency_compensation": latency_comp,
+        "planner": None,
+        "duration_s": duration_s,
+        "reached_desired_pose_s": gnc.reached_s,
+        "reached_desired_pose_truth_s": reached_truth,
+        "paper_reached_desired_pose_s": 68.25,
+        "capture_started_s": None,
+        "captured_s": None,
+        "success": gnc.reached_s is not None,
+        "failure_reason": None if gnc.reached_s is not None else "desired pose not reached",
+        "min_clearance_m": None,
+        "collisions": [],
+        "propellant_kg": gnc.propellant_kg,
+        "tracking": {
+            "overall": _tracking(err, valid),
+            "within_2m": _tracking(err, valid & (rng_m < WITHIN_RANGE_M)),
+        },
+        "nees": {
+            "mean": _finite(float(ok_nees.mean())) if n else None,
+            "lower": float(chi2.ppf(0.025, dof * n) / n) if n else None,
+            "upper": float(chi2.ppf(0.975, dof * n) / n) if n else None,
+            "dof": dof,
+            "samples": n,
+            "fraction_within_95": float(np.mean(ok_nees <= chi2.ppf(0.95, dof))) if n else None,
+        },
+        "measurements": {
+            "frames": len(statuses),
+            "ok": int(sum(s == "ok" for s in statuses)),
+            "accepted": int(sum(r.accepted for _, r in gnc.fusions)),
+            "rejected": int(sum(not r.accepted for _, r in gnc.fusions)),
+        },
+        "wall_time_s": loop_wall_s,
+        "realtime_factor": duration_s / loop_wall_s if loop_wall_s > 0 else None,
+    }
+
+
+def parse_sensing(text: str) -> Sensing:
+    try:
+        return Sensing(text)
+    except ValueError:
+        names = ", ".join(s.value for s in Sensing)
+        raise ScenarioError(f"--sensing: expected one of {names}, got {text!r}") from None
