@@ -35,7 +35,7 @@ from capturekit.core.thrusters import ThrusterCommand, ThrusterSet
 class Phase(enum.Enum):
     """Mission phase of the closed loop (docs/closed-loop-schema.md)."""
 
-    ACQUIRE = "acquire"  # no estimate yet: thrusters off
+    ACQUIRE = "acquire"  # no converged estimate yet: thrusters off
     APPROACH = "approach"  # straight-line final approach (Eq. 49)
     STATION_KEEP = "station_keep"  # within the capture thresholds
     CAPTURE = "capture"
@@ -198,7 +198,7 @@ class ClosedLoopGNC:
         T = f.T_r1_from_r2()
         vel, omega, w_b = f.relative_rates(self._gyro)
         nav = NavState(time_s, T, vel, omega, w_b)
-        if self.guidance is None:
+        if self.guidance is None and self._converged():
             self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)
             self.controller = ApproachController(
                 self.guidance, self.scenario.approach, self.mass_kg, self.inertia_base
@@ -209,6 +209,18 @@ class ClosedLoopGNC:
             self.reached_s = time_s
         self._pending = self._record(time_s, nav, last, accepted)
         return nav
+
+    def _converged(self) -> bool:
+        """Whether the filter's attitude and velocity uncertainties allow the approach."""
+        s = self.filter.state
+        if s is None:
+            return False
+        c = self.scenario.navigation
+        sd = np.sqrt(np.maximum(np.diag(s.cov), 0.0))
+        return bool(
+            np.degrees(sd[6:9]).max() <= c.converged_attitude_std_deg
+            and sd[3:6].max() <= c.converged_velocity_std
+        )
 
     def _record(
         self, t: float, nav: NavState, arrival: Arrival | None, accepted: bool

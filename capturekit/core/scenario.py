@@ -399,6 +399,10 @@ class NavigationConfig:
     initial_rate_std_deg_s: float = param(1.0, gt=0.0)
     gate_probability: float = param(0.9999, gt=0.5, lt=1.0, doc="χ² gate of the innovations")
     max_rejections: int = param(8, ge=1, doc="consecutive rejections before a re-initialisation")
+    converged_attitude_std_deg: float = param(
+        0.4, gt=0.0, doc="the approach starts once the attitude 1σ is below this"
+    )
+    converged_velocity_std: float = param(0.002, gt=0.0, doc="… and the velocity 1σ, m/s")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -359,6 +359,7 @@ def _events(
 ) -> dict[str, Any]:
     t = table["time"]
     valid = np.isfinite(err[:, 0])
+    approach = valid & (table["phase"] != "acquire")
     rng_m = np.linalg.norm(np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"]), axis=1)
     T_true = np.tile(np.eye(4), (t.size, 1, 1))
     T_true[:, :3, 3] = np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"])
@@ -391,10 +392,15 @@ def _events(
         "min_clearance_m": None,
         "collisions": [],
         "propellant_kg": gnc.propellant_kg,
+        "approach_started_s": float(t[approach][0]) if approach.any() else None,
         "tracking": {
-            "overall": _tracking(err, valid),
-            "within_2m": _tracking(err, valid & (rng_m < WITHIN_RANGE_M)),
+            # From the start of the approach (the filter converged; Fig. 17's span).
+            "overall": _tracking(err, approach),
+            "within_2m": _tracking(err, approach & (rng_m < WITHIN_RANGE_M)),
+            # The filter's convergence before it, for the record.
+            "acquisition": _tracking(err, valid & ~approach),
         },
+        "measurement_error": _measurement_errors(gnc),
         "nees": {
             "mean": _finite(float(ok_nees.mean())) if n else None,
             "lower": float(chi2.ppf(0.025, dof * n) / n) if n else None,
@@ -412,6 +418,36 @@ def _events(
         "wall_time_s": loop_wall_s,
         "realtime_factor": duration_s / loop_wall_s if loop_wall_s > 0 else None,
     }
+
+
+def _measurement_errors(gnc: ClosedLoopGNC) -> dict[str, Any]:
+    """RMS per axis and max of the ok measurements' errors against the truth at the image
+    time: position in Σ_R1 (m), attitude as the rotation vector of R_trueᵀ R_meas (deg)."""
+    truth = {frame: T2 for frame, _, T2, _ in getattr(gnc.source, "truth", [])}
+    e = []
+    for a in gnc.arrivals:
+        if a.T_r1_from_r2 is None or a.frame not in truth:
+            continue
+        T_true = truth[a.frame]
+        dp = a.T_r1_from_r2[:3, 3] - T_true[:3, 3]
+        da = Rotation.from_matrix(T_true[:3, :3].T @ a.T_r1_from_r2[:3, :3]).as_rotvec()
+        e.append([*dp, *np.degrees(da), float(np.linalg.norm(T_true[:3, 3]))])
+    if not e:
+        return {"samples": 0}
+    arr = np.array(e)
+
+    def summary(rows: np.ndarray) -> dict[str, Any]:
+        if rows.shape[0] == 0:
+            return {"samples": 0}
+        return {
+            "samples": int(rows.shape[0]),
+            "position_rms_m": np.sqrt(np.mean(rows[:, :3] ** 2, axis=0)).tolist(),
+            "attitude_rms_deg": np.sqrt(np.mean(rows[:, 3:6] ** 2, axis=0)).tolist(),
+            "position_max_m": float(np.linalg.norm(rows[:, :3], axis=1).max()),
+            "attitude_max_deg": float(np.linalg.norm(rows[:, 3:6], axis=1).max()),
+        }
+
+    return {**summary(arr), "within_2m": summary(arr[arr[:, 6] < WITHIN_RANGE_M])}
 
 
 def parse_sensing(text: str) -> Sensing:

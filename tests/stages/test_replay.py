@@ -78,6 +78,11 @@ def test_events_and_bag(truth_run):
         assert key in events
     assert events["reached_desired_pose_s"] is None and events["success"] is False
     assert events["propellant_kg"] > 0
+    # The first pose arrives at 0.5 s; the approach waits for the filter to converge.
+    assert 0.5 < events["approach_started_s"] < 6.0
+    df0 = pd.read_parquet(run / "closed_loop.parquet")
+    acq = df0[df0["phase"] == "acquire"]
+    assert (acq[[f"thruster_on_ms_{i:02d}" for i in range(1, 13)]].to_numpy() == 0).all()
     # GNC instants 0 … 5.9 s: the images of 0 … 5.25 s have arrived (0.5 s latency).
     assert events["measurements"]["frames"] == 22 == events["measurements"]["accepted"]
 
