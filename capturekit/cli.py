@@ -330,6 +330,33 @@ def bench_sim(
     click.echo(result.markdown())
 
 
+@bench.command("replay")
+@scenario_options
+@click.option("--algorithm", default="subpixel", show_default=True, help="Vision algorithm.")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=Path("data/bench/replay.json"),
+    show_default=True,
+    help="JSON result file (the Markdown table is written beside it).",
+)
+def bench_replay(
+    scenario_path: Path | None,
+    overrides: tuple[str, ...],
+    quiet: bool,
+    algorithm: str,
+    out: Path,
+) -> None:
+    """Closed-loop speed against the ground-truth loop; latency compensation on and off."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.bench_replay import BenchReplayConfig
+    from capturekit.stages.bench_replay import bench_replay as run_bench
+
+    _logging(quiet)
+    config = BenchReplayConfig(load_scenario(scenario_path, overrides), out, algorithm, quiet)
+    click.echo(run_bench(config).markdown())
+
+
 @bench.command("render")
 @scenario_options
 @click.option(

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from capturekit.core.frames import FloatArray
+from capturekit.core.frames import FloatArray, cross3, mat3_array, mat3_from_rotvec
 from capturekit.core.scenario import NavigationConfig
 
 log = logging.getLogger(__name__)
@@ -46,7 +46,8 @@ def skew(v: ArrayLike) -> FloatArray:
 
 
 def _exp(rotvec: FloatArray) -> FloatArray:
-    return np.asarray(Rotation.from_rotvec(rotvec).as_matrix())
+    """Rotation matrix of a rotation vector (frames' Rodrigues formula, as scipy's)."""
+    return mat3_array(mat3_from_rotvec(np.asarray(rotvec, dtype=float).tolist()))
 
 
 def _log(R: FloatArray) -> FloatArray:
@@ -161,8 +162,8 @@ class RelativeNavigationFilter:
         w_b = np.asarray(gyro_rad_s, float) - s.bias
         lever = s.R_bt @ self.l_t2
         w_t_b = s.R_bt @ s.omega_t
-        p_dot = s.u - np.cross(w_b, s.p)
-        lever_dot = np.cross(w_t_b - w_b, lever)
+        p_dot = s.u - cross3(w_b, s.p)
+        lever_dot = cross3(w_t_b - w_b, lever)
         return self.R_b1.T @ (p_dot + lever_dot), self.R_b1.T @ (w_t_b - w_b), w_b
 
     def pose_covariance(self, s: FilterState | None = None) -> FloatArray:
@@ -234,9 +235,9 @@ class RelativeNavigationFilter:
         w_b = gyro - s.bias
         w_t = s.omega_t
         # Nominal: p, u in the rotating base frame; exact rotations over the step.
-        p_dot = s.u - np.cross(w_b, s.p)
-        u_dot = -np.cross(w_b, s.u) - accel_body
-        p = s.p + dt * p_dot + 0.5 * dt * dt * (u_dot - np.cross(w_b, p_dot))
+        p_dot = s.u - cross3(w_b, s.p)
+        u_dot = -cross3(w_b, s.u) - accel_body
+        p = s.p + dt * p_dot + 0.5 * dt * dt * (u_dot - cross3(w_b, p_dot))
         u = s.u + dt * u_dot
         R_bt = _exp(-w_b * dt) @ s.R_bt @ _exp(w_t * dt)
         # Error dynamics δẋ = F δx + G n (module doc), discretised to second order.

@@ -1,0 +1,30 @@
+"""The closed-loop benchmark runs its four cases and tabulates them (no timing asserted)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.conftest import short
+
+pytest.importorskip("dartpy")
+pytest.importorskip("moderngl")
+
+
+def test_bench_replay_tables(tmp_path):
+    from capturekit.stages.bench_replay import BenchReplayConfig, bench_replay
+
+    sc = short(1.0, "closed_loop.duration_s=1.5", "closed_loop.render_workers=1")
+    out = tmp_path / "bench" / "replay.json"
+    r = bench_replay(BenchReplayConfig(sc, out, quiet=True))
+    data = json.loads(out.read_text())
+    assert data["benchmark"] == "replay" and data["simulated_s"] == 1.5
+    for key in ("truth_loop_realtime", "ideal_sensing_realtime", "vision_realtime"):
+        assert data[key] > 0
+    assert data["events_compensated"]["latency_compensation"] is True
+    assert data["events_uncompensated"]["latency_compensation"] is False
+    md = out.with_suffix(".md").read_text()
+    assert md.strip() == r.markdown().strip()
+    assert "ratio to baseline" in md and "| desired pose reached" in md
+    assert md.count("\n|") >= 4 + 13
