@@ -21,6 +21,7 @@ run: $(STAMP)
 	$(BIN)/capturekit calibrate --run $(RUN)
 	$(BIN)/capturekit render --run $(RUN) --png 0,100,200
 	$(BIN)/capturekit measure --run $(RUN)
+	$(BIN)/capturekit replay --run $(RUN)
 	$(BIN)/capturekit pictures --run $(RUN)
 	$(BIN)/capturekit bench vision --run $(RUN)
 
