@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import uuid
 from collections.abc import Iterator
@@ -46,6 +47,33 @@ def atomic_path(final: Path) -> Iterator[Path]:
         _remove(old)
     else:
         os.replace(tmp, final)
+
+
+_STAGING = re.compile(r"^\.(?P<name>.+)\.(?P<kind>tmp|old)-[0-9a-f]{8}$")
+
+
+def recover_interrupted(folder: Path) -> list[Path]:
+    """Undo what a killed writer left in ``folder`` (and its subfolders): temporary
+    ``.NAME.tmp-*`` files and folders are removed; a ``.NAME.old-*`` folder, moved aside
+    just before its replacement was renamed in, is put back if ``NAME`` is missing and
+    removed otherwise. Returns the paths handled. Only safe while nothing else writes there."""
+    handled: list[Path] = []
+    if not folder.is_dir():
+        return handled
+    for root, dirs, files in os.walk(folder):
+        for name in [*dirs, *files]:
+            m = _STAGING.match(name)
+            if m is None:
+                continue
+            path = Path(root) / name
+            final = path.with_name(m["name"])
+            if m["kind"] == "old" and not final.exists():
+                os.replace(path, final)
+            else:
+                _remove(path)
+            handled.append(path)
+        dirs[:] = [d for d in dirs if _STAGING.match(d) is None]
+    return handled
 
 
 def atomic_write_bytes(final: Path, data: bytes) -> None:

@@ -41,16 +41,20 @@ def sha256_file(path: Path) -> str:
 
 
 def artifact_checksums(run_dir: Path, names: Iterable[str]) -> dict[str, dict[str, Any]]:
-    """sha256 and size of each artifact; a folder artifact (a bag) lists each file."""
+    """sha256 and size of each artifact; a folder artifact (a bag) lists each file. A
+    Parquet table also gets ``content_sha256``, the hash of its deterministic columns
+    (``io.parquet.content_sha256``: wall-clock timing columns left out)."""
+    from capturekit.io.parquet import content_sha256  # pyarrow: only when a stage records
+
     out: dict[str, dict[str, Any]] = {}
     for name in names:
         path = run_dir / name
         files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
         for f in files:
-            out[f.relative_to(run_dir).as_posix()] = {
-                "sha256": sha256_file(f),
-                "bytes": f.stat().st_size,
-            }
+            entry: dict[str, Any] = {"sha256": sha256_file(f), "bytes": f.stat().st_size}
+            if f.suffix == ".parquet":
+                entry["content_sha256"] = content_sha256(f)
+            out[f.relative_to(run_dir).as_posix()] = entry
     return out
 
 
@@ -104,5 +108,15 @@ def record_stage(
         "artifacts": artifact_checksums(run_dir, artifacts),
         **(dict(extra) if extra else {}),
     }
+    atomic_write_bytes(run_dir / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
+    return manifest
+
+
+def update_stage(run_dir: Path, stage: str, fields: Mapping[str, Any]) -> dict[str, Any]:
+    """Merge ``fields`` into an already recorded stage's entry, atomically."""
+    manifest = read_manifest(run_dir)
+    if stage not in manifest["stages"]:
+        raise ArtifactError(f"{run_dir / MANIFEST}: no entry for stage {stage!r}")
+    manifest["stages"][stage].update(dict(fields))
     atomic_write_bytes(run_dir / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
     return manifest

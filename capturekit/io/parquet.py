@@ -6,6 +6,7 @@ Each column's Arrow field carries ``unit`` and ``description`` metadata; the tab
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -20,6 +21,14 @@ from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_path
 
 TRUTH_SCHEMA = "capturekit.truth/1"
+TIMING_PREFIX = "ms_"
+"""Columns named ``ms_*`` hold wall-clock timings (e.g. measurements.parquet's ``ms_total``):
+they differ from run to run and are left out of a table's content hash."""
+
+
+def is_timing_column(name: str) -> bool:
+    """Whether a column holds wall-clock timings rather than results."""
+    return name.startswith(TIMING_PREFIX)
 
 
 def arrow_schema(
@@ -87,3 +96,33 @@ def read_truth(path: Path) -> tuple[TruthTrajectory, dict[str, Any]]:
     if missing:
         raise ArtifactError(f"{path}: missing column {missing[0]!r}")
     return TruthTrajectory.from_columns(columns), meta
+
+
+def content_sha256(path: Path) -> str:
+    """SHA-256 of a Parquet table's deterministic content: its schema name and run metadata,
+    and the name, type and values of every column except the wall-clock timings
+    (``is_timing_column``). Two runs of the same scenario and seed give the same hash even
+    where the files' bytes differ by their timings."""
+    try:
+        table = pq.read_table(path)
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: not found") from None
+    except (OSError, pa.ArrowException) as exc:
+        raise ArtifactError(f"{path}: not a readable Parquet file ({exc})") from None
+    h = hashlib.sha256()
+    raw = table.schema.metadata or {}
+    for key in (b"capturekit.schema", b"capturekit.meta"):
+        h.update(key + b"=" + raw.get(key, b"") + b"\n")
+    for name in table.column_names:
+        if is_timing_column(name):
+            continue
+        column = table.column(name)
+        h.update(f"{name}:{column.type}:{len(column)}\n".encode())
+        if pa.types.is_string(column.type) or pa.types.is_large_string(column.type):
+            for value in column.to_pylist():
+                b = b"\xff" if value is None else value.encode()
+                h.update(len(b).to_bytes(8, "little") + b)
+        else:
+            values = np.ascontiguousarray(column.to_numpy(zero_copy_only=False))
+            h.update(values.astype(values.dtype.newbyteorder("<"), copy=False).tobytes())
+    return h.hexdigest()
