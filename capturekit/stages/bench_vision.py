@@ -29,6 +29,7 @@ from capturekit.core.noise import add_noise, frame_rng
 from capturekit.core.scenario import Scenario
 from capturekit.core.scene import scene_state_from_columns
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.manifest import record_stage
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
 from capturekit.stages.bench import machine
@@ -137,6 +138,7 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     from capturekit.vision.algorithms import available, get_algorithm
 
     sc, run_dir = config.scenario, config.run_dir
+    t_start = time.perf_counter()
 
     names = config.algorithms or tuple(available())
     for name in names:
@@ -168,6 +170,16 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     if config.initial_seeds > 0:
         initial = _initial_study(sc, calibration, frames, names, config.initial_seeds)
         paths += _write(out_dir, "initial", _initial_markdown(sc, initial, frames), initial)
+    record_stage(
+        run_dir,
+        "bench_vision",
+        scenario_name=sc.scenario.name,
+        scenario_sha256=sc.digest(),
+        seed=sc.seed,
+        wall_time_s=time.perf_counter() - t_start,
+        artifacts=[p.relative_to(run_dir).as_posix() for p in paths],
+        extra={"algorithms": list(names), "initial_seeds": config.initial_seeds},
+    )
     return BenchVisionResult(machine(), recorded, initial, paths)
 
 

@@ -1,0 +1,347 @@
+"""``capturekit run``: every stage of the mission on one scenario, then the report.
+
+Like a build tool: each stage declares the artifacts it reads and writes (``STAGES``, one
+entry per stage). Before a stage runs, its inputs are summed up — the scenario's SHA-256,
+the stage's options, capturekit's version and the SHA-256 of every input artifact — and
+after it has run they are recorded beside its entry in ``manifest.json`` (``inputs``). A
+stage whose recorded inputs equal the current ones and whose recorded artifacts all exist
+with their recorded checksums is skipped ("up to date"); ``force`` runs everything.
+
+Every artifact is written under a temporary name and renamed when complete, and a stage
+records itself only when it has finished, so a stage killed part-way leaves the previous
+artifacts as they were: the next run finds the stage out of date and runs it again (after
+removing the killed writer's temporary files, ``io.atomic.recover_interrupted``). One
+writer per run folder at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from capturekit import __version__
+from capturekit.core.scenario import Scenario
+from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.io.atomic import ensure_run_folder, recover_interrupted
+from capturekit.io.manifest import read_manifest, sha256_file, update_stage
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Inputs of ``run_mission``: the scenario, the run folder and the stages' options."""
+
+    scenario: Scenario
+    run_dir: Path
+    force: bool = False
+    quiet: bool = False
+    png_frames: tuple[int, ...] = (0, 100, 200)  # render: frames exported as PNG (in range)
+    workers: int = 0  # render: processes (0: one per core); does not change the images
+    algorithm: str = "subpixel"  # measure
+    pictures_frame: int = 0  # pictures: the frame of Figs. 8–12
+    initial_seeds: int = 100  # bench vision: noise draws of the initial-state study
+    animation_hz: float = 2.0  # report: frames per simulated second of the mission GIF
+    stages: tuple[str, ...] = ()  # a subset of STAGES by name (empty: all), in STAGES order
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One step of the mission: what it reads and writes, its options, how to run it.
+
+    ``inputs`` and ``outputs`` are paths relative to the run folder (a folder stands for
+    every file in it); ``optional_inputs`` are summed up when present. ``options`` gives the
+    settings that change the stage's outputs; ``run`` runs it (and records it in the
+    manifest, as every stage function does).
+    """
+
+    name: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    options: Callable[[MissionConfig], Mapping[str, Any]]
+    run: Callable[[MissionConfig], object]
+    optional_inputs: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class StageOutcome:
+    name: str
+    ran: bool
+    reason: str  # why it ran, or "up to date"
+    wall_time_s: float
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    run_dir: Path
+    outcomes: tuple[StageOutcome, ...]
+    recovered: tuple[Path, ...] = ()  # leftovers of an interrupted writer, cleaned up
+
+    @property
+    def report_path(self) -> Path:
+        return self.run_dir / "report" / "index.html"
+
+
+# ---- the stages -------------------------------------------------------------------------
+
+
+def vision_frames(scenario: Scenario) -> int:
+    """Stereo pairs a run renders: one per 1 / vision rate from t = 0 to the duration."""
+    sim, rate = scenario.simulation, scenario.vision.rate_hz
+    return math.floor(sim.duration_s * rate + 1e-9) + 1
+
+
+def _png_frames(c: MissionConfig) -> tuple[int, ...]:
+    n = vision_frames(c.scenario)
+    return tuple(k for k in c.png_frames if 0 <= k < n)
+
+
+def _simulate(c: MissionConfig) -> object:
+    from capturekit.stages.simulate import SimulateConfig, simulate
+
+    return simulate(SimulateConfig(c.scenario, c.run_dir, c.quiet))
+
+
+def _calibrate(c: MissionConfig) -> object:
+    from capturekit.stages.calibrate import CalibrateConfig, calibrate
+
+    return calibrate(CalibrateConfig(c.scenario, c.run_dir, c.quiet))
+
+
+def _render(c: MissionConfig) -> object:
+    from capturekit.stages.render import RenderImagesConfig, render_images
+
+    config = RenderImagesConfig(c.scenario, c.run_dir, c.quiet, _png_frames(c), c.workers)
+    return render_images(config)
+
+
+def _measure(c: MissionConfig) -> object:
+    from capturekit.stages.measure import MeasureConfig, measure
+
+    return measure(MeasureConfig(c.scenario, c.run_dir, c.algorithm, c.quiet))
+
+
+def _pictures(c: MissionConfig) -> object:
+    from capturekit.stages.pictures import (
+        StepPicturesConfig,
+        SupportNotRecognisedError,
+        step_pictures,
+    )
+
+    frame = min(c.pictures_frame, vision_frames(c.scenario) - 1)
+    try:
+        return step_pictures(StepPicturesConfig(c.scenario, c.run_dir, frame, "left"))
+    except SupportNotRecognisedError as exc:
+        # The pictures up to the Hough lines are written and the stage recorded: the report
+        # shows them and why recognition failed, and the mission goes on.
+        log.warning("pictures: %s", exc)
+        return exc.result
+
+
+def _bench_vision(c: MissionConfig) -> object:
+    from capturekit.stages.bench_vision import BenchVisionConfig, bench_vision
+
+    return bench_vision(BenchVisionConfig(c.scenario, c.run_dir, (), c.initial_seeds, c.quiet))
+
+
+def _report(c: MissionConfig) -> object:
+    from capturekit.stages.report import ReportConfig, report
+
+    return report(ReportConfig(c.run_dir, c.scenario, animation_hz=c.animation_hz, quiet=c.quiet))
+
+
+_IMAGES = ("images.bag", "frames.parquet", "calibration.json")
+
+STAGES: tuple[Stage, ...] = (
+    Stage("simulate", (), ("scenario.toml", "truth.parquet", "truth.bag"), lambda c: {}, _simulate),
+    Stage("calibrate", (), ("calibration.json",), lambda c: {}, _calibrate),
+    Stage(
+        "render",
+        ("truth.parquet",),
+        ("images.bag", "frames.parquet"),
+        lambda c: {"png_frames": list(_png_frames(c))},
+        _render,
+    ),
+    Stage(
+        "measure",
+        _IMAGES,
+        ("measurements.parquet", "vision.bag"),
+        lambda c: {"algorithm": c.algorithm},
+        _measure,
+    ),
+    # replay (closed loop) goes here, once capturekit.stages.replay exists.
+    Stage(
+        "pictures",
+        _IMAGES,
+        ("figures",),
+        lambda c: {"frame": min(c.pictures_frame, vision_frames(c.scenario) - 1), "side": "left"},
+        _pictures,
+    ),
+    Stage(
+        "bench_vision",
+        _IMAGES,
+        ("bench/vision.md", "bench/vision.csv"),
+        lambda c: {"algorithms": "all registered", "initial_seeds": c.initial_seeds},
+        _bench_vision,
+    ),
+    Stage(
+        "report",
+        (),
+        ("report",),
+        lambda c: {"animation_hz": c.animation_hz},
+        _report,
+        optional_inputs=(
+            "scenario.toml",
+            "truth.parquet",
+            "frames.parquet",
+            "measurements.parquet",
+            "closed_loop.parquet",
+            "events.json",
+            "figures",
+            "bench",
+        ),
+    ),
+)
+
+
+def stage_names() -> tuple[str, ...]:
+    return tuple(s.name for s in STAGES)
+
+
+# ---- up-to-date checks ------------------------------------------------------------------
+
+
+class _Checksums:
+    """SHA-256 of files, remembered by (size, mtime) for the length of one mission."""
+
+    def __init__(self) -> None:
+        self._seen: dict[tuple[str, int, int], str] = {}
+
+    def file(self, path: Path) -> str:
+        st = path.stat()
+        key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+        if key not in self._seen:
+            self._seen[key] = sha256_file(path)
+        return self._seen[key]
+
+    def artifacts(self, run_dir: Path, name: str) -> dict[str, str]:
+        path = run_dir / name
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        return {f.relative_to(run_dir).as_posix(): self.file(f) for f in files}
+
+
+def stage_inputs(
+    stage: Stage, config: MissionConfig, sums: _Checksums | None = None
+) -> dict[str, Any]:
+    """What a stage's outputs depend on, as recorded in the manifest."""
+    sums = sums or _Checksums()
+    run_dir = config.run_dir
+    artifacts: dict[str, str | None] = {}
+    for name in stage.inputs:
+        if not (run_dir / name).exists():
+            raise ArtifactError(f"{run_dir / name}: input of stage {stage.name} not found")
+        artifacts.update(sums.artifacts(run_dir, name))
+    for name in stage.optional_inputs:
+        if (run_dir / name).exists():
+            artifacts.update(sums.artifacts(run_dir, name))
+        else:
+            artifacts[name] = None
+    return {
+        "capturekit": __version__,
+        "scenario_sha256": config.scenario.digest(),
+        "options": dict(stage.options(config)),
+        "artifacts": artifacts,
+    }
+
+
+def out_of_date(
+    stage: Stage,
+    inputs: Mapping[str, Any],
+    manifest: Mapping[str, Any],
+    run_dir: Path,
+    sums: _Checksums | None = None,
+) -> str | None:
+    """Why a stage must run again, or None when it is up to date."""
+    sums = sums or _Checksums()
+    entry = manifest.get("stages", {}).get(stage.name)
+    if entry is None:
+        return "not run yet"
+    if "inputs" not in entry:
+        return "inputs not recorded"
+    if entry["inputs"] != json_ready(inputs):
+        changed = [k for k in inputs if entry["inputs"].get(k) != json_ready(inputs)[k]]
+        return f"{', '.join(changed)} changed"
+    recorded: dict[str, Any] = entry.get("artifacts", {})
+    for out in stage.outputs:
+        if not any(a == out or a.startswith(f"{out}/") for a in recorded):
+            return f"{out} not recorded"
+    for name, info in recorded.items():
+        path = run_dir / name
+        if not path.is_file():
+            return f"{name} missing"
+        if sums.file(path) != info.get("sha256"):
+            return f"{name} changed"
+    return None
+
+
+def json_ready(value: Any) -> Any:
+    """The value as it reads back from JSON (tuples become lists)."""
+    if isinstance(value, Mapping):
+        return {str(k): json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    return value
+
+
+# ---- the mission ------------------------------------------------------------------------
+
+
+def run_mission(config: MissionConfig) -> MissionResult:
+    """Run the stages that are out of date (all with ``force``), in order, then the report."""
+    unknown = [s for s in config.stages if s not in stage_names()]
+    if unknown:
+        raise ScenarioError(
+            f"stage {unknown[0]!r}: unknown; expected one of {', '.join(stage_names())}"
+        )
+    run_dir = ensure_run_folder(config.run_dir)
+    config = replace(config, run_dir=run_dir)
+    recovered = tuple(recover_interrupted(run_dir))
+    for path in recovered:
+        log.warning("removed %s, left by an interrupted stage", path)
+    sums = _Checksums()
+    outcomes: list[StageOutcome] = []
+    for stage in STAGES:
+        if config.stages and stage.name not in config.stages:
+            continue
+        inputs = stage_inputs(stage, config, sums)
+        reason = (
+            "forced"
+            if config.force
+            else out_of_date(stage, inputs, read_manifest(run_dir), run_dir, sums)
+        )
+        if reason is None:
+            log.info("%s: up to date", stage.name)
+            outcomes.append(StageOutcome(stage.name, False, "up to date", 0.0))
+            continue
+        log.info("%s: running (%s)", stage.name, reason)
+        t0 = time.perf_counter()
+        stage.run(config)
+        wall = time.perf_counter() - t0
+        update_stage(run_dir, stage.name, {"inputs": json_ready(inputs)})
+        outcomes.append(StageOutcome(stage.name, True, reason, wall))
+    return MissionResult(run_dir, tuple(outcomes), recovered)
+
+
+__all__ = [
+    "STAGES",
+    "MissionConfig",
+    "MissionResult",
+    "Stage",
+    "StageOutcome",
+    "run_mission",
+]
