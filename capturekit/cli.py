@@ -333,5 +333,75 @@ def bench_vision(
             click.echo(path.read_text())
 
 
+# ---- the mission and its report (capturekit run, capturekit report) ----------------------
+
+
+@main.command("run")
+@run_option
+@scenario_options
+@click.option("--force", is_flag=True, help="Run every stage, even those up to date.")
+def run_command(
+    run_dir: Path, scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool, force: bool
+) -> None:
+    """Every stage of the mission, then the report; stages whose inputs are unchanged are
+    skipped (checksums in manifest.json)."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.run import MissionConfig, run_mission
+
+    _logging(quiet)
+    config = MissionConfig(load_scenario(scenario_path, overrides), run_dir, force, quiet)
+    result = run_mission(config)
+    for o in result.outcomes:
+        if o.ran:
+            click.echo(f"{o.name}: ran in {o.wall_time_s:.1f} s ({o.reason})")
+        else:
+            click.echo(f"{o.name}: up to date")
+    click.echo(f"report: {result.report_path}")
+
+
+@main.command("report")
+@click.option(
+    "--run",
+    "run_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help=f"Run folder to report on [default: {DEFAULT_RUN}].",
+)
+@click.option(
+    "--compare",
+    "compare_dirs",
+    nargs=2,
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="DIR_A DIR_B",
+    help="Two run folders side by side, instead of one run's report.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="Output folder [default: RUN/report; for --compare, compare-A-B beside DIR_A].",
+)
+@click.option("--quiet", "-q", is_flag=True, help="Warnings only.")
+def report_command(
+    run_dir: Path | None,
+    compare_dirs: tuple[Path, Path] | None,
+    out_dir: Path | None,
+    quiet: bool,
+) -> None:
+    """HTML and Markdown report of a run (RUN/report/index.html), or of two runs compared."""
+    from capturekit.stages.report import CompareConfig, ReportConfig, compare, report
+
+    _logging(quiet)
+    if compare_dirs and run_dir is not None:
+        raise click.UsageError("give either --run or --compare, not both")
+    if compare_dirs:
+        result = compare(CompareConfig(compare_dirs[0], compare_dirs[1], out_dir))
+    else:
+        result = report(ReportConfig(run_dir or DEFAULT_RUN, out_dir=out_dir, quiet=quiet))
+    click.echo(f"report: {len(result.files)} files -> {result.index_path}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

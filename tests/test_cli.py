@@ -81,3 +81,40 @@ def test_simulate_short_run(tmp_path):
     assert "41 steps" not in out.stdout and "40 steps" in out.stdout
     assert (tmp_path / "r" / "truth.parquet").exists()
     assert out.stderr == ""
+
+
+@pytest.mark.parametrize(
+    ("make_args", "fragment"),
+    [
+        (lambda d: ["report", "--run", str(d / "missing")], "missing: run folder not found"),
+        (lambda d: ["report", "--run", str(d / "empty")], "empty: not a run folder"),
+        (lambda d: ["report", "--run", str(d / "a-file")], "a-file: not a folder"),
+        (
+            lambda d: ["report", "--compare", str(d / "empty"), str(d / "missing")],
+            "empty: not a run folder",
+        ),
+        (lambda d: ["run", "--run", str(d / "new"), "--set", "orbit.colour=1"], "orbit.colour"),
+    ],
+)
+def test_bad_run_folder_is_one_line_exit_2(tmp_path, make_args, fragment):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "a-file").write_text("not a folder")
+    out = run_cli(make_args(tmp_path), tmp_path)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0], out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "new").exists()
+    assert sorted(p.name for p in (tmp_path / "empty").iterdir()) == []
+
+
+def test_run_and_report_options():
+    runner = CliRunner()
+    text = runner.invoke(main, ["run", "--help"]).output
+    for option in ("--run", "--scenario", "--set", "--quiet", "--force"):
+        assert option in text, option
+    text = runner.invoke(main, ["report", "--help"]).output
+    for option in ("--run", "--compare", "--out"):
+        assert option in text, option
+    out = runner.invoke(main, ["report", "--run", "a", "--compare", "b", "c"])
+    assert out.exit_code == 2 and "either --run or --compare" in out.output

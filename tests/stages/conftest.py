@@ -32,3 +32,33 @@ def run(image_run, tmp_path_factory):
     dst = tmp_path_factory.mktemp("run_copy") / "run"
     shutil.copytree(src, dst)
     return sc, dst
+
+
+@pytest.fixture(scope="session")
+def mission_run(tmp_path_factory):
+    """``run_mission`` on a 2 s run of the paper scenario: every stage and the report
+    (3 noise draws in bench vision's initial-state study); copy it before writing."""
+    pytest.importorskip("moderngl")
+    pytest.importorskip("dartpy")
+    from capturekit.stages.run import MissionConfig, run_mission
+
+    config = MissionConfig(
+        short(2.0),
+        tmp_path_factory.mktemp("mission") / "run",
+        quiet=True,
+        workers=1,
+        initial_seeds=3,
+    )
+    return config, run_mission(config)
+
+
+@pytest.fixture
+def mission_copy(mission_run, tmp_path):
+    """A private copy of ``mission_run``'s folder, and the config pointing at it."""
+    import shutil
+    from dataclasses import replace
+
+    config, _ = mission_run
+    dst = tmp_path / "run"
+    shutil.copytree(config.run_dir, dst)
+    return replace(config, run_dir=dst)
