@@ -8,6 +8,7 @@ per axis component, several runs are overlaid (as norms where components would c
 from __future__ import annotations
 
 import io
+import textwrap
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -398,7 +399,7 @@ def snapshots(images: Sequence[np.ndarray], titles: Sequence[str]) -> Figure:
     axes = fig.subplots(1, n, squeeze=False)[0]
     for ax, img, title in zip(axes, images, titles, strict=True):
         ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="antialiased")
-        ax.set_title(title, fontsize=9)
+        ax.set_title("\n".join(textwrap.wrap(title, 48)), fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle("The mission from an external viewpoint (Figs. 20–22)")

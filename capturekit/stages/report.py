@@ -343,28 +343,24 @@ def snapshot_times(run: RunData, published: Mapping[str, Any]) -> list[Snapshot]
     t_end = float(t[-1])
     ev = run.events or {}
     wanted = (
-        (
-            published["closed_loop"]["snapshot_s"],
-            "t = {t:.2f} s (Fig. 20)",
-            "the run ends earlier",
-        ),
+        (published["closed_loop"]["snapshot_s"], "t = {t:.2f} s (Fig. 20)", "reached"),
         (
             ev.get("reached_desired_pose_s"),
             "desired pose reached, t = {t:.2f} s (Fig. 21)",
-            "the desired pose not reached",
+            "desired pose not reached",
         ),
         (ev.get("captured_s"), "captured, t = {t:.2f} s (Fig. 22)", "no capture"),
     )
     out = []
-    for value, title, what in wanted:
-        if (
-            isinstance(value, (int, float))
-            and not isinstance(value, bool)
-            and 0.0 <= value <= t_end
-        ):
-            out.append(Snapshot(float(value), title.format(t=float(value))))
+    for value, title, missing in wanted:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if 0.0 <= value <= t_end:
+                out.append(Snapshot(float(value), title.format(t=float(value))))
+                continue
+            why = f"the run ends before {value:g} s"
         else:
-            out.append(Snapshot(t_end, f"t = {t_end:.2f} s, the end of the run ({what})"))
+            why = "no events.json: the closed loop was not run" if run.events is None else missing
+        out.append(Snapshot(t_end, f"t = {t_end:.2f} s, the end of the run ({why})"))
     return out
 
 

@@ -67,7 +67,8 @@ def test_report_of_a_run_without_the_closed_loop(mission_run):
         assert gif.n_frames == 5 and gif.size == (480, 360)
     snaps = [np.asarray(Image.open(out / f"snapshot_{k}.png")) for k in (1, 2, 3)]
     assert all(s.shape == (600, 800) and s.max() > 100 for s in snaps)  # both spacecraft lit
-    assert "t = 2.00 s, the end of the run (the run ends earlier)" in md
+    assert "t = 2.00 s, the end of the run (the run ends before 43.25 s)" in md
+    assert "t = 2.00 s, the end of the run (no events.json: the closed loop was not run)" in md
     # The report records itself: its files and their checksums.
     entry = read_manifest(config.run_dir)["stages"]["report"]
     assert entry["artifacts"]["report/index.html"]["sha256"] == sha256_file(out / "index.html")
