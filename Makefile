@@ -1,4 +1,5 @@
-# capturekit: `make run` sets up and runs the mission on the paper's scenario;
+# capturekit: `make run` sets up, runs the mission on the paper's scenario and writes its
+# report (RUN/report/index.html); stages already up to date are skipped;
 # `make test` sets up and runs the checks and the test suite.
 PYTHON ?= python3
 VENV   := .venv
@@ -17,12 +18,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/capturekit simulate --run $(RUN)
-	$(BIN)/capturekit calibrate --run $(RUN)
-	$(BIN)/capturekit render --run $(RUN) --png 0,100,200
-	$(BIN)/capturekit measure --run $(RUN)
-	$(BIN)/capturekit pictures --run $(RUN)
-	$(BIN)/capturekit bench vision --run $(RUN)
+	$(BIN)/capturekit run --run $(RUN)
 
 lint: $(STAMP)
 	$(BIN)/ruff check capturekit tests
