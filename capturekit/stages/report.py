@@ -467,14 +467,14 @@ def _glance_table(
         )
         rows.append(
             (
-                "the same closer than 2 m, position (m)",
+                f"the same closer than {cl['within_distance_m']:g} m, position (m)",
                 float(cl["tracking_error_position_max_within_2m"]),
                 near["position_axis_max_m"],
             )
         )
         rows.append(
             (
-                "the same closer than 2 m, attitude (°)",
+                f"the same closer than {cl['within_distance_m']:g} m, attitude (°)",
                 float(cl["tracking_error_attitude_max_within_2m_deg"]),
                 near["attitude_axis_max_deg"],
             )
