@@ -122,6 +122,12 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
         for i in range(1, n_thrusters + 1)
     ]
     specs.append(ColumnSpec("propellant_kg", "kg", "propellant used so far"))
+    specs += vec("ee_cap_position", "m", "Σ_E in Σ_Cap (Σ_Cap axes), truth")
+    specs += vec("ee_cap_attitude", "deg", "Σ_E in Σ_Cap, rotation vector, truth")
+    specs += [
+        ColumnSpec(f"joint_command_{k}", "rad", "the arm's joint position command")
+        for k in range(1, 7)
+    ]
     return specs
 
 
@@ -135,8 +141,28 @@ def _pose_values(T: FloatArray) -> list[float]:
     return [*np.asarray(T[:3, 3], float).tolist(), *_quat(T[:3, :3]).tolist()]
 
 
+def _ee_in_cap(cols: dict[str, FloatArray], k: int) -> list[float]:
+    """Σ_E relative to Σ_Cap at truth row k: position (Σ_Cap axes) and rotation vector (deg)."""
+
+    def T(prefix: str) -> FloatArray:
+        out = np.eye(4)
+        out[:3, 3] = [cols[f"{prefix}_position_{c}"][k] for c in "xyz"]
+        q = [cols[f"{prefix}_quat_{c}"][k] for c in "wxyz"]
+        out[:3, :3] = rotation_from_quat_wxyz(q).as_matrix()
+        return out
+
+    T_cap_ee = np.linalg.inv(T("r1_cap")) @ T("r1_ee")
+    rv = np.degrees(Rotation.from_matrix(T_cap_ee[:3, :3]).as_rotvec())
+    return [*T_cap_ee[:3, 3].tolist(), *rv.tolist()]
+
+
 def _row(
-    rec: GncRecord, truth_cols: dict[str, FloatArray], k: int, n_thr: int, step_ms: float
+    rec: GncRecord,
+    truth_cols: dict[str, FloatArray],
+    k: int,
+    n_thr: int,
+    step_ms: float,
+    joint_command: list[float],
 ) -> tuple[list[Any], FloatArray, FloatArray]:
     """One table row; also the pose error (6,) and its NEES input."""
     cols = truth_cols
@@ -192,6 +218,8 @@ def _row(
         *(th.mean_torque_xyz.tolist() if th is not None else [0.0] * 3),
         *on_ms,
         rec.propellant_kg,
+        *_ee_in_cap(cols, k),
+        *joint_command,
     ]
     return row, err, np.array([nees])
 
@@ -286,10 +314,12 @@ def replay(config: ReplayConfig) -> ReplayResult:
     n_thr = gnc.thrusters.count
     rows, errs, nees = [], [], []
     ks = []
+    # The arm holds Θ0 through the approach: its command is the hold's set point.
+    joint_command = sim.joint_hold.setpoint_rad.tolist()
     for rec in gnc.records:
         k = round(rec.time_s / step_s)
         ks.append(k)
-        row, err, ne = _row(rec, cols, k, n_thr, step_s * 1e3)
+        row, err, ne = _row(rec, cols, k, n_thr, step_s * 1e3, joint_command)
         rows.append(row)
         errs.append(err)
         nees.append(ne[0])

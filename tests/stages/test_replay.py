@@ -50,10 +50,7 @@ def test_the_table_has_exactly_the_documented_columns(truth_run):
     pats = _doc_patterns()
     for col in df.columns:
         assert any(p.match(col) for p in pats), f"{col} is not documented"
-    # The capture columns belong to the capture stage; everything else is written.
     for p in pats:
-        if p.pattern.startswith(("ee_cap", "joint_command")):
-            continue
         assert any(p.match(c) for c in df.columns), f"{p.pattern} is documented, not written"
     assert df["time"].diff().dropna().round(9).unique().tolist() == [0.1]
     assert set(df["phase"]) <= {"acquire", "approach", "station_keep", "capture", "captured"}
