@@ -74,7 +74,7 @@ def target_solids(target: TargetConfig) -> list[Solid]:
     normal /= np.linalg.norm(normal)
     for name, a, b in (("bar_right", Q1, Q2), ("bar_upper", Q3, Q1), ("bar_lower", Q3, Q2)):
         edge = (b - a) / np.linalg.norm(b - a)
-        across = np.cross(normal, edge)
+        across = np.cross(edge, normal)  # [normal, across, edge] right-handed
         # Boxes long enough to overlap at the corners: collision shapes. The exact mitred
         # frame (outer corners P1, P3, P5) comes from target_corner_points.
         ext = sup.bar_width
