@@ -96,17 +96,43 @@ def target_solids(target: TargetConfig) -> list[Solid]:
     return solids
 
 
+def gripper_solids(chaser: ChaserConfig) -> list[Solid]:
+    """The gripper's two open fingers, in link 6's frame (``chaser.gripper``).
+
+    Each finger is a box beside Σ_E's z axis (at ±y_E), from the palm (``palm_offset``
+    behind Σ_E) ``finger_length`` along +z_E.
+    """
+    g = chaser.gripper
+    T_l6_e = ArmGeometry.from_config(chaser).T_link6_from_ee
+    z_mid = -g.palm_offset + 0.5 * g.finger_length
+    y_mid = g.finger_gap + 0.5 * g.finger_thickness
+    size = np.array([g.finger_width, g.finger_thickness, g.finger_length])
+    return [
+        Solid(
+            name,
+            SolidKind.BOX,
+            T_l6_e @ transform(np.eye(3), [0.0, side * y_mid, z_mid]),
+            size,
+            "arm",
+        )
+        for name, side in (("finger_left", -1.0), ("finger_right", 1.0))
+    ]
+
+
 def chaser_solids(chaser: ChaserConfig) -> list[list[Solid]]:
     """Solids of each chaser body, in its body frame: [base, B1, …, B6].
 
     Each link is drawn as cylinders from its joint to its CM and on to the next joint,
-    which follows Table I's a_i and b_i exactly.
+    which follows Table I's a_i and b_i exactly; link 6's last cylinder stops at the
+    gripper's palm, and the gripper's fingers are part of link 6 (``gripper_solids``).
     """
     geo = ArmGeometry.from_config(chaser)
     bodies: list[list[Solid]] = [
         [Solid("base", SolidKind.BOX, np.eye(4), np.asarray(chaser.base.size, float), "base")]
     ]
-    ends = [*(T0[:3, 3] for T0 in geo.T_parent_from_joint_zero[1:]), geo.T_link6_from_ee[:3, 3]]
+    T_l6_e = geo.T_link6_from_ee
+    palm = T_l6_e[:3, :3] @ np.array([0.0, 0.0, -chaser.gripper.palm_offset]) + T_l6_e[:3, 3]
+    ends = [*(T0[:3, 3] for T0 in geo.T_parent_from_joint_zero[1:]), palm]
     for link, com, end in zip(chaser.arm.links, geo.com_in_link, ends, strict=True):
         solids = []
         for k, (p0, p1) in enumerate(((np.zeros(3), com), (com, end))):
@@ -123,4 +149,5 @@ def chaser_solids(chaser: ChaserConfig) -> list[list[Solid]]:
                 )
             )
         bodies.append(solids)
+    bodies[-1].extend(gripper_solids(chaser))
     return bodies

@@ -121,10 +121,36 @@ class InitialState:
 
 
 @dataclass(frozen=True, kw_only=True)
+class GripperConfig:
+    """A two-finger gripper on link 6 (not in the paper; docs/capture.md).
+
+    Σ_E is the grasp centre: the palm sits ``palm_offset`` behind it along −z_E, and two
+    fingers reach from the palm along +z_E either side of the y_E = 0 plane, open by
+    ``finger_gap`` from Σ_E's z axis to each finger's inner face. At the grasp pose the bar
+    lies along x_E between the fingers.
+    """
+
+    palm_offset: float = param(0.03, gt=0.0, le=0.5, doc="Σ_E to the palm face along −z_E, m")
+    finger_length: float = param(0.06, gt=0.0, le=0.5, doc="from the palm along +z_E, m")
+    finger_gap: float = param(0.05, gt=0.0, le=0.5, doc="z_E axis to each finger's inner face")
+    finger_thickness: float = param(0.01, gt=0.0, le=0.1, doc="along y_E, m")
+    finger_width: float = param(0.04, gt=0.0, le=0.2, doc="along x_E, m")
+
+
+@dataclass(frozen=True, kw_only=True)
 class ChaserConfig:
     base: BaseConfig = param()
     arm: ArmConfig = param()
     initial: InitialState = param()
+    gripper: GripperConfig = param(GripperConfig())
+
+    def validate(self, prefix: str) -> None:
+        last = float(np.linalg.norm(self.arm.links[-1].b))
+        if self.gripper.palm_offset >= last:
+            raise ScenarioError(
+                f"{prefix}.gripper.palm_offset: expected a value < {last:g} (link 6's b), "
+                f"got {self.gripper.palm_offset}"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -322,6 +348,96 @@ class ApproachConfig:
     max_torque: float = param(20.0, gt=0.0, doc="per axis, N·m")
 
 
+class PlannerKind(enum.Enum):
+    """How the arm and the base are planned during the capture (Section 5.3)."""
+
+    CPC = "cpc"  # coordinated: base motion predicted in the arm plan, arm reaction fed forward
+    SEPARATED = "separated"  # arm planned on a fixed base, base GNC unaware of the arm
+    FREE_FLOATING = "free_floating"  # base left free: the arm plans through its reaction
+
+
+@dataclass(frozen=True, kw_only=True)
+class CaptureArmConfig:
+    """The arm's limits, joint servo and planner during the capture (docs/capture.md).
+
+    Table I gives no limits; these are our choices. Joint angles are those of the chain in
+    docs/model.md (Θ0 must lie inside the limits).
+    """
+
+    joint_min_deg: Vec3 = param(
+        (-270.0, -190.0, -170.0, -270.0, -170.0, -270.0), shape=(6,), ge=-720.0, le=720.0
+    )
+    joint_max_deg: Vec3 = param(
+        (270.0, 190.0, 170.0, 270.0, 170.0, 270.0), shape=(6,), ge=-720.0, le=720.0
+    )
+    max_rate_deg_s: Vec3 = param(
+        (8.0, 8.0, 8.0, 10.0, 10.0, 10.0), shape=(6,), gt=0.0, le=360.0, doc="joint rate limits"
+    )
+    max_acceleration_deg_s2: Vec3 = param(
+        (2.0, 2.0, 2.0, 3.0, 3.0, 3.0), shape=(6,), gt=0.0, le=3600.0, doc="planned joint accel."
+    )
+    servo_natural_frequency_rad_s: float = param(
+        20.0, gt=0.0, le=200.0, doc="bandwidth of the computed-torque joint servo"
+    )
+    servo_damping_ratio: float = param(1.0, gt=0.0, le=5.0)
+    pregrasp_standoff: float = param(
+        0.15, gt=0.0, le=1.0, doc="pre-grasp pose: the grasp pose moved back along −z_E, m"
+    )
+    approach_speed: float = param(0.02, gt=0.0, le=1.0, doc="pre-grasp to grasp, m/s")
+    approach_acceleration: float = param(0.01, gt=0.0, le=1.0, doc="m/s²")
+    position_gain: float = param(2.0, gt=0.0, le=100.0, doc="resolved-rate feedback, 1/s")
+    attitude_gain: float = param(2.0, gt=0.0, le=100.0, doc="resolved-rate feedback, 1/s")
+    max_ee_speed: float = param(0.1, gt=0.0, le=5.0, doc="commanded end-effector speed, m/s")
+    max_ee_rate_deg_s: float = param(10.0, gt=0.0, le=360.0)
+    dls_damping: float = param(0.05, ge=0.0, le=1.0, doc="largest damping of the DLS inverse")
+    dls_threshold: float = param(
+        0.05, gt=0.0, le=10.0, doc="smallest singular value below which damping engages"
+    )
+    reach_clearance: float = param(
+        0.05, ge=0.0, le=1.0, doc="planned clearance from the target, away from the grasp, m"
+    )
+    base_clearance: float = param(0.02, ge=0.0, le=1.0, doc="planned clearance from the base")
+    feedforward_max_force: float = param(
+        20.0, ge=0.0, doc="per axis, N: the part of the thrust the CP&C feed-forward may use"
+    )
+    feedforward_max_torque: float = param(10.0, ge=0.0, doc="per axis, N·m")
+    retarget_bandwidth_rad_s: float = param(
+        0.5, gt=0.0, le=100.0, doc="filter of the reach's end joints following new estimates"
+    )
+    retarget_max_rate_deg_s: float = param(
+        1.0, gt=0.0, le=90.0, doc="largest rate of the reach's end joints following estimates"
+    )
+
+    def validate(self, prefix: str) -> None:
+        for i, (lo, hi) in enumerate(zip(self.joint_min_deg, self.joint_max_deg, strict=True)):
+            if lo >= hi:
+                raise ScenarioError(
+                    f"{prefix}.joint_max_deg: expected joint {i + 1}'s maximum > its minimum "
+                    f"({lo}), got {hi}"
+                )
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspConfig:
+    """When the gripper closes, and when that counts as a capture (docs/capture.md)."""
+
+    position_tolerance: float = param(
+        0.01, gt=0.0, le=0.5, doc="Σ_E to the grasp pose (estimate) to close the gripper, m"
+    )
+    attitude_tolerance_deg: float = param(2.0, gt=0.0, le=90.0)
+    linear_speed_tolerance: float = param(
+        0.01, gt=0.0, le=1.0, doc="relative speed of Σ_E and the grasp point to close, m/s"
+    )
+    angular_rate_tolerance_deg_s: float = param(1.0, gt=0.0, le=90.0)
+    envelope_position: float = param(
+        0.025, gt=0.0, le=0.5, doc="true error within which the closing fingers hold the bar"
+    )
+    envelope_attitude_deg: float = param(6.0, gt=0.0, le=90.0)
+    settle_timeout_s: float = param(
+        20.0, gt=0.0, le=600.0, doc="time after the approach to meet the tolerances"
+    )
+
+
 @dataclass(frozen=True, kw_only=True)
 class CaptureConfig:
     position_threshold: float = param(0.05, gt=0.0, doc="m (Section 6.2.2)")
@@ -330,6 +446,11 @@ class CaptureConfig:
     ee_in_cap_attitude_deg: Vec3 = param(
         (0.0, 0.0, -90.0), shape=(3,), doc="Σ_E in Σ_Cap at the grasp (tool along o_Cap)"
     )
+    planner: PlannerKind = param(
+        PlannerKind.CPC, doc="cpc, separated or free_floating (Section 5.3; docs/capture.md)"
+    )
+    arm: CaptureArmConfig = param(CaptureArmConfig())
+    grasp: GraspConfig = param(GraspConfig())
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -352,6 +473,16 @@ class Scenario:
     @property
     def seed(self) -> int:
         return self.scenario.seed
+
+    def validate(self, prefix: str) -> None:
+        lim = self.capture.arm
+        for i, q in enumerate(self.chaser.arm.initial_joint_angles_deg):
+            if not lim.joint_min_deg[i] <= q <= lim.joint_max_deg[i]:
+                raise ScenarioError(
+                    f"chaser.arm.initial_joint_angles_deg: expected joint {i + 1} within "
+                    f"capture.arm's limits [{lim.joint_min_deg[i]}, {lim.joint_max_deg[i]}], "
+                    f"got {q}"
+                )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict of every value, defaults included (the resolved scenario)."""

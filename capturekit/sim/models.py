@@ -48,6 +48,7 @@ def _add_solids(body: dart.dynamics.BodyNode, solids: list[Solid]) -> None:
         else:
             shape = dart.dynamics.CylinderShape(float(solid.size[0]), float(solid.size[2]))
         node = body.createShapeNode(shape)
+        node.setName(solid.name)  # contact reports name the shapes
         node.setRelativeTransform(_isometry(solid.T_body_from_solid))
         node.createVisualAspect().setColor(np.array(COLOURS[solid.material]))
         node.createCollisionAspect()
