@@ -17,6 +17,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -26,6 +27,7 @@ from capturekit.core.control import (
     ChaserController,
     JointHold,
     Navigator,
+    NavState,
     RigidState,
     StraightLineGuidance,
     TargetController,
@@ -57,6 +59,28 @@ from capturekit.sim.models import Models, build_models, free_joint_positions
 log = logging.getLogger(__name__)
 
 ProgressCallback = Callable[[int, int], None]
+
+
+class ArmServo(Protocol):
+    """The arm's controller in the loop (``sim.arm_control.ArmController``)."""
+
+    def on_nav(self, nav: NavState) -> None:
+        """Each GNC step's navigation state."""
+        ...
+
+    def torques(self, time_s: float, q: FloatArray, dq: FloatArray) -> FloatArray:
+        """Joint torques (6,) from the chaser's 12 positions and velocities."""
+        ...
+
+    def base_feedforward(self) -> tuple[FloatArray, FloatArray]:
+        """(force, torque) to add to the base command, base axes."""
+        ...
+
+
+class StepMonitor(Protocol):
+    """Called after every DART step (``sim.contacts.ContactMonitor``)."""
+
+    def after_step(self, time_s: float) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -207,7 +231,10 @@ class Simulator:
     """One mission run: models, initial state, controllers and the stepping loop.
 
     ``navigator`` and ``controller`` default to ideal feedback and the straight-line
-    approach; the closed-loop stage passes its own.
+    approach; the closed-loop stage passes its own. ``arm_controller`` and
+    ``contact_monitor`` (each built from the models by the given factory, or set as
+    attributes before ``run``) replace the fixed ``JointHold`` of the arm and watch every
+    DART step; without them the loop is what it was.
     """
 
     def __init__(
@@ -215,6 +242,8 @@ class Simulator:
         scenario: Scenario,
         navigator: Navigator | None = None,
         controller: ChaserController | None = None,
+        arm_controller: Callable[[Models], ArmServo] | None = None,
+        contact_monitor: Callable[[Models], StepMonitor] | None = None,
     ):
         self.scenario = scenario
         self.models: Models = build_models(scenario)
@@ -249,6 +278,12 @@ class Simulator:
             )
         self.controller: ChaserController = controller
         self.joint_hold = JointHold(scenario.chaser.arm, np.diag(M)[6:])
+        self.contact_monitor: StepMonitor | None = (
+            contact_monitor(m) if contact_monitor is not None else None
+        )
+        self.arm_controller: ArmServo | None = (
+            arm_controller(m) if arm_controller is not None else None
+        )
         target_I = m.target_body.getInertia().getMoment()
         self.target_controller = TargetController(scenario.target, target_I)
 
@@ -319,6 +354,10 @@ class Simulator:
         link6_transform = m.links[5].getTransform  # = getWorldTransform, at half the cost
         project_root_twist = _project_root_twist  # the module's, so tests can replace it
         joint_torques = self.joint_hold.torques
+        arm, monitor = self.arm_controller, self.contact_monitor
+        last_contacts = m.world.getLastCollisionResult
+        n_constraints = m.world.getConstraintSolver().getNumConstraints
+        max_f, max_t = sc.approach.max_force, sc.approach.max_torque
 
         log_qc: list[FloatArray] = []
         log_dqc: list[FloatArray] = []
@@ -364,19 +403,29 @@ class Simulator:
                 target_state = _rigid_state(np.array(qt_l), np.array(dqt_l))
                 nav = self.navigator.update(k * dt_ctrl, base_state, target_state)
                 cmd = self.controller.command(nav)
+                if arm is not None:
+                    arm.on_nav(nav)
                 force_b = np.asarray(cmd.force_base_xyz, dtype=float).tolist()
                 torque_b = np.asarray(cmd.torque_base_xyz, dtype=float).tolist()
             if k % tgt_every == 0:
                 omega_body = np.array(mat3_t_vec(R_t, dqt_l[:3]))
                 tau = self.target_controller.torque_body(mat3_array(R_t), omega_body)
                 tau_target_body = tau.tolist()
-            tau_joints = joint_torques(qc[6:], dqc[6:])
+            fb, tb = force_b, torque_b
+            if arm is None:
+                tau_joints = joint_torques(qc[6:], dqc[6:])
+            else:
+                tau_joints = arm.torques(k * dt_ctrl, qc, dqc)
+                # CP&C: the arm's reaction fed forward to the base, within its actuators.
+                ff_f, ff_t = arm.base_feedforward()
+                fb = np.clip(np.add(force_b, ff_f), -max_f, max_f).tolist()
+                tb = np.clip(np.add(torque_b, ff_t), -max_t, max_t).tolist()
             tau_joints_l = np.asarray(tau_joints, dtype=float).tolist()
-            log_cmd.append((*force_b, *torque_b, *tau_joints_l, *tau_target_body))
+            log_cmd.append((*fb, *tb, *tau_joints_l, *tau_target_body))
 
             # External wrench on the chaser, about the base CM, world axes.
-            f_c = mat3_vec(R_b, force_b)
-            tau_c = mat3_vec(R_b, torque_b)
+            f_c = mat3_vec(R_b, fb)
+            tau_c = mat3_vec(R_b, tb)
             if n_orbit:
                 com = chaser_com().tolist()
                 a_c = cw_acceleration_xyz(com, chaser_com_v().tolist(), n_orbit)
@@ -392,7 +441,7 @@ class Simulator:
             tau_t = mat3_vec(R_t, tau_target_body)
             gen_c = np.array((*tau_c, *f_c, *tau_joints_l))
             gen_t = np.array((*tau_t, *f_t))
-            for _ in range(substeps):
+            for sub in range(substeps):
                 set_chaser_f(gen_c)
                 set_target_f(gen_t)
                 # Momentum changes by the external impulse, about Σ_O2's origin; the base
@@ -402,11 +451,23 @@ class Simulator:
                 world_step()
                 qc = chaser_q()
                 qc_l, qt_l = qc.tolist(), target_q().tolist()
-                dqc = project_root_twist(chaser_M(), chaser_dq(), qc_l[3:6], h_c)
                 R_t = _free_joint_rotation(qt_l[:3])
-                dqt_l = _project_rigid_body(R_t, target_I_inv, m_target, qt_l[3:6], h_t)
-                set_chaser_dq(dqc)
-                set_target_dq(dqt_l)
+                if last_contacts().getNumContacts() or n_constraints():
+                    # DART's constraint solver exchanged impulses between the two (contact,
+                    # or the gripper's weld): its momenta are the new reference.
+                    dqc = chaser_dq()
+                    dqt_l = target.getVelocities().tolist()
+                    h_c = _spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
+                    h_t = _spatial_momentum_about_origin(
+                        target.getMassMatrix(), np.array(dqt_l), np.array(qt_l[3:6])
+                    ).tolist()
+                else:
+                    dqc = project_root_twist(chaser_M(), chaser_dq(), qc_l[3:6], h_c)
+                    dqt_l = _project_rigid_body(R_t, target_I_inv, m_target, qt_l[3:6], h_t)
+                    set_chaser_dq(dqc)
+                    set_target_dq(dqt_l)
+                if monitor is not None:
+                    monitor.after_step(k * dt_ctrl + (sub + 1) * dt)
             if progress is not None and k % report_every == 0:
                 progress(k, n_steps)
         cmd_rows = np.zeros((n_rows, 6 + 6 + 3))
