@@ -293,6 +293,28 @@ def bench_render(
     click.echo(result.markdown())
 
 
+@bench.command("capture")
+@scenario_options
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=Path("data/bench/capture.json"),
+    show_default=True,
+    help="JSON result file.",
+)
+def bench_capture(
+    scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool, out: Path
+) -> None:
+    """Capture study: CP&C against separated, spinning and tumbling targets (ideal
+    navigation, from the desired rendezvous pose)."""
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.stages.capture_study import CaptureStudyConfig, capture_study
+
+    _logging(quiet)
+    result = capture_study(CaptureStudyConfig(load_scenario(scenario_path, overrides), out))
+    click.echo(result.markdown())
+
+
 @bench.command("vision")
 @run_option
 @scenario_options
