@@ -178,6 +178,15 @@ def measure(
     default=None,
     help="Run folder with measurements.parquet and frames.parquet (default: --run).",
 )
+@click.option(
+    "--planner",
+    type=click.Choice(["cpc", "separated", "free_floating"]),
+    default=None,
+    help="Capture planner (default: the scenario's capture.planner).",
+)
+@click.option(
+    "--capture/--no-capture", default=True, help="Go on to the capture once at the desired pose."
+)
 def replay(
     run_dir: Path,
     scenario_path: Path | None,
@@ -187,8 +196,11 @@ def replay(
     algorithm: str,
     latency_compensation: bool | None,
     recorded_run: Path | None,
+    planner: str | None,
+    capture: bool,
 ) -> None:
     """Closed-loop GNC on the chaser's own measurements: closed_loop.parquet, .bag, events.json."""
+    from capturekit.core.scenario import PlannerKind
     from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.replay import ReplayConfig, parse_sensing
     from capturekit.stages.replay import replay as run_replay
@@ -201,6 +213,8 @@ def replay(
         algorithm=algorithm,
         latency_compensation=latency_compensation,
         recorded_run=recorded_run,
+        planner=PlannerKind(planner) if planner else None,
+        capture=capture,
         quiet=quiet,
     )
     ev = run_replay(config).events
@@ -209,6 +223,11 @@ def replay(
     click.echo(
         f"replay: {sensing}, desired pose "
         + (f"reached at {reached:.2f} s (paper: 68.25 s)" if reached is not None else "not reached")
+        + (
+            f", captured at {ev['captured_s']:.2f} s (paper: 116.5 s)"
+            if ev.get("captured_s") is not None
+            else (f", not captured ({ev['failure_reason']})" if capture else "")
+        )
         + f", tracking max {1e3 * (overall['position_max_m'] or float('nan')):.1f} mm / "
         f"{overall['attitude_max_deg'] or float('nan'):.2f} deg, "
         f"propellant {ev['propellant_kg']:.3f} kg, {ev['realtime_factor']:.1f}x real time "

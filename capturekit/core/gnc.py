@@ -61,6 +61,30 @@ class MeasurementSource(Protocol):
         ...
 
 
+CAPTURE_RETRY_S = 1.0
+"""Wait before planning the capture again when no reach could be planned."""
+
+
+class CaptureArm(Protocol):
+    """What the GNC needs of the arm's controller (``sim.arm_control.ArmController``)."""
+
+    def start(self, time_s: float, estimate: NavState) -> None: ...
+
+    def base_feedforward(self) -> tuple[FloatArray, FloatArray]: ...
+
+    @property
+    def joint_command(self) -> FloatArray: ...
+
+    @property
+    def planning_failed(self) -> bool: ...
+
+    @property
+    def captured(self) -> bool: ...
+
+    @property
+    def failed(self) -> bool: ...
+
+
 class Gyro:
     """Rate gyro: truth + bias (random walk) + white noise, sampled at the GNC rate."""
 
@@ -95,6 +119,7 @@ class GncRecord:
     accepted: bool
     cmd_force: FloatArray
     cmd_torque: FloatArray
+    joint_command: FloatArray | None
     thrusters: ThrusterCommand | None
     propellant_kg: float
 
@@ -152,6 +177,12 @@ class ClosedLoopGNC:
         self._gyro = np.zeros(3)
         self._pending: GncRecord | None = None
         self._desired = self._desired_T()
+        # The arm, when the mission goes on to the capture (set by the closed-loop stage).
+        self.arm: CaptureArm | None = None
+        self.capture_feedforward = True  # CP&C: the arm's reaction in the base's command
+        self.capture_started_s: float | None = None
+        self.capture_attempts = 0
+        self._next_capture_try_s = 0.0
 
     def _desired_T(self) -> FloatArray:
         a = self.scenario.approach
@@ -207,6 +238,23 @@ class ClosedLoopGNC:
         if self.phase is Phase.APPROACH and self.within_thresholds(T):
             self.phase = Phase.STATION_KEEP
             self.reached_s = time_s
+        if (
+            self.phase is Phase.STATION_KEEP
+            and self.arm is not None
+            and time_s >= self._next_capture_try_s - 1e-9
+        ):
+            # Section 6.2.2: within the thresholds, the arm goes for the capture point. A
+            # reach that cannot be planned yet is tried again as the base settles.
+            self.arm.start(time_s, nav)
+            self.capture_attempts += 1
+            if self.arm.planning_failed:
+                self._next_capture_try_s = time_s + CAPTURE_RETRY_S
+            else:
+                self.phase = Phase.CAPTURE
+                self.capture_started_s = time_s
+                f.allow_reinitialisation = False
+        if self.phase is Phase.CAPTURE and self.arm is not None and self.arm.captured:
+            self.phase = Phase.CAPTURED
         self._pending = self._record(time_s, nav, last, accepted)
         return nav
 
@@ -252,6 +300,7 @@ class ClosedLoopGNC:
             accepted=accepted,
             cmd_force=np.zeros(3),
             cmd_torque=np.zeros(3),
+            joint_command=self.arm.joint_command if self.arm is not None else None,
             thrusters=None,
             propellant_kg=self.propellant_kg,
         )
@@ -259,15 +308,26 @@ class ClosedLoopGNC:
     # ---- ChaserController ------------------------------------------------------------
 
     def command(self, nav: NavState) -> ChaserCommand:
-        if not nav.valid or self.controller is None:
+        ff_used = np.zeros(3)
+        if not nav.valid or self.controller is None or self.phase is Phase.CAPTURED:
+            # Captured: chaser and target are one body; the base stops its relative control.
             force, torque = np.zeros(3), np.zeros(3)
         else:
             cmd = self.controller.command(nav)
             force = np.asarray(cmd.force_base_xyz, float)
             torque = np.asarray(cmd.torque_base_xyz, float)
+            if self.phase is Phase.CAPTURE and self.arm is not None and self.capture_feedforward:
+                ff_f, ff_t = self.arm.base_feedforward()
+                a = self.scenario.approach
+                wanted = force + ff_f
+                force = np.clip(wanted, -a.max_force, a.max_force)
+                torque = np.clip(torque + ff_t, -a.max_torque, a.max_torque)
+                ff_used = ff_f - (wanted - force)  # what of the feed-forward survived the clip
         th = self.thrusters.command(force, torque)
         self.propellant_kg += th.propellant_kg
-        self._accel_body = th.mean_force_xyz / self.mass_kg
+        # The feed-forward cancels the arm's reaction on the base: that part of the thrust
+        # does not accelerate the base, and the filter must not integrate it.
+        self._accel_body = (th.mean_force_xyz - ff_used) / self.mass_kg
         self.filter.set_input(self._gyro, self._accel_body)
         rec = self._pending
         if rec is not None:

@@ -137,6 +137,9 @@ class RelativeNavigationFilter:
         self._history: list[_Step] = []
         self._inputs: list[tuple[float, FloatArray, FloatArray]] = []
         self._rejections = 0
+        # Cleared by the GNC while the arm works in front of the cameras: its edges can
+        # make wrong poses look valid, and a restart from one of them is worse than coasting.
+        self.allow_reinitialisation = True
 
     # ---- outputs ---------------------------------------------------------------------
 
@@ -349,7 +352,7 @@ class RelativeNavigationFilter:
             self._rejections = 0
             return res
         self._rejections += 1
-        if self._rejections >= self.config.max_rejections:
+        if self._rejections >= self.config.max_rejections and self.allow_reinitialisation:
             log.warning(
                 "navigation: %d measurements rejected in a row; re-initialised at %.2f s",
                 self._rejections,

@@ -158,11 +158,15 @@ class ArmController:
         estimate: TargetEstimate | NavState,
         planner: PlannerKind | str | None = None,
     ) -> None:
-        """Start the capture at ``time_s`` from the arm's current joints."""
-        if self._started:
+        """Start the capture at ``time_s`` from the arm's current joints.
+
+        A start whose planning failed (the arm never moved) may be tried again later, from
+        a better estimate: ``planning_failed`` tells.
+        """
+        if self._started and not self.planning_failed:
             return
-        if planner is not None and PlannerKind(planner) is not self.kind:
-            self.kind = PlannerKind(planner)
+        if self._started or (planner is not None and PlannerKind(planner) is not self.kind):
+            self.kind = PlannerKind(planner) if planner is not None else self.kind
             self.planner = CapturePlanner(self.scenario, self.kind, self.dt)
         est = self.estimate_from_nav(estimate) if isinstance(estimate, NavState) else estimate
         q = np.asarray(self.models.chaser.getPositions()[6:], dtype=float)
@@ -171,7 +175,7 @@ class ArmController:
         self.planner.start(time_s, q, est, self._base_twist_body())
         self.status = _STATUS[self.planner.phase]
         if self.planner.phase is CapturePhase.FAILED:
-            log.warning("capture not started: %s", self.planner.events.failure_reason)
+            log.info("capture not planned: %s", self.planner.events.failure_reason)
         else:
             r = self.planner.reach
             assert r is not None
@@ -310,6 +314,23 @@ class ArmController:
         if sp is None or self.status is ArmStatus.HOLD:
             return self._hold.setpoint_rad.copy()
         return sp[0].copy()
+
+    @property
+    def planning_failed(self) -> bool:
+        """The capture was started but no reach could be planned: the arm has not moved."""
+        return (
+            self._started
+            and self.planner.phase is CapturePhase.FAILED
+            and self.planner.reach is None
+        )
+
+    @property
+    def captured(self) -> bool:
+        return self.status is ArmStatus.CAPTURED
+
+    @property
+    def failed(self) -> bool:
+        return self.status is ArmStatus.FAILED
 
     @property
     def welded(self) -> bool:

@@ -23,7 +23,7 @@ from scipy.stats import chi2
 
 from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, rotation_from_quat_wxyz
 from capturekit.core.gnc import ClosedLoopGNC, GncRecord
-from capturekit.core.scenario import Scenario
+from capturekit.core.scenario import PlannerKind, Scenario
 from capturekit.core.truth import ColumnSpec, TruthTrajectory
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
@@ -60,6 +60,8 @@ class ReplayConfig:
     algorithm: str = "subpixel"
     latency_compensation: bool | None = None  # None: the scenario's navigation setting
     recorded_run: Path | None = None  # --sensing recorded: where measurements.parquet is
+    planner: PlannerKind | None = None  # None: the scenario's capture.planner
+    capture: bool = True  # go on to the capture once the desired pose is reached
     quiet: bool = False
 
 
@@ -278,7 +280,27 @@ def replay(config: ReplayConfig) -> ReplayResult:
     duration = sc0.closed_loop.duration_s
     sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
     t_start = time.perf_counter()
-    sim = Simulator(sc)
+    planner = config.planner or sc.capture.planner
+    holder: dict[str, Any] = {}
+
+    def monitor(models: Any) -> Any:
+        from capturekit.sim.contacts import ContactMonitor
+
+        holder["monitor"] = ContactMonitor(models)
+        return holder["monitor"]
+
+    def arm(models: Any) -> Any:
+        from capturekit.sim.arm_control import ArmController
+
+        holder["arm"] = ArmController(
+            sc, models, planner=planner, contact_monitor=holder["monitor"]
+        )
+        return holder["arm"]
+
+    if config.capture:
+        sim = Simulator(sc, contact_monitor=monitor, arm_controller=arm)
+    else:
+        sim = Simulator(sc)
     source = _source(config, sim, sc)
     rng = np.random.default_rng(np.random.SeedSequence([sc.seed, _GYRO_STREAM]))
     gnc = ClosedLoopGNC(
@@ -293,6 +315,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
     )
     sim.navigator = gnc
     sim.controller = gnc
+    gnc.arm = holder.get("arm")
     sim.samplers = [source]
     n_steps = round(duration * sc.simulation.control_rate_hz)
     try:
@@ -314,12 +337,12 @@ def replay(config: ReplayConfig) -> ReplayResult:
     n_thr = gnc.thrusters.count
     rows, errs, nees = [], [], []
     ks = []
-    # The arm holds Θ0 through the approach: its command is the hold's set point.
-    joint_command = sim.joint_hold.setpoint_rad.tolist()
+    hold = sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
     for rec in gnc.records:
         k = round(rec.time_s / step_s)
         ks.append(k)
-        row, err, ne = _row(rec, cols, k, n_thr, step_s * 1e3, joint_command)
+        jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
+        row, err, ne = _row(rec, cols, k, n_thr, step_s * 1e3, jc)
         rows.append(row)
         errs.append(err)
         nees.append(ne[0])
@@ -330,6 +353,8 @@ def replay(config: ReplayConfig) -> ReplayResult:
     }
     err_arr, nees_arr = np.array(errs), np.array(nees)
     events = _events(config, sc, gnc, table, err_arr, nees_arr, loop_wall, duration)
+    _capture_events(events, holder, planner, config.capture)
+    events["capture_attempts"] = gnc.capture_attempts
     meta = {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc.digest(),
@@ -389,7 +414,9 @@ def _events(
 ) -> dict[str, Any]:
     t = table["time"]
     valid = np.isfinite(err[:, 0])
-    approach = valid & (table["phase"] != "acquire")
+    phase = table["phase"]
+    approach = valid & np.isin(phase, ["approach", "station_keep"])
+    capture = valid & np.isin(phase, ["capture", "captured"])
     rng_m = np.linalg.norm(np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"]), axis=1)
     T_true = np.tile(np.eye(4), (t.size, 1, 1))
     T_true[:, :3, 3] = np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"])
@@ -398,9 +425,7 @@ def _events(
     reached_truth = next(
         (float(t[i]) for i in range(t.size) if gnc.within_thresholds(T_true[i])), None
     )
-    ok_nees = nees[np.isfinite(nees)]
     dof = 6
-    n = ok_nees.size
     statuses = [a.status for a in gnc.arrivals]
     latency_comp = gnc.filter.config.latency_compensation
     return {
@@ -424,21 +449,18 @@ def _events(
         "propellant_kg": gnc.propellant_kg,
         "approach_started_s": float(t[approach][0]) if approach.any() else None,
         "tracking": {
-            # From the start of the approach (the filter converged; Fig. 17's span).
+            # The approach: from its start (the filter converged) to the capture's start,
+            # Fig. 17's span; the bounds of the paper and the issue apply to it.
             "overall": _tracking(err, approach),
             "within_2m": _tracking(err, approach & (rng_m < WITHIN_RANGE_M)),
-            # The filter's convergence before it, for the record.
-            "acquisition": _tracking(err, valid & ~approach),
+            # The filter's convergence before it, and the capture after it (the arm in
+            # front of the cameras), for the record.
+            "acquisition": _tracking(err, valid & ~approach & ~capture),
+            "capture": _tracking(err, capture),
         },
         "measurement_error": _measurement_errors(gnc),
-        "nees": {
-            "mean": _finite(float(ok_nees.mean())) if n else None,
-            "lower": float(chi2.ppf(0.025, dof * n) / n) if n else None,
-            "upper": float(chi2.ppf(0.975, dof * n) / n) if n else None,
-            "dof": dof,
-            "samples": n,
-            "fraction_within_95": float(np.mean(ok_nees <= chi2.ppf(0.95, dof))) if n else None,
-        },
+        "nees": _nees(nees, approach, dof),
+        "nees_capture": _nees(nees, capture, dof),
         "measurements": {
             "frames": len(statuses),
             "ok": int(sum(s == "ok" for s in statuses)),
@@ -448,6 +470,50 @@ def _events(
         "wall_time_s": loop_wall_s,
         "realtime_factor": duration_s / loop_wall_s if loop_wall_s > 0 else None,
     }
+
+
+def _nees(nees: FloatArray, mask: np.ndarray, dof: int) -> dict[str, Any]:
+    """Mean NEES over the masked rows, the two-sided 95 % bounds of its χ²(dof·n)/n, and
+    the fraction of samples within the per-sample 95 % bound."""
+    x = nees[mask & np.isfinite(nees)]
+    n = x.size
+    if n == 0:
+        return {"mean": None, "lower": None, "upper": None, "dof": dof, "samples": 0,
+                "fraction_within_95": None}  # fmt: skip
+    return {
+        "mean": _finite(float(x.mean())),
+        "lower": float(chi2.ppf(0.025, dof * n) / n),
+        "upper": float(chi2.ppf(0.975, dof * n) / n),
+        "dof": dof,
+        "samples": n,
+        "fraction_within_95": float(np.mean(x <= chi2.ppf(0.95, dof))),
+    }
+
+
+def _capture_events(
+    events: dict[str, Any], holder: dict[str, Any], planner: PlannerKind, capture: bool
+) -> None:
+    """The capture's part of events.json: the arm's events and the contact monitor's."""
+    if not capture:
+        return
+    arm_events = holder["arm"].events.to_dict()
+    contacts = holder["monitor"].summary()
+    events["planner"] = planner.value
+    events["capture"] = arm_events
+    events["capture_started_s"] = arm_events["capture_started_s"]
+    events["captured_s"] = arm_events["captured_s"]
+    events["paper_captured_s"] = 116.5
+    events["success"] = bool(arm_events["success"])
+    if not events["success"]:
+        events["failure_reason"] = (
+            events["failure_reason"] if events["reached_desired_pose_s"] is None
+            else arm_events["failure_reason"]
+        )  # fmt: skip
+    else:
+        events["failure_reason"] = None
+    events["min_clearance_m"] = contacts["min_clearance_m"]
+    events["collisions"] = contacts["collisions"]
+    events["contacts"] = {k: v for k, v in contacts.items() if k != "collisions"}
 
 
 def _measurement_errors(gnc: ClosedLoopGNC) -> dict[str, Any]:

@@ -179,3 +179,25 @@ def test_unknown_algorithm_is_refused_before_work(tmp_path):
 def test_docs_name_the_stage():
     assert (REPO / "docs" / "closed-loop-schema.md").exists()
     assert Path(REPO / "capturekit" / "stages" / "replay.py").exists()
+
+
+def test_the_paper_mission_is_captured_on_ideal_measurements(tmp_path):
+    """The whole mission, approach and capture, with ideal poses (vision: the closing note)."""
+    from tests.conftest import load_scenario
+
+    r = replay(ReplayConfig(load_scenario(), tmp_path / "run", sensing=Sensing.TRUTH, quiet=True))
+    ev = r.events
+    assert ev["success"] and ev["planner"] == "cpc"
+    assert ev["reached_desired_pose_s"] < ev["capture_started_s"] < ev["captured_s"] < 130.0
+    assert ev["collisions"] == [] and ev["min_clearance_m"] > 0.005
+    assert ev["capture"]["ee_error_at_grasp_m"] < 0.005
+    df = pd.read_parquet(r.table_path)
+    phases = df["phase"].tolist()
+    assert phases.index("capture") < phases.index("captured") and phases[-1] == "captured"
+    during = df[df["phase"] == "capture"]
+    assert np.ptp(during["joint_command_2"]) > 0.1  # the arm moved
+    # Captured: the base's relative control stops, the thrusters are off.
+    after = df[df["phase"] == "captured"]
+    assert (after[[f"thruster_on_ms_{i:02d}" for i in range(1, 13)]].to_numpy() == 0).all()
+    ee = np.linalg.norm(after[[f"ee_cap_position_{c}" for c in "xyz"]].to_numpy(), axis=1)
+    assert ee.max() < 0.01  # Σ_E stays on Σ_Cap (the grasp pose's position) once welded
