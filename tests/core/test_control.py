@@ -2,7 +2,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -130,6 +130,9 @@ def test_guidance_slerp_and_reference_equal_scipy(paper, q0, p0, psi1, p1, frac,
     config = replace(paper.approach, desired_attitude_deg=psi1, desired_position=p1)
     T0 = pose(q0, p0)
     fast, slow = StraightLineGuidance(T0, config, t0), ScipyGuidance(T0, config, t0)
+    # A half-turn between the two attitudes has two shortest paths (scipy and the guidance
+    # may take either): no slerp is defined there.
+    assume(abs(float(np.linalg.norm(fast._omega_total)) - np.pi) > 1e-6)
     t = t0 + frac * (fast.duration_s + 1.0)  # through the whole profile and past its end
     np.testing.assert_allclose(fast.T_r1_from_r2(t), slow.T_r1_from_r2(t), rtol=0, atol=1e-12)
     (T, vel, omega), (T_want, vel_want, omega_want) = fast.reference(t), slow.reference(t)
