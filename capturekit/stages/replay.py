@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
+from capturekit.core.capture import T_cap_from_grasp
 from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, rotation_from_quat_wxyz
 from capturekit.core.gnc import ClosedLoopGNC, GncRecord
 from capturekit.core.scenario import PlannerKind, Scenario
@@ -124,8 +125,8 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
         for i in range(1, n_thrusters + 1)
     ]
     specs.append(ColumnSpec("propellant_kg", "kg", "propellant used so far"))
-    specs += vec("ee_cap_position", "m", "Σ_E in Σ_Cap (Σ_Cap axes), truth")
-    specs += vec("ee_cap_attitude", "deg", "Σ_E in Σ_Cap, rotation vector, truth")
+    specs += vec("ee_cap_position", "m", "Σ_E − the grasp point on Σ_Cap, Σ_Cap axes, truth")
+    specs += vec("ee_cap_attitude", "deg", "Σ_E's rotation from the grasp pose, Σ_Cap axes")
     specs += [
         ColumnSpec(f"joint_command_{k}", "rad", "the arm's joint position command")
         for k in range(1, 7)
@@ -143,8 +144,10 @@ def _pose_values(T: FloatArray) -> list[float]:
     return [*np.asarray(T[:3, 3], float).tolist(), *_quat(T[:3, :3]).tolist()]
 
 
-def _ee_in_cap(cols: dict[str, FloatArray], k: int) -> list[float]:
-    """Σ_E relative to Σ_Cap at truth row k: position (Σ_Cap axes) and rotation vector (deg)."""
+def _ee_in_cap(cols: dict[str, FloatArray], k: int, T_cap_from_grasp: FloatArray) -> list[float]:
+    """Σ_E's error from the grasp pose on Σ_Cap at truth row k (``core.capture.grasp_error``:
+    position and rotation vector in Σ_Cap axes, zero at the grasp; Fig. 19), in m and deg."""
+    from capturekit.core.capture import grasp_error
 
     def T(prefix: str) -> FloatArray:
         out = np.eye(4)
@@ -153,9 +156,8 @@ def _ee_in_cap(cols: dict[str, FloatArray], k: int) -> list[float]:
         out[:3, :3] = rotation_from_quat_wxyz(q).as_matrix()
         return out
 
-    T_cap_ee = np.linalg.inv(T("r1_cap")) @ T("r1_ee")
-    rv = np.degrees(Rotation.from_matrix(T_cap_ee[:3, :3]).as_rotvec())
-    return [*T_cap_ee[:3, 3].tolist(), *rv.tolist()]
+    e = grasp_error(np.linalg.inv(T("r1_cap")) @ T("r1_ee"), T_cap_from_grasp)
+    return [*e[:3].tolist(), *np.degrees(e[3:]).tolist()]
 
 
 def _row(
@@ -165,6 +167,7 @@ def _row(
     n_thr: int,
     step_ms: float,
     joint_command: list[float],
+    T_cap_from_grasp: FloatArray,
 ) -> tuple[list[Any], FloatArray, FloatArray]:
     """One table row; also the pose error (6,) and its NEES input."""
     cols = truth_cols
@@ -220,7 +223,7 @@ def _row(
         *(th.mean_torque_xyz.tolist() if th is not None else [0.0] * 3),
         *on_ms,
         rec.propellant_kg,
-        *_ee_in_cap(cols, k),
+        *_ee_in_cap(cols, k, T_cap_from_grasp),
         *joint_command,
     ]
     return row, err, np.array([nees])
@@ -338,11 +341,12 @@ def replay(config: ReplayConfig) -> ReplayResult:
     rows, errs, nees = [], [], []
     ks = []
     hold = sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
+    T_grasp = T_cap_from_grasp(sc.capture)
     for rec in gnc.records:
         k = round(rec.time_s / step_s)
         ks.append(k)
         jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
-        row, err, ne = _row(rec, cols, k, n_thr, step_s * 1e3, jc)
+        row, err, ne = _row(rec, cols, k, n_thr, step_s * 1e3, jc, T_grasp)
         rows.append(row)
         errs.append(err)
         nees.append(ne[0])
