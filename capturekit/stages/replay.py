@@ -426,11 +426,11 @@ def _events(
     T_true[:, :3, 3] = np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"])
     q = np.column_stack([table[f"r1_r2_quat_{c}"] for c in "wxyz"])
     T_true[:, :3, :3] = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    statuses = [a.status for a in gnc.arrivals]
     reached_truth = next(
         (float(t[i]) for i in range(t.size) if gnc.within_thresholds(T_true[i])), None
     )
     dof = 6
-    statuses = [a.status for a in gnc.arrivals]
     latency_comp = gnc.filter.config.latency_compensation
     return {
         "schema": EVENTS_SCHEMA,
@@ -447,7 +447,7 @@ def _events(
         "capture_started_s": None,
         "captured_s": None,
         "success": gnc.reached_s is not None,
-        "failure_reason": None if gnc.reached_s is not None else "desired pose not reached",
+        "failure_reason": _approach_failure(gnc, approach, statuses),
         "min_clearance_m": None,
         "collisions": [],
         "propellant_kg": gnc.propellant_kg,
@@ -474,6 +474,19 @@ def _events(
         "wall_time_s": loop_wall_s,
         "realtime_factor": duration_s / loop_wall_s if loop_wall_s > 0 else None,
     }
+
+
+def _approach_failure(gnc: ClosedLoopGNC, approach: np.ndarray, statuses: list[str]) -> str | None:
+    """Why the desired pose was not reached (None when it was)."""
+    if gnc.reached_s is not None:
+        return None
+    ok = sum(s == "ok" for s in statuses)
+    if not approach.any():
+        return (
+            f"navigation never converged, the approach did not start "
+            f"({ok} of {len(statuses)} vision results ok)"
+        )
+    return f"desired pose not reached by the end of the run ({ok} of {len(statuses)} results ok)"
 
 
 def _nees(nees: FloatArray, mask: np.ndarray, dof: int) -> dict[str, Any]:
