@@ -182,6 +182,7 @@ class ClosedLoopGNC:
         self.capture_feedforward = True  # CP&C: the arm's reaction in the base's command
         self.capture_started_s: float | None = None
         self.capture_attempts = 0
+        self._T_grasped: FloatArray | None = None
         self._next_capture_try_s = 0.0
 
     def _desired_T(self) -> FloatArray:
@@ -210,9 +211,19 @@ class ClosedLoopGNC:
         omega_body = base.R_o2_from_body.T @ base.omega_xyz
         self._gyro = self.gyro.sample(omega_body)
         f = self.filter
-        f.advance(time_s, self._gyro, self._accel_body)
         last: Arrival | None = None
         accepted = False
+        if self.phase is Phase.CAPTURED and self._T_grasped is not None:
+            # Rigidly joined: the target stays where it was at the grasp, relative to the
+            # base; the images (the arm in front of the support) are no longer needed.
+            for arrival in self.source.arrivals(time_s):
+                last = arrival
+                self.arrivals.append(arrival)
+            w_b = self._gyro - (f.state.bias if f.state is not None else 0.0)
+            nav = NavState(time_s, self._T_grasped.copy(), np.zeros(3), np.zeros(3), w_b)
+            self._pending = self._record(time_s, nav, last, accepted)
+            return nav
+        f.advance(time_s, self._gyro, self._accel_body)
         for arrival in self.source.arrivals(time_s):
             last = arrival
             self.arrivals.append(arrival)
@@ -255,6 +266,7 @@ class ClosedLoopGNC:
                 f.allow_reinitialisation = False
         if self.phase is Phase.CAPTURE and self.arm is not None and self.arm.captured:
             self.phase = Phase.CAPTURED
+            self._T_grasped = T.copy()
         self._pending = self._record(time_s, nav, last, accepted)
         return nav
 

@@ -279,8 +279,10 @@ def ee_capture_pose(runs: Sequence[tuple[str, Columns]], events: Events = ()) ->
     for ax in (ax_p, ax_a):
         ax.axhline(0.0, color="0.5", lw=0.6)
         ax.grid(True, lw=0.4, alpha=0.5)
-    ax_p.set_ylabel("|Σ_E − Σ_Cap| position (m)" if several else "Σ_E in Σ_Cap, position (m)")
-    ax_a.set_ylabel("|rotation| (°)" if several else "Σ_E in Σ_Cap, rotation vector (°)")
+    ax_p.set_ylabel(
+        "|Σ_E − grasp pose| position (m)" if several else "Σ_E − grasp pose, Σ_Cap axes (m)"
+    )
+    ax_a.set_ylabel("|rotation| (°)" if several else "rotation from the grasp pose (°)")
     ax_a.set_xlabel(TIME_LABEL)
     _mark_events([ax_p, ax_a], events, several)
     _legend(ax_p, ncol=3)
