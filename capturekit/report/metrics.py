@@ -208,11 +208,19 @@ class TrackingErrors:
         }
 
 
+APPROACH_PHASES = ("approach", "station_keep")
+
+
 def tracking_errors(closed_loop: Columns) -> TrackingErrors:
+    """The tracking errors over the approach (Fig. 17's span, the span of the paper's
+    bounds and of ``events.json``'s ``tracking``): from the approach's start, once the
+    filter has converged, to the capture's start."""
     require(closed_loop, TRACKING_COLUMNS, "closed_loop.parquet")
     p = vector(closed_loop, "err_position")
     a = vector(closed_loop, "err_attitude")
     keep = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(a), axis=1)
+    if "phase" in closed_loop:
+        keep &= np.isin(np.asarray(closed_loop["phase"]).astype(str), APPROACH_PHASES)
     d = np.linalg.norm(vector(closed_loop, "r1_r2_position"), axis=1)
     return TrackingErrors(np.asarray(closed_loop["time"], float)[keep], p[keep], a[keep], d[keep])
 

@@ -235,7 +235,12 @@ def tracking_error_table(
     )
     rows: list[tuple[Cell, ...]] = []
     for region, limit, p_bound, a_bound in (
-        ("overall", None, cl["tracking_error_position_max"], cl["tracking_error_attitude_max_deg"]),
+        (
+            "approach",
+            None,
+            cl["tracking_error_position_max"],
+            cl["tracking_error_attitude_max_deg"],
+        ),
         (
             f"closer than {within:g} m",
             within,
@@ -267,7 +272,8 @@ def tracking_error_table(
         columns,
         tuple(rows),
         note=(
-            "Navigation estimate − truth of R1→R2 at the GNC steps with an estimate: norms "
+            "Navigation estimate − truth of R1→R2 over the approach (from its start, the "
+            "filter converged, to the capture's start; the figure shows the whole run): norms "
             "of the position error and of the attitude error's rotation vector, and the "
             "largest single component. The paper states its errors stay below 0.045 m and 3° "
             f"(below 0.02 m and 1.5° when the distance is smaller than {within:g} m): bounds "

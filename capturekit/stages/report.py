@@ -453,14 +453,14 @@ def _glance_table(
         s, near = tracking.stats(), tracking.region(float(cl["within_distance_m"])).stats()
         rows.append(
             (
-                "tracking error, largest position component (m)",
+                "tracking error over the approach, largest position component (m)",
                 float(cl["tracking_error_position_max"]),
                 s["position_axis_max_m"],
             )
         )
         rows.append(
             (
-                "tracking error, largest attitude component (°)",
+                "tracking error over the approach, largest attitude component (°)",
                 float(cl["tracking_error_attitude_max_deg"]),
                 s["attitude_axis_max_deg"],
             )

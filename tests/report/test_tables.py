@@ -69,10 +69,10 @@ def test_tracking_errors_overall_and_close(published):
     near = e.region(2.0)
     assert near.distance_m.max() < 2.0 and near.time_s.size < e.time_s.size
     t = tracking_error_table([("run", e)], published)
-    assert t.row("overall", "paper (bound)")[5] == pytest.approx(0.045)
+    assert t.row("approach", "paper (bound)")[5] == pytest.approx(0.045)
     assert t.row("closer than 2 m", "paper (bound)")[8] == pytest.approx(1.5)
-    assert t.row("overall", "run")[2] == e.time_s.size
-    assert t.row("overall", "run")[5] == pytest.approx(s["position_axis_max_m"])
+    assert t.row("approach", "run")[2] == e.time_s.size
+    assert t.row("approach", "run")[5] == pytest.approx(s["position_axis_max_m"])
 
 
 def test_capture_metrics_and_the_cpc_against_separated_table():

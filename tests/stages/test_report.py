@@ -152,10 +152,10 @@ def test_report_with_a_closed_loop(mission_copy):
     } <= names
     assert "approach_truth.png" not in names
     tracking = {(r["region"], r["run"]): r for r in rows(run / "report" / "tracking_errors.csv")}
-    assert float(tracking["overall", "run"]["largest component (m)"]) == pytest.approx(
+    assert float(tracking["approach", "run"]["largest component (m)"]) == pytest.approx(
         0.01, abs=2e-4
     )
-    assert float(tracking["overall", "paper (bound)"]["largest component (m)"]) == 0.045
+    assert float(tracking["approach", "paper (bound)"]["largest component (m)"]) == 0.045
     events = {r["event"]: r for r in rows(run / "report" / "events.csv")}
     assert events["captured (s)"]["paper"] == "116.5" and events["captured (s)"]["run"] == "19.0"
     md = (run / "report" / "report.md").read_text()
@@ -182,8 +182,8 @@ def test_compare_cpc_against_separated(mission_run, tmp_path):
     assert float(capture["time to capture (s)"]["cpc"]) == pytest.approx(4.0)
     assert float(capture["time to capture (s)"]["separated"]) == pytest.approx(6.0)
     tracking = {(r["region"], r["run"]): r for r in rows(result.out_dir / "tracking_errors.csv")}
-    ratio = float(tracking["overall", "separated"]["largest component (m)"]) / float(
-        tracking["overall", "cpc"]["largest component (m)"]
+    ratio = float(tracking["approach", "separated"]["largest component (m)"]) / float(
+        tracking["approach", "cpc"]["largest component (m)"]
     )
     assert ratio == pytest.approx(2.0, rel=0.02)
     assert {
