@@ -1,0 +1,169 @@
+"""Benchmark ``campaign``: the same runs on one Dask worker, on K, and in-process.
+
+Measured in one call, on the same machine: the runs' wall time (first task submitted to
+last result; the cluster's start and the workers' warm-up are reported apart) on a
+LocalCluster of 1 worker and of K workers — the speed-up is their ratio — and in this
+process (the local executor). The three campaigns' per-run results must be identical
+(summary rows without the machine's columns, and the digest of each run's time series).
+Memory: the 1-worker campaign's worker does every run; its RSS after each run gives the
+slope in MB per run.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from capturekit.core.campaign import Executor, rss_slope_mb_per_run
+from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.campaign import default_campaign_path, read_summary
+from capturekit.io.manifest import versions
+from capturekit.stages.bench import machine
+from capturekit.stages.campaign import CampaignConfig, CampaignResult, campaign, differences
+
+
+@dataclass(frozen=True)
+class BenchCampaignConfig:
+    campaign_path: Path | None
+    out: Path
+    runs: int = 32
+    workers: int = 2
+    overrides: tuple[str, ...] = ()
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class BenchCampaignResult:
+    machine: str
+    campaign: str
+    runs: int
+    workers: int
+    dask_1_s: float  # runs' wall time, 1 worker (the baseline)
+    dask_k_s: float  # the same on K workers
+    local_s: float  # in this process, one after the other
+    startup_1_s: float
+    startup_k_s: float
+    speedup: float  # dask_1_s / dask_k_s
+    speedup_with_startup: float
+    mean_run_s: float  # mean run wall time in the 1-worker campaign
+    identical: bool
+    differing_runs: tuple[int, ...]
+    failed_runs: int
+    rss_first_mb: float
+    rss_last_mb: float
+    rss_slope_mb_per_run: float  # 1-worker campaign, runs 2..N (the first loads the libraries)
+    probes: tuple[dict[str, Any], ...]  # the K workers: pid, threads, start method, …
+
+    def markdown(self) -> str:
+        lines = [
+            f"campaign speed, {self.runs} runs of {self.campaign}, {self.machine}",
+            "",
+            "| what | runs wall (s) | + start-up (s) | speed-up over 1 worker |",
+            "|---|---:|---:|---:|",
+            f"| Dask LocalCluster, 1 worker (baseline) | {self.dask_1_s:.1f} | "
+            f"{self.startup_1_s:.1f} | 1.000 |",
+            f"| Dask LocalCluster, {self.workers} workers | {self.dask_k_s:.1f} | "
+            f"{self.startup_k_s:.1f} | {self.speedup:.3f} |",
+            f"| local executor, in-process | {self.local_s:.1f} | – | "
+            f"{self.dask_1_s / self.local_s:.3f} |",
+            "",
+            f"- speed-up with the start-up included: {self.speedup_with_startup:.3f}×; "
+            f"mean run {self.mean_run_s:.2f} s",
+            f"- per-run results identical on the three executors: "
+            f"{'yes' if self.identical else 'NO, runs ' + str(list(self.differing_runs))}"
+            f" ({self.failed_runs} runs with an error)",
+            f"- worker memory over {self.runs} runs (1 worker): RSS {self.rss_first_mb:.0f} MB "
+            f"after the first run, {self.rss_last_mb:.0f} MB after the last, slope "
+            f"{self.rss_slope_mb_per_run:+.3f} MB/run (runs 2–{self.runs})",
+            "- workers: "
+            + "; ".join(
+                f"pid {p.get('pid')}, {p.get('nthreads')} thread(s), {p.get('start_method')}, "
+                f"nanny {p.get('nanny')}, OMP_NUM_THREADS={p.get('omp_num_threads')}"
+                for p in self.probes
+            ),
+        ]
+        return "\n".join(lines)
+
+
+def _compare(a: Any, b: Any) -> list[int]:
+    rows_a = {int(r["run_index"]): r for r in a.to_dict("records")}
+    rows_b = {int(r["run_index"]): r for r in b.to_dict("records")}
+    bad = sorted(set(rows_a) ^ set(rows_b))
+    for i in sorted(set(rows_a) & set(rows_b)):
+        if differences(_plain(rows_a[i]), _plain(rows_b[i])):
+            bad.append(i)
+    return sorted(bad)
+
+
+def _plain(row: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in row.items():
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, np.generic):
+            v = v.item()
+        out[k] = v
+    return out
+
+
+def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
+    path = config.campaign_path or default_campaign_path()
+    with tempfile.TemporaryDirectory(prefix="capturekit-bench-campaign-") as tmp:
+
+        def run(name: str, executor: Executor, workers: int) -> tuple[CampaignResult, Any]:
+            out = Path(tmp) / name
+            res = campaign(
+                CampaignConfig(
+                    path,
+                    out,
+                    config.runs,
+                    executor,
+                    workers,
+                    None,
+                    config.overrides,
+                    report=False,
+                    quiet=config.quiet,
+                )
+            )
+            return res, read_summary(out)
+
+        one, rows_1 = run("dask-1", Executor.DASK, 1)
+        many, rows_k = run(f"dask-{config.workers}", Executor.DASK, config.workers)
+        local, rows_l = run("local", Executor.LOCAL, 1)
+        differing = sorted(set(_compare(rows_1, rows_k)) | set(_compare(rows_1, rows_l)))
+        mem = rows_1.sort_values("worker_run_number")
+        later = mem[mem["worker_run_number"] >= 2]
+        result = BenchCampaignResult(
+            machine=machine(),
+            campaign=path.name
+            + (f" with {' '.join(config.overrides)}" if config.overrides else ""),
+            runs=config.runs,
+            workers=config.workers,
+            dask_1_s=one.runs_wall_s,
+            dask_k_s=many.runs_wall_s,
+            local_s=local.runs_wall_s,
+            startup_1_s=one.executor.startup_s,
+            startup_k_s=many.executor.startup_s,
+            speedup=one.runs_wall_s / many.runs_wall_s,
+            speedup_with_startup=(one.runs_wall_s + one.executor.startup_s)
+            / (many.runs_wall_s + many.executor.startup_s),
+            mean_run_s=float(rows_1["run_wall_time_s"].mean()),
+            identical=not differing,
+            differing_runs=tuple(differing),
+            failed_runs=int((rows_1["status"] != "ok").sum()),
+            rss_first_mb=float(mem["worker_rss_mb"].iloc[0]),
+            rss_last_mb=float(mem["worker_rss_mb"].iloc[-1]),
+            rss_slope_mb_per_run=rss_slope_mb_per_run(
+                later["worker_run_number"], later["worker_rss_mb"]
+            ),
+            probes=many.executor.probes,
+        )
+    ensure_run_folder(config.out.parent)
+    payload = {"benchmark": "campaign", **asdict(result), "versions": versions()}
+    atomic_write_bytes(config.out, (json.dumps(payload, indent=2, default=str) + "\n").encode())
+    return result

@@ -1,0 +1,849 @@
+"""Stage ``campaign``: Monte Carlo runs of the mission, locally or on Dask.
+
+``campaign(CampaignConfig(...))`` plans the runs of a campaign file (core.campaign: each
+run is the base scenario plus ``--set`` overrides), skips the runs whose summary part
+exists, and runs the rest as independent tasks:
+
+- ``Executor.LOCAL``: in this process one after the other (``workers=1``), or on a pool
+  of spawned processes (``workers>1``; DART is not fork-safe, so never forked);
+- ``Executor.DASK``: ``dask.distributed`` — a ``LocalCluster`` of ``workers`` nanny
+  processes with one thread each (``processes=True``, spawned), or an existing scheduler
+  by address (its workers must see ``out_dir`` and have capturekit installed).
+
+Each task (``run_task``) builds its scenario, runs the mission into ``DIR/runs/run-NNNNN``
+and writes its one-row summary part ``DIR/summary/part-NNNNN.summary.parquet``
+atomically, *in the worker*: a run is finished once its part exists, whatever happens to
+the client or the other workers afterwards. A run that raises is recorded with its error
+(``status = "error"``, type, message, traceback) and never stops the others; a run whose
+worker dies is retried (Dask: on another worker, up to ``allowed-failures``; the local
+pool: up to ``MAX_ATTEMPTS``) and then recorded as an error.
+
+The mission itself is behind one adapter, ``_mission``: see its docstring.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import json
+import logging
+import os
+import shlex
+import shutil
+import socket
+import sys
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from capturekit.core.campaign import (
+    CalibrationSource,
+    CampaignSpec,
+    Executor,
+    MissionOptions,
+    RunPlan,
+    check_against,
+    comparable_events,
+    error_summary,
+    first_within,
+    flatten_events,
+    flatten_values,
+    measurement_errors,
+    plan_run,
+)
+from capturekit.core.frames import quat_wxyz_from_rotation, rotation_from_euler_zyx_deg
+from capturekit.core.scenario import Scenario
+from capturekit.errors import CaptureKitError, ScenarioError
+from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.campaign import (
+    SUMMARY_DIR,
+    finished_runs,
+    part_path,
+    read_campaign,
+    read_columns,
+    read_plan,
+    read_summary_row,
+    series_digest,
+    summary_columns,
+    write_plan,
+    write_summary_row,
+)
+from capturekit.io.manifest import sha256_file, versions
+from capturekit.io.scenario_file import load_scenario
+
+log = logging.getLogger(__name__)
+
+CAMPAIGN_JSON = "campaign.json"
+CAMPAIGN_TOML = "campaign.toml"
+BASE_SCENARIO = "base_scenario.toml"
+PLAN_PARQUET = "plan.parquet"
+RUNS_DIR = "runs"
+RERUNS_DIR = "reruns"
+EVENTS_JSON = "events.json"
+CLOSED_LOOP = "closed_loop.parquet"
+MAX_ATTEMPTS = 3
+"""Local pool: tries of a run whose worker process died before it is recorded as an error."""
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+"""One thread per worker process: the runs are the parallelism."""
+
+Columns = tuple[tuple[str, str, str, str], ...]
+
+
+# ---- configs and results ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """Inputs of ``campaign``."""
+
+    campaign_path: Path
+    out_dir: Path
+    runs: int | None = None  # None: the campaign file's
+    executor: Executor = Executor.LOCAL
+    workers: int = 1
+    scheduler: str | None = None  # Dask scheduler address; None: a LocalCluster
+    overrides: tuple[str, ...] = ()  # extra --set for every run (part of the campaign)
+    retry_errors: bool = False  # run again the runs recorded with an error
+    report: bool = True
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class ExecutorInfo:
+    kind: str
+    workers: int
+    startup_s: float  # cluster or pool start and worker warm-up, before the first task
+    probes: tuple[dict[str, Any], ...] = ()  # per worker: pid, threads, start method, …
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    out_dir: Path
+    planned: int
+    skipped: int  # finished before this call
+    ran: int
+    ok: int
+    errors: int
+    runs_wall_s: float  # first task submitted to last result
+    executor: ExecutorInfo
+    report: Any = None  # stages.campaign_report.CampaignReportResult, when written
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """One run as a task: small, picklable, and the whole recipe of the run."""
+
+    out_dir: str
+    index: int
+    seed: int
+    scenario_path: str
+    overrides: tuple[str, ...]
+    drift_overrides: tuple[str, ...]
+    params: Mapping[str, Any]
+    mission: MissionOptions
+    drop: tuple[str, ...]
+    run_dir: str
+    part: str
+    columns: Columns
+    digest: str
+
+
+# ---- the mission adapter ----------------------------------------------------------
+
+
+def _mission(scenario: Scenario, run_dir: Path, options: MissionOptions) -> dict[str, Any]:
+    """Fly one mission into ``run_dir`` and return its events (docs/closed-loop-schema.md).
+
+    ADAPTER — TEMPORARY. The closed loop (``stages.replay``) is not on this branch yet, so
+    this runs the ground-truth ``simulate`` stage (ideal navigation, no cameras) and
+    derives the events from its truth table: ``success`` = the desired pose was reached
+    within the capture thresholds; no capture, tracking, NEES or measurement figures (null).
+    ``options`` are unused until then. When replay lands, replace the ``return`` line by::
+
+        from capturekit.stages.replay import ReplayConfig, replay
+        return replay(ReplayConfig(scenario, run_dir, sensing=options.sensing,
+            algorithm=options.algorithm, latency_compensation=options.latency_compensation,
+            planner=options.planner, quiet=True)).events
+    """
+    return _ground_truth_mission(scenario, run_dir)
+
+
+def _ground_truth_mission(scenario: Scenario, run_dir: Path) -> dict[str, Any]:
+    """The events of the ground-truth approach (the adapter's stand-in for replay)."""
+    from capturekit.stages.simulate import SimulateConfig, simulate
+
+    sim = simulate(SimulateConfig(scenario, run_dir, quiet=True))
+    truth, ap, cap = sim.truth, scenario.approach, scenario.capture
+    desired_q = quat_wxyz_from_rotation(rotation_from_euler_zyx_deg(ap.desired_attitude_deg))
+    reached, closest_m, closest_deg = first_within(
+        truth.time_s,
+        truth.r1_r2_position_xyz,
+        truth.r1_r2_quat_wxyz,
+        ap.desired_position,
+        desired_q,
+        cap.position_threshold,
+        cap.attitude_threshold_deg,
+    )
+    duration = float(truth.time_s[-1])
+    events: dict[str, Any] = {
+        "schema": "capturekit.events/1",
+        "mission": "ground_truth",  # the adapter's: replay's events have no such key
+        "sensing": "truth",
+        "algorithm": None,
+        "latency_compensation": None,
+        "planner": None,
+        "reached_desired_pose_s": reached,  # ideal navigation: the estimate is the truth
+        "reached_desired_pose_truth_s": reached,
+        "capture_started_s": None,
+        "captured_s": None,
+        "success": reached is not None,
+        "failure_reason": None
+        if reached is not None
+        else (
+            f"desired pose not reached within {cap.position_threshold} m and "
+            f"{cap.attitude_threshold_deg}° in {duration:.1f} s (closest {closest_m:.3f} m, "
+            f"{closest_deg:.2f}°)"
+        ),
+        "closest_position_m": closest_m,
+        "closest_attitude_deg": closest_deg,
+        "min_clearance_m": None,
+        "collisions": None,
+        "propellant_kg": None,
+        "tracking": None,
+        "nees": None,
+        "measurements": None,
+        "wall_time_s": sim.wall_time_s,
+        "realtime_factor": sim.loop_realtime_factor,
+    }
+    atomic_write_bytes(run_dir / EVENTS_JSON, (json.dumps(events, indent=2) + "\n").encode())
+    return events
+
+
+def _measurement_error(run_dir: Path) -> dict[str, float] | None:
+    """``measurement_error`` figures from the run's closed_loop.parquet (None without
+    one): each fused or rejected vision pose against the truth at its image time."""
+    path = run_dir / CLOSED_LOOP
+    if not path.is_file():
+        return None
+    xyz, wxyz = ("x", "y", "z"), ("w", "x", "y", "z")
+    names = [
+        "time",
+        *(f"r1_r2_position_{c}" for c in xyz),
+        *(f"r1_r2_quat_{c}" for c in wxyz),
+        "meas_time",
+        *(f"meas_r1_r2_position_{c}" for c in xyz),
+        *(f"meas_r1_r2_quat_{c}" for c in wxyz),
+    ]
+    cols = read_columns(path, names)
+
+    def stack(prefix: str, comps: Sequence[str]) -> np.ndarray:
+        return np.column_stack([np.asarray(cols[f"{prefix}_{c}"], float) for c in comps])
+
+    dp, da = measurement_errors(
+        np.asarray(cols["time"], float),
+        stack("r1_r2_position", xyz),
+        stack("r1_r2_quat", wxyz),
+        np.asarray(cols["meas_time"], float),
+        stack("meas_r1_r2_position", xyz),
+        stack("meas_r1_r2_quat", wxyz),
+    )
+    return error_summary(dp, da)
+
+
+# ---- one run, in a worker -------------------------------------------------------------
+
+_RUNS_IN_PROCESS = 0
+
+
+def _rss_mb() -> float:
+    """Resident memory of this process now (Linux /proc; peak RSS elsewhere)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            pages = int(fh.read().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _write_chaser_calibration(chaser: Scenario, run_dir: Path, source: CalibrationSource) -> None:
+    """The calibration the chaser navigates with, from the undrifted cameras."""
+    if source is CalibrationSource.STAGE:
+        from capturekit.stages.calibrate import CalibrateConfig, calibrate
+
+        calibrate(CalibrateConfig(chaser, run_dir, quiet=True))
+        return
+    from capturekit.core.calibration import true_calibration
+    from capturekit.io.calibration import write_calibration
+
+    extra = {"source": "nominal: the exact model of the undrifted cameras (campaign)"}
+    write_calibration(run_dir / "calibration.json", true_calibration(chaser), extra)
+
+
+def _drop(run_dir: Path, patterns: Sequence[str]) -> None:
+    for pattern in patterns:
+        for path in run_dir.glob(pattern):
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+
+
+def _base_row(task: RunTask) -> dict[str, Any]:
+    return {
+        "run_index": task.index,
+        "seed": task.seed,
+        "overrides": list(task.overrides),
+        "drift_overrides": list(task.drift_overrides),
+        "run_dir": os.path.relpath(task.run_dir, task.out_dir),
+        **task.params,
+    }
+
+
+def _error_fields(exc: BaseException) -> dict[str, Any]:
+    return {
+        "status": "error",
+        "error_type": type(exc).__name__,
+        "error_message": str(exc),
+        "error_traceback": "".join(traceback.format_exception(exc)),
+    }
+
+
+@contextlib.contextmanager
+def _quiet_stages() -> Iterator[None]:
+    """The stages' and the simulator's info lines (one set per run) are not logged."""
+    names = ("capturekit.sim", "capturekit.render", "capturekit.vision", "capturekit.stages")
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(max(logging.WARNING, lg.getEffectiveLevel()))
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+
+def run_task(task: RunTask) -> dict[str, Any]:
+    """Run one mission and write its summary part; never raises for the mission's errors."""
+    global _RUNS_IN_PROCESS
+    _RUNS_IN_PROCESS += 1
+    t0 = time.perf_counter()
+    run_dir = Path(task.run_dir)
+    row = _base_row(task)
+    try:
+        world = load_scenario(Path(task.scenario_path), (*task.overrides, *task.drift_overrides))
+        chaser = load_scenario(Path(task.scenario_path), task.overrides)
+        if run_dir.exists():  # what a killed earlier try left
+            shutil.rmtree(run_dir)
+        ensure_run_folder(run_dir)
+        with _quiet_stages():
+            _write_chaser_calibration(chaser, run_dir, task.mission.chaser_calibration)
+            events = _mission(world, run_dir, task.mission)
+        if "measurement_error" not in events:
+            events = {**events, "measurement_error": _measurement_error(run_dir)}
+        _drop(run_dir, task.drop)
+        row.update(flatten_events(events))
+        row["events_json"] = json.dumps(events, sort_keys=True, default=str)
+        row["series_sha256"] = series_digest(run_dir)
+        row["status"] = "ok"
+    except Exception as exc:
+        log.warning("run %d: %s: %s", task.index, type(exc).__name__, exc)
+        row.update(_error_fields(exc))
+    gc.collect()
+    row["run_wall_time_s"] = time.perf_counter() - t0
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    row["worker_pid"] = os.getpid()
+    row["worker_run_number"] = _RUNS_IN_PROCESS
+    row["worker_rss_mb"] = _rss_mb()
+    write_summary_row(Path(task.part), row, task.columns, task.digest)
+    return row
+
+
+def _lost_run(task: RunTask, exc: BaseException) -> dict[str, Any]:
+    """The row of a run whose worker died every time it was tried; written by the client."""
+    row = {**_base_row(task), **_error_fields(exc)}
+    write_summary_row(Path(task.part), row, task.columns, task.digest)
+    return row
+
+
+# ---- executors ----------------------------------------------------------------------
+
+
+def _probe(dask_worker: Any = None) -> dict[str, Any]:
+    """What a worker process is: pid, threads, start method, thread env, DART's version."""
+    import multiprocessing
+    import threading
+
+    import dartpy
+
+    import capturekit.stages.simulate  # noqa: F401  (the mission's imports, warmed up)
+
+    info = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "python_threads": threading.active_count(),
+        "start_method": multiprocessing.get_start_method(allow_none=True),
+        "main_process": multiprocessing.parent_process() is None,
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "dartpy": getattr(dartpy, "__version__", "unknown"),
+    }
+    if dask_worker is not None:
+        info["nthreads"] = dask_worker.state.nthreads
+        info["nanny"] = dask_worker.nanny is not None
+    return info
+
+
+@contextlib.contextmanager
+def _thread_env() -> Iterator[None]:
+    """One BLAS/OpenMP thread in the processes started inside (they inherit it)."""
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update(THREAD_ENV)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+OnRow = Callable[[dict[str, Any]], None]
+
+
+def _run_local(tasks: Sequence[RunTask], workers: int, on_row: OnRow) -> ExecutorInfo:
+    if workers <= 1:
+        t0 = time.perf_counter()
+        probe = _probe()
+        info = ExecutorInfo("local", 1, time.perf_counter() - t0, (probe,))
+        for task in tasks:
+            on_row(run_task(task))
+        return info
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = multiprocessing.get_context("spawn")
+    attempts: dict[int, int] = {}
+    pending = list(tasks)
+    probes: tuple[dict[str, Any], ...] = ()
+    startup = 0.0
+    with _thread_env():
+        while pending:
+            t0 = time.perf_counter()
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                if not probes:
+                    probes = tuple(
+                        f.result() for f in [pool.submit(_probe) for _ in range(workers)]
+                    )
+                    startup = time.perf_counter() - t0
+                futures = {pool.submit(run_task, t): t for t in pending}
+                pending = []
+                for fut in as_completed(futures):
+                    task = futures[fut]
+                    try:
+                        on_row(fut.result())
+                    except BrokenProcessPool as exc:
+                        if Path(task.part).exists():  # finished before the pool broke
+                            on_row(read_summary_row(Path(task.part)))
+                            continue
+                        attempts[task.index] = attempts.get(task.index, 0) + 1
+                        if attempts[task.index] >= MAX_ATTEMPTS:
+                            on_row(_lost_run(task, exc))
+                        else:
+                            pending.append(task)
+            if pending:
+                log.warning("a worker process died: %d runs to try again", len(pending))
+    return ExecutorInfo("local", workers, startup, probes)
+
+
+def _run_dask(
+    tasks: Sequence[RunTask], workers: int, scheduler: str | None, on_row: OnRow
+) -> ExecutorInfo:
+    import dask
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    t0 = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        # The scheduler and client run in this process: their info lines (workers coming
+        # and going) are not the campaign's; warnings (a worker died) still show.
+        dist_log = logging.getLogger("distributed")
+        stack.callback(dist_log.setLevel, dist_log.level)
+        dist_log.setLevel(max(logging.WARNING, dist_log.getEffectiveLevel()))
+        if scheduler:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout="30s"))
+            except OSError as exc:
+                raise CaptureKitError(
+                    f"campaign: no Dask scheduler at {scheduler} ({exc})"
+                ) from None
+            kind = f"dask scheduler {scheduler}"
+        else:
+            # Spawned nanny processes, one thread each: DART is not fork-safe, and the runs
+            # are the parallelism (the nanny also sets OMP_NUM_THREADS=1 and friends).
+            stack.enter_context(
+                dask.config.set({"distributed.worker.multiprocessing-method": "spawn"})
+            )
+            cluster = stack.enter_context(
+                LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
+            )
+            client = stack.enter_context(Client(cluster))
+            client.wait_for_workers(workers)
+            kind = "dask LocalCluster"
+        probes = tuple(client.run(_probe).values())
+        info = ExecutorInfo(kind, len(probes), time.perf_counter() - t0, probes)
+        token = uuid.uuid4().hex[:8]
+        futures = {
+            client.submit(run_task, t, key=f"capturekit-run-{t.index:05d}-{token}", pure=False): t
+            for t in tasks
+        }
+        for fut in as_completed(futures):
+            task = futures[fut]
+            try:
+                row = fut.result()
+            except Exception as exc:  # KilledWorker: its worker died allowed-failures times
+                row = read_summary_row(Path(task.part)) if Path(task.part).exists() else None
+                if row is None:
+                    row = _lost_run(task, exc)
+            on_row(row)
+            fut.release()
+    return info
+
+
+# ---- planning -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A campaign folder made ready: spec, plans, the schema of its summary rows."""
+
+    spec: CampaignSpec
+    digest: str
+    out_dir: Path
+    scenario_path: Path  # DIR/base_scenario.toml
+    plans: tuple[RunPlan, ...]
+    columns: Columns
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def _with_overrides(spec: CampaignSpec, extra: Sequence[str]) -> CampaignSpec:
+    from dataclasses import replace
+
+    if not extra:
+        return spec
+    return replace(spec, meta=replace(spec.meta, overrides=(*spec.meta.overrides, *extra)))
+
+
+def prepare(
+    campaign_path: Path, out_dir: Path, runs: int | None, overrides: Sequence[str] = ()
+) -> Prepared:
+    """Read the campaign, create or check ``out_dir`` and write or extend its plan."""
+    from capturekit.core.campaign import campaign_to_plain
+    from capturekit.io.campaign import plan_row
+
+    spec, base_path = read_campaign(campaign_path)
+    spec = _with_overrides(spec, overrides)
+    if not base_path.is_file():
+        raise ScenarioError(f"{campaign_path}: campaign.scenario: {base_path}: file not found")
+    base_bytes = base_path.read_bytes()
+    ensure_run_folder(out_dir)
+    digest = _digest(spec.digest(), base_bytes)
+    record_path = out_dir / CAMPAIGN_JSON
+    if record_path.exists():
+        try:
+            record = json.loads(record_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CaptureKitError(f"{record_path}: unreadable ({exc})") from None
+        if record.get("digest") != digest:
+            raise CaptureKitError(
+                f"{out_dir}: holds campaign {record.get('name')!r} with other settings "
+                f"(digest {str(record.get('digest'))[:12]}…, this one {digest[:12]}…); "
+                "use another --out, or the same file and --set options"
+            )
+    else:
+        atomic_write_bytes(out_dir / CAMPAIGN_TOML, campaign_path.read_bytes())
+        atomic_write_bytes(out_dir / BASE_SCENARIO, base_bytes)
+        record = {
+            "format": "capturekit.campaign/1",
+            "name": spec.meta.name,
+            "digest": digest,
+            "campaign_file": str(campaign_path.resolve()),
+            "base_scenario_file": str(base_path.resolve()),
+            "base_scenario_sha256": sha256_file(base_path),
+            "extra_overrides": list(overrides),
+            "spec": campaign_to_plain(spec),
+            "versions": versions(),
+        }
+        atomic_write_bytes(record_path, (json.dumps(record, indent=2) + "\n").encode())
+    scenario_path = out_dir / BASE_SCENARIO
+    base = load_scenario(scenario_path, spec.meta.overrides).to_dict()
+    check_against(spec, base)
+    n = runs if runs is not None else spec.meta.runs
+    plan_path = out_dir / PLAN_PARQUET
+    recorded: list[dict[str, Any]] = []
+    if plan_path.exists():
+        recorded, _meta = read_plan(plan_path)
+    total = max(n, len(recorded))
+    plans = tuple(plan_run(spec, base, i) for i in range(total))
+    for row in recorded:
+        fresh = plan_row(spec, plans[row["run_index"]])
+        if _normalise(fresh) != _normalise(row):
+            raise CaptureKitError(
+                f"{plan_path}: run {row['run_index']} was planned with other parameters than "
+                "this capturekit draws (a different version?); use another --out"
+            )
+    if total > len(recorded):
+        write_plan(plan_path, spec, plans, digest)
+    return Prepared(
+        spec,
+        digest,
+        out_dir,
+        scenario_path,
+        plans[:n],
+        tuple(summary_columns(spec)),
+        record,
+    )
+
+
+def _digest(spec_digest: str, base_bytes: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(spec_digest.encode() + b"\0" + base_bytes).hexdigest()
+
+
+def _normalise(row: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: (list(v) if isinstance(v, tuple | list) else v) for k, v in row.items()}
+
+
+def make_task(prep: Prepared, plan: RunPlan, run_dir: Path, part: Path) -> RunTask:
+    return RunTask(
+        out_dir=str(prep.out_dir),
+        index=plan.index,
+        seed=plan.seed,
+        scenario_path=str(prep.scenario_path),
+        overrides=plan.overrides,
+        drift_overrides=plan.drift_overrides,
+        params=flatten_values(prep.spec, plan),
+        mission=prep.spec.mission,
+        drop=prep.spec.output.drop,
+        run_dir=str(run_dir),
+        part=str(part),
+        columns=prep.columns,
+        digest=prep.digest,
+    )
+
+
+def run_folder(out_dir: Path, index: int) -> Path:
+    return out_dir / RUNS_DIR / f"run-{index:05d}"
+
+
+# ---- the stage ----------------------------------------------------------------------
+
+
+def campaign(config: CampaignConfig) -> CampaignResult:
+    """Plan, run what is not finished, and write the report."""
+    from tqdm import tqdm
+
+    if config.workers < 1:
+        raise CaptureKitError(f"campaign: --workers: expected >= 1, got {config.workers}")
+    if config.scheduler and config.executor is not Executor.DASK:
+        raise CaptureKitError("campaign: --scheduler needs --executor dask")
+    prep = prepare(config.campaign_path, config.out_dir, config.runs, config.overrides)
+    done = finished_runs(prep.out_dir)
+    if config.retry_errors:
+        done = {i: p for i, p in done.items() if read_summary_row(p)["status"] == "ok"}
+    todo = [p for p in prep.plans if p.index not in done]
+    skipped = len(prep.plans) - len(todo)
+    tasks = [
+        make_task(prep, p, run_folder(prep.out_dir, p.index), part_path(prep.out_dir, p.index))
+        for p in todo
+    ]
+    log.info(
+        "campaign %s: %d runs planned, %d finished before, %d to run on %s",
+        prep.spec.meta.name,
+        len(prep.plans),
+        skipped,
+        len(tasks),
+        config.executor.value,
+    )
+    counts = {"ok": 0, "error": 0}
+    t0 = time.perf_counter()
+    with tqdm(
+        total=len(tasks),
+        desc="campaign",
+        unit="run",
+        file=sys.stderr,
+        disable=config.quiet,
+        leave=False,
+    ) as bar:
+
+        def on_row(row: dict[str, Any]) -> None:
+            status = "ok" if row.get("status") == "ok" else "error"
+            counts[status] += 1
+            bar.update(1)
+            bar.set_postfix(ok=counts["ok"], error=counts["error"], refresh=False)
+
+        if not tasks:
+            info = ExecutorInfo(config.executor.value, 0, 0.0)
+        elif config.executor is Executor.DASK:
+            info = _run_dask(tasks, config.workers, config.scheduler, on_row)
+        else:
+            info = _run_local(tasks, config.workers, on_row)
+    wall = time.perf_counter() - t0 - info.startup_s
+    report = None
+    if config.report and finished_runs(prep.out_dir):
+        from capturekit.stages.campaign_report import CampaignReportConfig, campaign_report
+
+        report = campaign_report(CampaignReportConfig(prep.out_dir))
+    return CampaignResult(
+        prep.out_dir,
+        len(prep.plans),
+        skipped,
+        len(tasks),
+        counts["ok"],
+        counts["error"],
+        wall,
+        info,
+        report,
+    )
+
+
+# ---- rerunning one run --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RerunConfig:
+    campaign_path: Path
+    out_dir: Path
+    index: int
+    overrides: tuple[str, ...] = ()
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class RerunResult:
+    index: int
+    run_dir: Path
+    row: dict[str, Any]
+    recorded: dict[str, Any] | None  # the campaign's row of this run, if it has one
+    differences: tuple[str, ...]  # columns that differ from it (machine timings excluded)
+    command: str  # the equivalent capturekit replay command
+
+    @property
+    def identical(self) -> bool | None:
+        return None if self.recorded is None else not self.differences
+
+
+MACHINE_COLUMNS = frozenset(
+    {
+        "run_wall_time_s",
+        "worker",
+        "worker_pid",
+        "worker_run_number",
+        "worker_rss_mb",
+        "run_dir",
+        "error_traceback",
+        "wall_time_s",
+        "realtime_factor",
+        "events_json",
+    }
+)
+"""Summary columns that describe the machine or the folder, not the run's outcome."""
+
+
+def comparable_row(row: Mapping[str, Any]) -> dict[str, Any]:
+    """A summary row without the machine's columns, events JSON without its timings."""
+    out = {k: v for k, v in row.items() if k not in MACHINE_COLUMNS}
+    if row.get("events_json"):
+        out["events"] = comparable_events(json.loads(row["events_json"]))
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return (a == b) or (a != a and b != b)
+    return bool(a == b)
+
+
+def differences(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[str, ...]:
+    ca, cb = comparable_row(a), comparable_row(b)
+    keys = sorted(set(ca) | set(cb))
+    return tuple(k for k in keys if not _same(ca.get(k), cb.get(k)))
+
+
+def replay_command(out_dir: Path, plan: RunPlan, run_dir: Path) -> str:
+    """The capturekit replay command line that flies this run (see the note on drift in
+    docs/campaign.md: drifted cameras need the undrifted calibration in the run folder)."""
+    parts = [
+        "capturekit",
+        "replay",
+        "--run",
+        str(run_dir),
+        "--scenario",
+        str(out_dir / BASE_SCENARIO),
+    ]
+    for o in plan.world_overrides:
+        parts += ["--set", o]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def rerun_command(out_dir: Path, index: int, campaign_file: str | None = None) -> str:
+    file = campaign_file or str(out_dir / CAMPAIGN_TOML)
+    return " ".join(
+        shlex.quote(p)
+        for p in ("capturekit", "campaign", file, "--out", str(out_dir), "--rerun", str(index))
+    )
+
+
+def rerun(config: RerunConfig) -> RerunResult:
+    """Run one planned run again, into ``DIR/reruns/run-NNNNN``, and compare it with the
+    campaign's row of it."""
+    prep = prepare(config.campaign_path, config.out_dir, None, config.overrides)
+    recorded_plans = read_plan(prep.out_dir / PLAN_PARQUET)[0]
+    if not 0 <= config.index < len(recorded_plans):
+        raise CaptureKitError(
+            f"campaign: --rerun {config.index}: the plan has runs 0 to {len(recorded_plans) - 1}"
+        )
+    if config.index < len(prep.plans):
+        plan = prep.plans[config.index]
+    else:
+        from capturekit.core.campaign import plan_run
+
+        base = load_scenario(prep.scenario_path, prep.spec.meta.overrides).to_dict()
+        plan = plan_run(prep.spec, base, config.index)
+    run_dir = prep.out_dir / RERUNS_DIR / f"run-{config.index:05d}"
+    part = prep.out_dir / RERUNS_DIR / f"run-{config.index:05d}.summary.parquet"
+    run_task(make_task(prep, plan, run_dir, part))
+    row = read_summary_row(part)  # as read back, so that it compares like the recorded one
+    recorded_part = part_path(prep.out_dir, config.index)
+    recorded = read_summary_row(recorded_part) if recorded_part.exists() else None
+    diffs = differences(row, recorded) if recorded is not None else ()
+    return RerunResult(
+        config.index, run_dir, row, recorded, diffs, replay_command(prep.out_dir, plan, run_dir)
+    )
+
+
+__all__ = [
+    "SUMMARY_DIR",
+    "CampaignConfig",
+    "CampaignResult",
+    "RerunConfig",
+    "RerunResult",
+    "campaign",
+    "rerun",
+    "run_task",
+]

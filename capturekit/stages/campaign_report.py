@@ -1,0 +1,291 @@
+"""Stage ``campaign-report``: a campaign folder's statistics as ``report.md`` and PNGs.
+
+Success rate with a 95 % Wilson score interval (the Clopper–Pearson exact interval beside
+it); histograms of the capture times, the tracking errors and the vision measurement
+errors; every failed run with its parameters and the command that reruns it; the workers'
+memory over their runs.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import shlex
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from capturekit.core.campaign import (
+    Proportion,
+    clopper_pearson_interval,
+    rss_slope_mb_per_run,
+    wilson_interval,
+)
+from capturekit.errors import ArtifactError
+from capturekit.io.atomic import atomic_write_bytes
+from capturekit.io.campaign import read_summary
+from capturekit.stages.campaign import CAMPAIGN_JSON, rerun_command
+
+REPORT_MD = "report.md"
+FIGURES = "figures"
+CONFIDENCE = 0.95
+MAX_FAILED_DETAIL = 50
+"""Failed runs listed one by one (all are in the table); the rest are counted."""
+
+METRICS: tuple[tuple[str, str, str, str], ...] = (
+    # (figure, column, label, unit)
+    ("capture_time", "reached_desired_pose_truth_s", "desired pose reached (truth)", "s"),
+    ("capture_time", "reached_desired_pose_s", "desired pose reached (estimate)", "s"),
+    ("capture_time", "captured_s", "target grasped", "s"),
+    ("tracking_error", "tracking.overall.position_max_m", "tracking error, max", "m"),
+    ("tracking_error", "tracking.overall.attitude_max_deg", "tracking error, max", "deg"),
+    ("tracking_error", "tracking.within_2m.position_max_m", "tracking error within 2 m, max", "m"),
+    (
+        "tracking_error",
+        "tracking.within_2m.attitude_max_deg",
+        "tracking error within 2 m, max",
+        "deg",
+    ),
+    ("measurement_error", "measurement_error.position_rms_m", "measurement error, RMS", "m"),
+    ("measurement_error", "measurement_error.attitude_rms_deg", "measurement error, RMS", "deg"),
+    ("measurement_error", "measurement_error.position_max_m", "measurement error, max", "m"),
+    ("measurement_error", "measurement_error.attitude_max_deg", "measurement error, max", "deg"),
+)
+
+
+@dataclass(frozen=True)
+class CampaignReportConfig:
+    out_dir: Path
+
+
+@dataclass(frozen=True)
+class CampaignReportResult:
+    report_path: Path
+    figures: tuple[Path, ...]
+    runs: int
+    errors: int
+    success: Proportion  # Wilson, errors counted as not successful
+    success_exact: Proportion  # Clopper–Pearson, the same counts
+    rss_slope_mb_per_run: float  # the largest over workers with >= 4 runs (NaN: none)
+
+
+def _fmt(x: Any, digits: int = 4) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _cell(text: Any) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _save(fig: Any, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _histograms(frame: Any, group: str, path: Path, title: str) -> str:
+    """One figure of histograms of a metric group; a line for the report."""
+    from matplotlib.figure import Figure
+
+    metrics = [m for m in METRICS if m[0] == group]
+    fig = Figure(figsize=(4.2 * len(metrics), 3.4), dpi=100, layout="constrained")
+    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    finite_any = False
+    for ax, (_, column, label, unit) in zip(axes, metrics, strict=True):
+        values = np.asarray(frame[column], float) if column in frame else np.zeros(0)
+        values = values[np.isfinite(values)]
+        ax.set_title(f"{label}", fontsize=9)
+        ax.set_xlabel(unit)
+        if values.size:
+            finite_any = True
+            ax.hist(values, bins=min(30, max(5, int(np.sqrt(values.size)) * 2)), color="#4c72b0")
+            ax.set_ylabel("runs")
+        else:
+            ax.text(0.5, 0.5, "no values", ha="center", va="center", transform=ax.transAxes)
+            ax.set_yticks([])
+    fig.suptitle(title, fontsize=10)
+    _save(fig, path)
+    note = "" if finite_any else " (no run has these figures)"
+    return f"![{title}]({FIGURES}/{path.name}){note}"
+
+
+def _memory_figure(frame: Any, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.0, 3.6), dpi=100, layout="constrained")
+    ax = fig.subplots()
+    for worker, rows in frame.groupby("worker"):
+        rows = rows.sort_values("worker_run_number")
+        ax.plot(rows["worker_run_number"], rows["worker_rss_mb"], ".-", label=str(worker))
+    ax.set_xlabel("runs done by the worker process")
+    ax.set_ylabel("RSS after the run (MB)")
+    ax.set_title("worker memory", fontsize=10)
+    if frame["worker"].nunique() <= 8:
+        ax.legend(fontsize=7)
+    _save(fig, path)
+
+
+def _metric_table(frame: Any) -> list[str]:
+    lines = [
+        "| metric | unit | runs with a value | mean | median | 95th pct | max |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for _, column, label, unit in METRICS:
+        v = np.asarray(frame[column], float) if column in frame else np.zeros(0)
+        v = v[np.isfinite(v)]
+        if v.size:
+            stats = [v.mean(), np.median(v), np.percentile(v, 95), v.max()]
+        else:
+            stats = [float("nan")] * 4
+        lines.append(
+            f"| {label} (`{column}`) | {unit} | {v.size} | "
+            + " | ".join(_fmt(float(s)) for s in stats)
+            + " |"
+        )
+    return lines
+
+
+def _overrides(row: Any) -> list[str]:
+    return [*list(row["overrides"]), *list(row["drift_overrides"])]
+
+
+def _reason(row: Any) -> str:
+    if row.get("status") != "ok":
+        return f"error: {row.get('error_type')}: {row.get('error_message')}"
+    return str(row.get("failure_reason") or "not successful")
+
+
+def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
+    """Write ``DIR/report.md`` and ``DIR/figures/campaign_*.png`` from the summary parts."""
+    out = config.out_dir
+    record_path = out / CAMPAIGN_JSON
+    try:
+        record = json.loads(record_path.read_text())
+    except FileNotFoundError:
+        raise ArtifactError(f"{record_path}: not found (not a campaign folder)") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{record_path}: unreadable ({exc})") from None
+    frame = read_summary(out)
+    n = len(frame)
+    ok = frame["status"] == "ok"
+    success = (frame["success"] == True) & ok  # noqa: E712  (nullable column)
+    k, errors = int(success.sum()), int((~ok).sum())
+    wilson = wilson_interval(k, n, CONFIDENCE)
+    exact = clopper_pearson_interval(k, n, CONFIDENCE)
+    completed = wilson_interval(k, int(ok.sum()), CONFIDENCE)
+    params = [c for c in frame.columns if c.startswith("param.")]
+    figures_dir = out / FIGURES
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    figs = []
+    lines = [
+        f"# Campaign {record.get('name')}: {n} runs",
+        "",
+        f"- campaign file: `{record.get('campaign_file')}` (copy: `campaign.toml`)",
+        f"- base scenario: `{record.get('base_scenario_file')}` (copy: `base_scenario.toml`)",
+        f"- seed: {record.get('spec', {}).get('campaign', {}).get('seed')}; "
+        f"extra overrides: {record.get('extra_overrides') or 'none'}",
+    ]
+    missions = sorted(
+        {str(json.loads(e).get("mission", "closed loop")) for e in frame["events_json"].dropna()}
+    )
+    if "ground_truth" in missions:
+        lines.append(
+            "- mission: **ground truth** (the campaign's stand-in for the closed loop: ideal "
+            "navigation, no cameras; success = the desired pose reached within the capture "
+            "thresholds; tracking and measurement figures do not exist)"
+        )
+    lines += [
+        "",
+        "## Success",
+        "",
+        f"**{k} of {n} runs successful: {100 * wilson.rate:.1f} %, 95 % Wilson score interval "
+        f"[{100 * wilson.low:.1f} %, {100 * wilson.high:.1f} %]** (Clopper–Pearson exact: "
+        f"[{100 * exact.low:.1f} %, {100 * exact.high:.1f} %]).",
+        "",
+        f"Runs that raised an error (no mission outcome): {errors}, counted above as not "
+        "successful."
+        + (
+            f" Over the {int(ok.sum())} runs that completed: {100 * completed.rate:.1f} % "
+            f"[{100 * completed.low:.1f} %, {100 * completed.high:.1f} %] (Wilson)."
+            if errors
+            else ""
+        ),
+        "",
+        "## Distributions",
+        "",
+        *_metric_table(frame),
+        "",
+    ]
+    for group, title in (
+        ("capture_time", "capture times"),
+        ("tracking_error", "tracking errors"),
+        ("measurement_error", "vision measurement errors"),
+    ):
+        path = figures_dir / f"campaign_{group}.png"
+        lines += [_histograms(frame, group, path, title), ""]
+        figs.append(path)
+
+    failed = frame[~success]
+    campaign_file = record.get("campaign_file")
+    lines += ["## Failed runs", ""]
+    if failed.empty:
+        lines += ["None.", ""]
+    else:
+        header = ["run", "seed", "reason", *params]
+        lines += [
+            "| " + " | ".join(header) + " |",
+            "|" + "---|" * len(header),
+        ]
+        for _, row in failed.iterrows():
+            cells = [row["run_index"], row["seed"], _reason(row), *(_fmt(row[p]) for p in params)]
+            lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+        lines += ["", "Rerun one exactly (into `reruns/`, compared with its recorded row):", ""]
+        for _, row in failed.head(MAX_FAILED_DETAIL).iterrows():
+            cmd = rerun_command(out, int(row["run_index"]), campaign_file)
+            lines += [f"- run {row['run_index']}: `{cmd}`"]
+            sets = " ".join(f"--set {shlex.quote(o)}" for o in _overrides(row))
+            lines += [f"  - its scenario: `base_scenario.toml` {sets}"]
+        if len(failed) > MAX_FAILED_DETAIL:
+            lines.append(f"- … and {len(failed) - MAX_FAILED_DETAIL} more (see the table)")
+        lines.append("")
+
+    lines += ["## Workers", ""]
+    slopes = []
+    have = frame.dropna(subset=["worker_rss_mb"])
+    lines += [
+        "| worker | runs | RSS first (MB) | RSS last (MB) | slope (MB/run) | mean run wall (s) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for worker, rows in have.groupby("worker"):
+        rows = rows.sort_values("worker_run_number")
+        slope = rss_slope_mb_per_run(rows["worker_run_number"], rows["worker_rss_mb"])
+        if len(rows) >= 4:
+            slopes.append(slope)
+        lines.append(
+            f"| {worker} | {len(rows)} | {_fmt(float(rows['worker_rss_mb'].iloc[0]))} | "
+            f"{_fmt(float(rows['worker_rss_mb'].iloc[-1]))} | {_fmt(slope, 3)} | "
+            f"{_fmt(float(rows['run_wall_time_s'].mean()), 3)} |"
+        )
+    if not have.empty:
+        path = figures_dir / "campaign_memory.png"
+        _memory_figure(have, path)
+        figs.append(path)
+        lines += ["", f"![worker memory]({FIGURES}/{path.name})", ""]
+    report = out / REPORT_MD
+    atomic_write_bytes(report, ("\n".join(lines) + "\n").encode())
+    return CampaignReportResult(
+        report,
+        tuple(figs),
+        n,
+        errors,
+        wilson,
+        exact,
+        max(slopes) if slopes else float("nan"),
+    )
