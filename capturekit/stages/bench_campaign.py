@@ -22,9 +22,14 @@ import numpy as np
 from capturekit.core.campaign import Executor, rss_slope_mb_per_run
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.campaign import default_campaign_path, read_summary
-from capturekit.io.manifest import versions
 from capturekit.stages.bench import machine
-from capturekit.stages.campaign import CampaignConfig, CampaignResult, campaign, differences
+from capturekit.stages.campaign import (
+    CampaignConfig,
+    CampaignResult,
+    campaign,
+    campaign_versions,
+    differences,
+)
 
 
 @dataclass(frozen=True)
@@ -164,6 +169,6 @@ def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
             probes=many.executor.probes,
         )
     ensure_run_folder(config.out.parent)
-    payload = {"benchmark": "campaign", **asdict(result), "versions": versions()}
+    payload = {"benchmark": "campaign", **asdict(result), "versions": campaign_versions()}
     atomic_write_bytes(config.out, (json.dumps(payload, indent=2, default=str) + "\n").encode())
     return result

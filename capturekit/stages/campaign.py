@@ -586,7 +586,7 @@ def prepare(
             "base_scenario_sha256": sha256_file(base_path),
             "extra_overrides": list(overrides),
             "spec": campaign_to_plain(spec),
-            "versions": versions(),
+            "versions": campaign_versions(),
         }
         atomic_write_bytes(record_path, (json.dumps(record, indent=2) + "\n").encode())
     scenario_path = out_dir / BASE_SCENARIO
@@ -617,6 +617,19 @@ def prepare(
         tuple(summary_columns(spec)),
         record,
     )
+
+
+def campaign_versions() -> dict[str, str]:
+    """``io.manifest.versions()`` with Dask's."""
+    from importlib import metadata
+
+    out = versions()
+    for dist in ("dask", "distributed"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
 
 
 def _digest(spec_digest: str, base_bytes: bytes) -> str:
@@ -785,9 +798,10 @@ def differences(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[str, ...]:
     return tuple(k for k in keys if not _same(ca.get(k), cb.get(k)))
 
 
-def replay_command(out_dir: Path, plan: RunPlan, run_dir: Path) -> str:
-    """The capturekit replay command line that flies this run (see the note on drift in
-    docs/campaign.md: drifted cameras need the undrifted calibration in the run folder)."""
+def replay_command(out_dir: Path, overrides: Sequence[str], run_dir: Path) -> str:
+    """The capturekit replay command line that flies a run with these (world) overrides
+    (see docs/campaign.md on drift: drifted cameras also need the undrifted calibration
+    in the run folder, which the campaign writes there)."""
     parts = [
         "capturekit",
         "replay",
@@ -796,7 +810,7 @@ def replay_command(out_dir: Path, plan: RunPlan, run_dir: Path) -> str:
         "--scenario",
         str(out_dir / BASE_SCENARIO),
     ]
-    for o in plan.world_overrides:
+    for o in overrides:
         parts += ["--set", o]
     return " ".join(shlex.quote(p) for p in parts)
 
@@ -833,7 +847,12 @@ def rerun(config: RerunConfig) -> RerunResult:
     recorded = read_summary_row(recorded_part) if recorded_part.exists() else None
     diffs = differences(row, recorded) if recorded is not None else ()
     return RerunResult(
-        config.index, run_dir, row, recorded, diffs, replay_command(prep.out_dir, plan, run_dir)
+        config.index,
+        run_dir,
+        row,
+        recorded,
+        diffs,
+        replay_command(prep.out_dir, plan.world_overrides, run_dir),
     )
 
 

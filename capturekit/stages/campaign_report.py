@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,7 @@ from capturekit.core.campaign import (
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_write_bytes
 from capturekit.io.campaign import read_summary
-from capturekit.stages.campaign import CAMPAIGN_JSON, rerun_command
+from capturekit.stages.campaign import CAMPAIGN_JSON, RERUNS_DIR, replay_command, rerun_command
 
 REPORT_MD = "report.md"
 FIGURES = "figures"
@@ -248,10 +247,17 @@ def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
             lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
         lines += ["", "Rerun one exactly (into `reruns/`, compared with its recorded row):", ""]
         for _, row in failed.head(MAX_FAILED_DETAIL).iterrows():
-            cmd = rerun_command(out, int(row["run_index"]), campaign_file)
+            i = int(row["run_index"])
+            cmd = rerun_command(out, i, campaign_file)
             lines += [f"- run {row['run_index']}: `{cmd}`"]
-            sets = " ".join(f"--set {shlex.quote(o)}" for o in _overrides(row))
-            lines += [f"  - its scenario: `base_scenario.toml` {sets}"]
+            replay = replay_command(out, _overrides(row), out / RERUNS_DIR / f"run-{i:05d}")
+            note = (
+                " (the same world; the chaser's calibration of the undrifted cameras is "
+                "written by --rerun only)"
+                if len(row["drift_overrides"])
+                else ""
+            )
+            lines += [f"  - the closed loop alone: `{replay}`{note}"]
         if len(failed) > MAX_FAILED_DETAIL:
             lines.append(f"- … and {len(failed) - MAX_FAILED_DETAIL} more (see the table)")
         lines.append("")
