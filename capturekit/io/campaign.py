@@ -17,6 +17,7 @@ Columns carry ``unit`` and ``description`` metadata, as in ``io.parquet``.
 from __future__ import annotations
 
 import json
+import os
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -162,7 +163,7 @@ def write_rows(
     schema_name: str,
     meta: Mapping[str, Any] | None = None,
 ) -> None:
-    """Rows (dicts) as one Parquet file of a fixed schema, atomically (zstd)."""
+    """Rows (dicts) as one Parquet file of a fixed schema, atomically and fsynced (zstd)."""
     schema = _schema(columns, schema_name, meta or {})
     arrays = [
         pa.array([_coerce(r.get(name), dtype) for r in rows], type=_TYPES[dtype])
@@ -171,6 +172,8 @@ def write_rows(
     table = pa.Table.from_arrays(arrays, schema=schema)
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
+        with open(tmp, "rb") as fh:  # on disk before the rename makes it count
+            os.fsync(fh.fileno())
 
 
 def _read(path: Path, schema_name: str) -> pa.Table:

@@ -92,6 +92,17 @@ MAX_ATTEMPTS = 3
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 """One thread per worker process: the runs are the parallelism."""
 
+LOCAL_CLUSTER_CONFIG = {
+    # Spawned nanny processes, one thread each: DART is not fork-safe, and the runs are the
+    # parallelism (the nanny also sets OMP_NUM_THREADS=1 and the other BLAS thread counts).
+    "distributed.worker.multiprocessing-method": "spawn",
+    # Dask's statistical profiler samples the task thread's stack every 10 ms and keeps an
+    # hour of history: on these deep pure-Python loops it cost ~0.1 MB of worker memory per
+    # run and several per cent of the run time (measured; docs/campaign.md).
+    "distributed.worker.profile.enabled": False,
+}
+"""dask.config of the LocalCluster (a cluster by address has its own: see docs/campaign.md)."""
+
 Columns = tuple[tuple[str, str, str, str], ...]
 
 
@@ -396,8 +407,11 @@ def _probe(dask_worker: Any = None) -> dict[str, Any]:
         "dartpy": getattr(dartpy, "__version__", "unknown"),
     }
     if dask_worker is not None:
+        import dask
+
         info["nthreads"] = dask_worker.state.nthreads
         info["nanny"] = dask_worker.nanny is not None
+        info["profiler"] = bool(dask.config.get("distributed.worker.profile.enabled"))
     return info
 
 
@@ -487,11 +501,7 @@ def _run_dask(
                 ) from None
             kind = f"dask scheduler {scheduler}"
         else:
-            # Spawned nanny processes, one thread each: DART is not fork-safe, and the runs
-            # are the parallelism (the nanny also sets OMP_NUM_THREADS=1 and friends).
-            stack.enter_context(
-                dask.config.set({"distributed.worker.multiprocessing-method": "spawn"})
-            )
+            stack.enter_context(dask.config.set(LOCAL_CLUSTER_CONFIG))
             cluster = stack.enter_context(
                 LocalCluster(
                     n_workers=workers,

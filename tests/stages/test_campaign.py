@@ -210,6 +210,7 @@ def test_local_pool_and_dask_give_identical_runs(tmp_path):
     for p in probes:
         assert p["nthreads"] == 1 and p["nanny"] is True
         assert p["start_method"] == "spawn" and p["omp_num_threads"] == "1"
+        assert p["profiler"] is False
         assert p["pid"] != os.getpid()
     pids = {p["pid"] for p in probes}
     assert {r["worker_pid"] for r in rows(tmp_path / "dask").values()} <= pids
@@ -339,7 +340,11 @@ def test_32_runs_identical_on_local_and_dask_and_flat_worker_memory(tmp_path):
     assert local.ok == dask.ok == 32
     a, b = rows(tmp_path / "local"), rows(tmp_path / "dask")
     assert all(not differences(a[i], b[i]) for i in range(32))
-    frame = pd.DataFrame(a.values()).sort_values("worker_run_number")
-    later = frame[frame["worker_run_number"] >= 4]
-    slope = np.polyfit(later["worker_run_number"], later["worker_rss_mb"], 1)[0]
-    assert abs(slope) < 0.5, f"worker RSS grows by {slope:.2f} MB per run"
+    # Memory: each Dask worker's RSS after its runs (the first few load libraries and warm
+    # the allocator); a leak of a few MB a run would show as a slope.
+    frame = pd.DataFrame(b.values())
+    for worker, done in frame.groupby("worker"):
+        later = done[done["worker_run_number"] >= 4].sort_values("worker_run_number")
+        assert len(later) >= 8
+        slope = np.polyfit(later["worker_run_number"], later["worker_rss_mb"], 1)[0]
+        assert abs(slope) < 0.3, f"{worker}: RSS grows by {slope:.2f} MB per run"
