@@ -481,6 +481,13 @@ def campaign_report_command(out_dir: Path, quiet: bool) -> None:
 @click.option("--runs", type=click.IntRange(min=2), default=32, show_default=True)
 @click.option("--workers", type=click.IntRange(min=2), default=2, show_default=True)
 @click.option(
+    "--repeats",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Alternating repeats of the 1- and K-worker campaigns (the fastest counts).",
+)
+@click.option(
     "--set",
     "overrides",
     multiple=True,
@@ -499,6 +506,7 @@ def bench_campaign_command(
     campaign_file: Path | None,
     runs: int,
     workers: int,
+    repeats: int,
     overrides: tuple[str, ...],
     out: Path,
     quiet: bool,
@@ -508,7 +516,7 @@ def bench_campaign_command(
 
     _logging(quiet)
     result = bench_campaign(
-        BenchCampaignConfig(campaign_file, out, runs, workers, overrides, quiet)
+        BenchCampaignConfig(campaign_file, out, runs, workers, overrides, quiet, repeats)
     )
     click.echo(result.markdown())
 

@@ -3,10 +3,12 @@
 Measured in one call, on the same machine: the runs' wall time (first task submitted to
 last result; the cluster's start and the workers' warm-up are reported apart) on a
 LocalCluster of 1 worker and of K workers — the speed-up is their ratio — and in this
-process (the local executor). The three campaigns' per-run results must be identical
-(summary rows without the machine's columns, and the digest of each run's time series).
-Memory: the 1-worker campaign's worker does every run; its RSS after each run gives the
-slope in MB per run.
+process (the local executor, once). 1 and K workers alternate, ``repeats`` times each,
+and the fastest of each counts: the machine may be shared, and other jobs only ever slow
+a campaign down. All the campaigns' per-run results must be identical (summary rows
+without the machine's columns, and the digest of each run's time series). Memory: the
+1-worker campaign's worker does every run; its RSS after each run gives the slope in MB
+per run.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ class BenchCampaignConfig:
     workers: int = 2
     overrides: tuple[str, ...] = ()
     quiet: bool = False
+    repeats: int = 2
 
 
 @dataclass(frozen=True)
@@ -48,8 +51,10 @@ class BenchCampaignResult:
     campaign: str
     runs: int
     workers: int
-    dask_1_s: float  # runs' wall time, 1 worker (the baseline)
+    dask_1_s: float  # runs' wall time, 1 worker (the baseline), fastest of the repeats
     dask_k_s: float  # the same on K workers
+    dask_1_all_s: tuple[float, ...]  # every repeat, in order (alternating with K)
+    dask_k_all_s: tuple[float, ...]
     local_s: float  # in this process, one after the other
     startup_1_s: float
     startup_k_s: float
@@ -77,6 +82,8 @@ class BenchCampaignResult:
             f"| local executor, in-process | {self.local_s:.1f} | – | "
             f"{self.dask_1_s / self.local_s:.3f} |",
             "",
+            f"- fastest of {len(self.dask_1_all_s)} alternating repeats; all (s): 1 worker "
+            f"{list(self.dask_1_all_s)}, {self.workers} workers {list(self.dask_k_all_s)}",
             f"- speed-up with the start-up included: {self.speedup_with_startup:.3f}×; "
             f"mean run {self.mean_run_s:.2f} s",
             f"- per-run results identical on the three executors: "
@@ -137,10 +144,19 @@ def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
             )
             return res, read_summary(out)
 
-        one, rows_1 = run("dask-1", Executor.DASK, 1)
-        many, rows_k = run(f"dask-{config.workers}", Executor.DASK, config.workers)
+        # 1 and K workers alternate, `repeats` times each; the fastest of each counts (the
+        # machine is shared: other jobs only ever slow a campaign down).
+        ones, manys = [], []
+        for r in range(config.repeats):
+            ones.append(run(f"dask-1-{r}", Executor.DASK, 1))
+            manys.append(run(f"dask-{config.workers}-{r}", Executor.DASK, config.workers))
+        one, rows_1 = min(ones, key=lambda x: x[0].runs_wall_s)
+        many, _ = min(manys, key=lambda x: x[0].runs_wall_s)
         local, rows_l = run("local", Executor.LOCAL, 1)
-        differing = sorted(set(_compare(rows_1, rows_k)) | set(_compare(rows_1, rows_l)))
+        differing = sorted(
+            {i for _, rows in (*ones, *manys) for i in _compare(rows_1, rows)}
+            | set(_compare(rows_1, rows_l))
+        )
         mem = rows_1.sort_values("worker_run_number")
         later = mem[mem["worker_run_number"] >= 2]
         result = BenchCampaignResult(
@@ -151,6 +167,8 @@ def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
             workers=config.workers,
             dask_1_s=one.runs_wall_s,
             dask_k_s=many.runs_wall_s,
+            dask_1_all_s=tuple(round(r.runs_wall_s, 2) for r, _ in ones),
+            dask_k_all_s=tuple(round(r.runs_wall_s, 2) for r, _ in manys),
             local_s=local.runs_wall_s,
             startup_1_s=one.executor.startup_s,
             startup_k_s=many.executor.startup_s,
