@@ -14,7 +14,9 @@ per run.
 from __future__ import annotations
 
 import json
+import os
 import tempfile
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -68,6 +70,14 @@ class BenchCampaignResult:
     rss_last_mb: float
     rss_slope_mb_per_run: float  # 1-worker campaign, runs 2..N (the first loads the libraries)
     probes: tuple[dict[str, Any], ...]  # the K workers: pid, threads, start method, …
+    phases: tuple[dict[str, Any], ...] = ()  # every campaign run, with the others' CPU load
+    foreign_load_1: float = float("nan")  # other processes' CPU share, counted 1-worker run
+    foreign_load_k: float = float("nan")
+
+    @property
+    def disturbed(self) -> bool:
+        """Other jobs used more than a tenth of the CPUs during a counted campaign."""
+        return bool(max(self.foreign_load_1, self.foreign_load_k) > 0.10)
 
     def markdown(self) -> str:
         lines = [
@@ -82,8 +92,16 @@ class BenchCampaignResult:
             f"| local executor, in-process | {self.local_s:.1f} | – | "
             f"{self.dask_1_s / self.local_s:.3f} |",
             "",
-            f"- fastest of {len(self.dask_1_all_s)} alternating repeats; all (s): 1 worker "
-            f"{list(self.dask_1_all_s)}, {self.workers} workers {list(self.dask_k_all_s)}",
+            f"- fastest of {len(self.dask_1_all_s)} alternating repeats; every campaign "
+            "(runs wall s, other processes' share of the CPUs meanwhile): "
+            + ", ".join(
+                f"{p['name']} {p['runs_wall_s']:.1f} s ({100 * p['foreign_load']:.0f} %)"
+                for p in self.phases
+            ),
+            f"- other processes' share of the CPUs during the two counted campaigns: "
+            f"{100 * self.foreign_load_1:.0f} % (1 worker), {100 * self.foreign_load_k:.0f} % "
+            f"({self.workers} workers)"
+            + (" — figures disturbed by other jobs" if self.disturbed else ""),
             f"- speed-up with the start-up included: {self.speedup_with_startup:.3f}×; "
             f"mean run {self.mean_run_s:.2f} s",
             f"- per-run results identical on the three executors: "
@@ -123,12 +141,31 @@ def _plain(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _machine_cpu() -> tuple[float, float]:
+    """(CPU seconds the machine spent busy, incl. time stolen by the hypervisor; CPU seconds
+    of this process and its reaped descendants): their difference over an interval is what
+    other processes used."""
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        with open("/proc/stat") as fh:
+            user, nice, system, _idle, _iowait, irq, softirq, steal = map(
+                int, fh.readline().split()[1:9]
+            )
+        busy = (user + nice + system + irq + softirq + steal) / tick
+    except (OSError, ValueError):
+        busy = float("nan")
+    t = os.times()
+    return busy, t.user + t.system + t.children_user + t.children_system
+
+
 def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
     path = config.campaign_path or default_campaign_path()
     with tempfile.TemporaryDirectory(prefix="capturekit-bench-campaign-") as tmp:
+        phases: list[dict[str, Any]] = []
 
         def run(name: str, executor: Executor, workers: int) -> tuple[CampaignResult, Any]:
             out = Path(tmp) / name
+            cpu0, t0 = _machine_cpu(), time.perf_counter()
             res = campaign(
                 CampaignConfig(
                     path,
@@ -142,17 +179,35 @@ def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
                     quiet=config.quiet,
                 )
             )
+            wall = time.perf_counter() - t0
+            busy, ours = (b - a for a, b in zip(cpu0, _machine_cpu(), strict=True))
+            phases.append(
+                {
+                    "name": name,
+                    "workers": workers,
+                    "runs_wall_s": round(res.runs_wall_s, 3),
+                    "startup_s": round(res.executor.startup_s, 3),
+                    # CPU time of other processes while it ran, as a share of the machine.
+                    "foreign_load": round(
+                        max(0.0, busy - ours) / (wall * (os.cpu_count() or 1)), 3
+                    ),
+                }
+            )
             return res, read_summary(out)
 
         # 1 and K workers alternate, `repeats` times each; the fastest of each counts (the
         # machine is shared: other jobs only ever slow a campaign down).
+        # The local campaign first: it warms the file cache for the others.
+        local, rows_l = run("local", Executor.LOCAL, 1)
         ones, manys = [], []
         for r in range(config.repeats):
             ones.append(run(f"dask-1-{r}", Executor.DASK, 1))
             manys.append(run(f"dask-{config.workers}-{r}", Executor.DASK, config.workers))
-        one, rows_1 = min(ones, key=lambda x: x[0].runs_wall_s)
-        many, _ = min(manys, key=lambda x: x[0].runs_wall_s)
-        local, rows_l = run("local", Executor.LOCAL, 1)
+        i1 = min(range(len(ones)), key=lambda i: ones[i][0].runs_wall_s)
+        ik = min(range(len(manys)), key=lambda i: manys[i][0].runs_wall_s)
+        (one, rows_1), (many, _) = ones[i1], manys[ik]
+        load_1 = phases[1 + 2 * i1]["foreign_load"]
+        load_k = phases[2 + 2 * ik]["foreign_load"]
         differing = sorted(
             {i for _, rows in (*ones, *manys) for i in _compare(rows_1, rows)}
             | set(_compare(rows_1, rows_l))
@@ -185,6 +240,9 @@ def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
                 later["worker_run_number"], later["worker_rss_mb"]
             ),
             probes=many.executor.probes,
+            phases=tuple(phases),
+            foreign_load_1=load_1,
+            foreign_load_k=load_k,
         )
     ensure_run_folder(config.out.parent)
     payload = {"benchmark": "campaign", **asdict(result), "versions": campaign_versions()}
