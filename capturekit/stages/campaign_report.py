@@ -68,7 +68,7 @@ class CampaignReportResult:
     errors: int
     success: Proportion  # Wilson, errors counted as not successful
     success_exact: Proportion  # Clopper–Pearson, the same counts
-    rss_slope_mb_per_run: float  # the largest over workers with >= 4 runs (NaN: none)
+    rss_slope_mb_per_run: float  # the largest over workers, runs 2.. (>= 4 of them; NaN: none)
 
 
 def _fmt(x: Any, digits: int = 4) -> str:
@@ -266,13 +266,15 @@ def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
     slopes = []
     have = frame.dropna(subset=["worker_rss_mb"])
     lines += [
-        "| worker | runs | RSS first (MB) | RSS last (MB) | slope (MB/run) | mean run wall (s) |",
+        "| worker | runs | RSS after the first (MB) | after the last (MB) | slope, runs 2– (MB/run)"
+        " | mean run wall (s) |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     for worker, rows in have.groupby("worker"):
         rows = rows.sort_values("worker_run_number")
-        slope = rss_slope_mb_per_run(rows["worker_run_number"], rows["worker_rss_mb"])
-        if len(rows) >= 4:
+        later = rows[rows["worker_run_number"] >= 2]  # the first run loads the libraries
+        slope = rss_slope_mb_per_run(later["worker_run_number"], later["worker_rss_mb"])
+        if len(later) >= 4:
             slopes.append(slope)
         lines.append(
             f"| {worker} | {len(rows)} | {_fmt(float(rows['worker_rss_mb'].iloc[0]))} | "
