@@ -340,11 +340,15 @@ def test_32_runs_identical_on_local_and_dask_and_flat_worker_memory(tmp_path):
     assert local.ok == dask.ok == 32
     a, b = rows(tmp_path / "local"), rows(tmp_path / "dask")
     assert all(not differences(a[i], b[i]) for i in range(32))
-    # Memory: each Dask worker's RSS after its runs (the first few load libraries and warm
-    # the allocator); a leak of a few MB a run would show as a slope.
-    frame = pd.DataFrame(b.values())
-    for worker, done in frame.groupby("worker"):
-        later = done[done["worker_run_number"] >= 4].sort_values("worker_run_number")
-        assert len(later) >= 8
-        slope = np.polyfit(later["worker_run_number"], later["worker_rss_mb"], 1)[0]
-        assert abs(slope) < 0.3, f"{worker}: RSS grows by {slope:.2f} MB per run"
+    # Memory: one Dask worker's RSS after each of 48 runs (the first few load libraries
+    # and warm the allocator). A leak of 0.15 MB a run would be 7 MB over them; the run-to-run
+    # scatter is about ±1.5 MB.
+    path = write_campaign(tmp_path, runs=48, duration=10.0, name="memory.toml")
+    one = tmp_path / "dask-1"
+    campaign(CampaignConfig(path, one, None, Executor.DASK, 1, quiet=True, report=False))
+    frame = pd.DataFrame(rows(one).values()).sort_values("worker_run_number")
+    assert frame["worker"].nunique() == 1
+    later = frame[frame["worker_run_number"] >= 4]
+    slope = np.polyfit(later["worker_run_number"], later["worker_rss_mb"], 1)[0]
+    rss = [round(v) for v in frame["worker_rss_mb"]]
+    assert abs(slope) < 0.15, f"RSS grows by {slope:.3f} MB per run: {rss}"
