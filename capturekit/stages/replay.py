@@ -31,9 +31,11 @@ from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import write_table
 from capturekit.io.rosbag import write_closed_loop_bag
+from capturekit.io.scenario_file import write_scenario
 
 log = logging.getLogger(__name__)
 
+SCENARIO_TOML = "scenario.toml"
 CLOSED_LOOP_PARQUET = "closed_loop.parquet"
 CLOSED_LOOP_SCHEMA = "capturekit.closed_loop/1"
 CLOSED_LOOP_BAG = "closed_loop.bag"
@@ -63,6 +65,7 @@ class ReplayConfig:
     recorded_run: Path | None = None  # --sensing recorded: where measurements.parquet is
     planner: PlannerKind | None = None  # None: the scenario's capture.planner
     capture: bool = True  # go on to the capture once the desired pose is reached
+    render_in_process: bool = False  # no rendering processes (e.g. inside a Dask worker)
     quiet: bool = False
 
 
@@ -265,7 +268,9 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
         *args,
         calibration=read_calibration(cal_path),
         algorithm=config.algorithm,
-        workers=sensors.default_workers(scenario.closed_loop.render_workers),
+        workers=0
+        if config.render_in_process
+        else sensors.default_workers(scenario.closed_loop.render_workers),
     )
 
 
@@ -281,6 +286,8 @@ def replay(config: ReplayConfig) -> ReplayResult:
     if config.sensing is Sensing.VISION:
         get_algorithm(config.algorithm)  # an unknown name fails before any work
     duration = sc0.closed_loop.duration_s
+    # The resolved scenario beside the outputs (the same file simulate writes).
+    write_scenario(run_dir / SCENARIO_TOML, sc0)
     sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
     t_start = time.perf_counter()
     planner = config.planner or sc.capture.planner
@@ -361,7 +368,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
     events["capture_attempts"] = gnc.capture_attempts
     meta = {
         "scenario": sc.scenario.name,
-        "scenario_sha256": sc.digest(),
+        "scenario_sha256": sc0.digest(),
         "seed": sc.seed,
         "sensing": config.sensing.value,
         "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
@@ -379,7 +386,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
         run_dir,
         "replay",
         scenario_name=sc.scenario.name,
-        scenario_sha256=sc.digest(),
+        scenario_sha256=sc0.digest(),
         seed=sc.seed,
         wall_time_s=wall,
         artifacts=[CLOSED_LOOP_PARQUET, CLOSED_LOOP_BAG, EVENTS_JSON],
