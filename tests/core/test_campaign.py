@@ -356,3 +356,12 @@ def test_events_flatten_onto_the_fixed_columns():
 def test_rss_slope():
     assert rss_slope_mb_per_run([1, 2, 3, 4], [100, 102, 104, 106]) == pytest.approx(2.0)
     assert math.isnan(rss_slope_mb_per_run([1], [100]))
+
+
+def test_the_ideal_measurement_campaign_is_the_paper_campaign_without_cameras():
+    """pipelines/paper2010-campaign-ideal.toml: the same dispersions, ideal sensing."""
+    ideal_path = REPO / "pipelines" / "paper2010-campaign-ideal.toml"
+    paper = campaign_from_dict(tomllib.loads(CAMPAIGN.read_text()))
+    ideal = campaign_from_dict(tomllib.loads(ideal_path.read_text()))
+    assert ideal.mission.sensing == "truth" and paper.mission.sensing == "vision"
+    assert ideal.dispersions == paper.dispersions
