@@ -147,6 +147,53 @@ def write_bag(path: Path, fill: Any) -> None:
         fill(bag)
 
 
+def _write_static_tf(bag: BagWriter, ns: int, static_frames: list[StaticFrame]) -> None:
+    """The latched ``/tf_static`` message of the fixed frames (added to ``bag`` first)."""
+    bag.add("/tf_static", TF_MESSAGE, latched=True)
+    bag.write(
+        "/tf_static",
+        ns,
+        _T[TF_MESSAGE](
+            transforms=[
+                transform_stamped(ns, s.parent, s.child, s.position_xyz, s.quat_wxyz)
+                for s in static_frames
+            ]
+        ),
+    )
+
+
+def _write_joints_and_tf(
+    bag: BagWriter,
+    topic_joints: str,
+    ns: int,
+    truth: TruthTrajectory,
+    i: int,
+    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+) -> None:
+    """Row ``i`` of the truth as a JointState on ``topic_joints`` and a ``/tf`` message."""
+    bag.write(
+        topic_joints,
+        ns,
+        _T[JOINT_STATE](
+            header=_header(ns, ""),
+            name=JOINT_NAMES,
+            position=truth.joint_angles_rad[i].copy(),
+            velocity=truth.joint_rates_rad_s[i].copy(),
+            effort=truth.joint_torques_nm[i].copy(),
+        ),
+    )
+    bag.write(
+        "/tf",
+        ns,
+        _T[TF_MESSAGE](
+            transforms=[
+                transform_stamped(ns, parent, child, p[i], q[i])
+                for child, (parent, p, q) in tf_frames.items()
+            ]
+        ),
+    )
+
+
 def write_truth_bag(
     path: Path,
     truth: TruthTrajectory,
@@ -164,19 +211,7 @@ def write_truth_bag(
         bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
         bag.add(TOPIC_JOINTS, JOINT_STATE)
         bag.add("/tf", TF_MESSAGE)
-        bag.add("/tf_static", TF_MESSAGE, latched=True)
-        t0 = int(stamps[0])
-        bag.write(
-            "/tf_static",
-            t0,
-            _T[TF_MESSAGE](
-                transforms=[
-                    transform_stamped(t0, s.parent, s.child, s.position_xyz, s.quat_wxyz)
-                    for s in static_frames
-                ]
-            ),
-        )
-        JointState = _T[JOINT_STATE]
+        _write_static_tf(bag, int(stamps[0]), static_frames)
         for i, ns in enumerate(stamps.tolist()):
             bag.write(
                 TOPIC_TARGET_POSE,
@@ -188,27 +223,7 @@ def write_truth_bag(
                 ns,
                 pose_stamped(ns, "r1", truth.r1_cap_position_xyz[i], truth.r1_cap_quat_wxyz[i]),
             )
-            bag.write(
-                TOPIC_JOINTS,
-                ns,
-                JointState(
-                    header=_header(ns, ""),
-                    name=JOINT_NAMES,
-                    position=truth.joint_angles_rad[i].copy(),
-                    velocity=truth.joint_rates_rad_s[i].copy(),
-                    effort=truth.joint_torques_nm[i].copy(),
-                ),
-            )
-            bag.write(
-                "/tf",
-                ns,
-                _T[TF_MESSAGE](
-                    transforms=[
-                        transform_stamped(ns, parent, child, p[i], q[i])
-                        for child, (parent, p, q) in tf_frames.items()
-                    ]
-                ),
-            )
+            _write_joints_and_tf(bag, TOPIC_JOINTS, ns, truth, i, tf_frames)
 
     write_bag(path, fill)
 
@@ -235,19 +250,7 @@ def write_closed_loop_bag(
             bag.add(topic, POSE_STAMPED)
         bag.add("/joint_states", JOINT_STATE)
         bag.add("/tf", TF_MESSAGE)
-        bag.add("/tf_static", TF_MESSAGE, latched=True)
-        t0 = int(stamps[0]) if stamps.size else 0
-        bag.write(
-            "/tf_static",
-            t0,
-            _T[TF_MESSAGE](
-                transforms=[
-                    transform_stamped(t0, s.parent, s.child, s.position_xyz, s.quat_wxyz)
-                    for s in static_frames
-                ]
-            ),
-        )
-        JointState = _T[JOINT_STATE]
+        _write_static_tf(bag, int(stamps[0]) if stamps.size else 0, static_frames)
         vision: list[tuple[int, Any]] = []
         for i, ns in enumerate(stamps.tolist()):
             for topic, prefix in (
@@ -263,27 +266,7 @@ def write_closed_loop_bag(
                 # stamp order after the loop.
                 img_ns = round(float(table["meas_time"][i]) * 1e9)
                 vision.append((img_ns, pose_stamped(img_ns, "r1", *meas)))
-            bag.write(
-                "/joint_states",
-                ns,
-                JointState(
-                    header=_header(ns, ""),
-                    name=JOINT_NAMES,
-                    position=truth.joint_angles_rad[i].copy(),
-                    velocity=truth.joint_rates_rad_s[i].copy(),
-                    effort=truth.joint_torques_nm[i].copy(),
-                ),
-            )
-            bag.write(
-                "/tf",
-                ns,
-                _T[TF_MESSAGE](
-                    transforms=[
-                        transform_stamped(ns, parent, child, p[i], q[i])
-                        for child, (parent, p, q) in tf_frames.items()
-                    ]
-                ),
-            )
+            _write_joints_and_tf(bag, "/joint_states", ns, truth, i, tf_frames)
         for ns, msg in sorted(vision, key=lambda v: v[0]):
             bag.write("/vision/target_pose", ns, msg)
 
