@@ -297,8 +297,16 @@ def _quiet_stages() -> Iterator[None]:
 
 
 def run_task(task: RunTask) -> dict[str, Any]:
-    """Run one mission and write its summary part; never raises for the mission's errors."""
+    """Run one mission and write its summary part; never raises for the mission's errors.
+
+    A task whose part already exists returns that row: a worker killed after writing the
+    part but before the scheduler heard of it makes Dask run the task again, and a finished
+    run is never flown (or rewritten) twice.
+    """
     global _RUNS_IN_PROCESS
+    part = Path(task.part)
+    if part.exists():
+        return read_summary_row(part)
     _RUNS_IN_PROCESS += 1
     t0 = time.perf_counter()
     run_dir = Path(task.run_dir)
@@ -642,7 +650,10 @@ def campaign(config: CampaignConfig) -> CampaignResult:
     prep = prepare(config.campaign_path, config.out_dir, config.runs, config.overrides)
     done = finished_runs(prep.out_dir)
     if config.retry_errors:
-        done = {i: p for i, p in done.items() if read_summary_row(p)["status"] == "ok"}
+        failed = {i: p for i, p in done.items() if read_summary_row(p)["status"] != "ok"}
+        for p in failed.values():
+            p.unlink()  # a task with its part written returns that part (``run_task``)
+        done = {i: p for i, p in done.items() if i not in failed}
     todo = [p for p in prep.plans if p.index not in done]
     skipped = len(prep.plans) - len(todo)
     tasks = [
@@ -805,6 +816,7 @@ def rerun(config: RerunConfig) -> RerunResult:
         plan = plan_run(prep.spec, base, config.index)
     run_dir = prep.out_dir / RERUNS_DIR / f"run-{config.index:05d}"
     part = prep.out_dir / RERUNS_DIR / f"run-{config.index:05d}.summary.parquet"
+    part.unlink(missing_ok=True)  # an earlier rerun's: this one flies again
     run_task(make_task(prep, plan, run_dir, part))
     row = read_summary_row(part)  # as read back, so that it compares like the recorded one
     recorded_part = part_path(prep.out_dir, config.index)
