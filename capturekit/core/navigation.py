@@ -31,18 +31,13 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from capturekit.core.frames import FloatArray, cross3, mat3_array, mat3_from_rotvec
+from capturekit.core.frames import FloatArray, cross3, mat3_array, mat3_from_rotvec, skew
 from capturekit.core.scenario import NavigationConfig
 
 log = logging.getLogger(__name__)
 
 N_STATE = 15
 P, U, TH, OM, BI = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
-
-
-def skew(v: ArrayLike) -> FloatArray:
-    x, y, z = np.asarray(v, dtype=float)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def _exp(rotvec: FloatArray) -> FloatArray:

@@ -8,12 +8,13 @@ in Σ_R1); quaternions are scalar-first and give the frame's attitude in its par
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import ClassVar
 
 import numpy as np
 
-from capturekit.core.frames import FloatArray
+from capturekit.core.frames import FloatArray, rotation_from_quat_wxyz, transform
 
 _COMPONENTS = {3: ("x", "y", "z"), 4: ("w", "x", "y", "z"), 6: tuple(f"{i}" for i in range(1, 7))}
 
@@ -146,3 +147,10 @@ def _width(field_name: str) -> int:
     if field_name.startswith("joint_"):
         return 6
     return 1
+
+
+def transform_from_columns(columns: Mapping[str, np.ndarray], prefix: str, row: int) -> FloatArray:
+    """The 4×4 transform of one row of a table's ``{prefix}_position_*``/``_quat_*`` columns."""
+    q = [columns[f"{prefix}_quat_{c}"][row] for c in "wxyz"]
+    p = [columns[f"{prefix}_position_{c}"][row] for c in "xyz"]
+    return transform(rotation_from_quat_wxyz(q).as_matrix(), p)

@@ -22,12 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from capturekit.core.calibration import StereoCalibration
-from capturekit.core.frames import FloatArray, pose_of_transform, rotation_from_quat_wxyz, transform
+from capturekit.core.frames import FloatArray, pose_of_transform
 from capturekit.core.measurement import SupportMeasurement
 from capturekit.core.metrics import AXES, ErrorSummary, pose_errors, speed_score
 from capturekit.core.noise import add_noise, frame_rng
 from capturekit.core.scenario import Scenario
 from capturekit.core.scene import scene_state_from_columns
+from capturekit.core.truth import transform_from_columns
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import record_stage
 from capturekit.io.published import read_published
@@ -78,9 +79,7 @@ class BenchVisionResult:
 def _true_transforms(frames: dict[str, np.ndarray], prefix: str, rows: np.ndarray) -> FloatArray:
     out = np.empty((rows.size, 4, 4))
     for k, r in enumerate(rows):
-        q = [frames[f"{prefix}_quat_{c}"][r] for c in "wxyz"]
-        p = [frames[f"{prefix}_position_{c}"][r] for c in "xyz"]
-        out[k] = transform(rotation_from_quat_wxyz(q).as_matrix(), p)
+        out[k] = transform_from_columns(frames, prefix, int(r))
     return out
 
 

@@ -22,10 +22,10 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from capturekit.core.capture import T_cap_from_grasp
-from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, rotation_from_quat_wxyz
+from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation
 from capturekit.core.gnc import ClosedLoopGNC, GncRecord
 from capturekit.core.scenario import PlannerKind, Scenario
-from capturekit.core.truth import ColumnSpec, TruthTrajectory
+from capturekit.core.truth import ColumnSpec, TruthTrajectory, transform_from_columns
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import record_stage
@@ -152,14 +152,9 @@ def _ee_in_cap(cols: dict[str, FloatArray], k: int, T_cap_from_grasp: FloatArray
     position and rotation vector in Σ_Cap axes, zero at the grasp; Fig. 19), in m and deg."""
     from capturekit.core.capture import grasp_error
 
-    def T(prefix: str) -> FloatArray:
-        out = np.eye(4)
-        out[:3, 3] = [cols[f"{prefix}_position_{c}"][k] for c in "xyz"]
-        q = [cols[f"{prefix}_quat_{c}"][k] for c in "wxyz"]
-        out[:3, :3] = rotation_from_quat_wxyz(q).as_matrix()
-        return out
-
-    e = grasp_error(np.linalg.inv(T("r1_cap")) @ T("r1_ee"), T_cap_from_grasp)
+    T_r1_cap = transform_from_columns(cols, "r1_cap", k)
+    T_r1_ee = transform_from_columns(cols, "r1_ee", k)
+    e = grasp_error(np.linalg.inv(T_r1_cap) @ T_r1_ee, T_cap_from_grasp)
     return [*e[:3].tolist(), *np.degrees(e[3:]).tolist()]
 
 
@@ -174,11 +169,7 @@ def _row(
 ) -> tuple[list[Any], FloatArray, FloatArray]:
     """One table row; also the pose error (6,) and its NEES input."""
     cols = truth_cols
-    T_true = np.eye(4)
-    T_true[:3, 3] = [cols[f"r1_r2_position_{c}"][k] for c in "xyz"]
-    T_true[:3, :3] = rotation_from_quat_wxyz(
-        [cols[f"r1_r2_quat_{c}"][k] for c in "wxyz"]
-    ).as_matrix()
+    T_true = transform_from_columns(cols, "r1_r2", k)
     err = np.full(6, np.nan)
     if rec.nav_valid:
         err[:3] = rec.T_est[:3, 3] - T_true[:3, 3]

@@ -30,10 +30,11 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.calibration import StereoCalibration
-from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation
+from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, transform
 from capturekit.core.gnc import Arrival
 from capturekit.core.scenario import Scenario
 from capturekit.core.scene import SceneState, scene_state
+from capturekit.core.truth import transform_from_columns
 from capturekit.errors import ArtifactError
 from capturekit.io.parquet import read_table
 
@@ -44,10 +45,8 @@ _AWAY_XYZ = np.array([1.0e4, 1.0e4, 1.0e4])
 
 
 def _T(rotvec: ArrayLike, position: ArrayLike) -> FloatArray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.asarray(rotvec, float)).as_matrix()
-    T[:3, 3] = position
-    return T
+    """A FreeJoint's pose from its DART positions (rotation vector, position)."""
+    return transform(Rotation.from_rotvec(np.asarray(rotvec, float)).as_matrix(), position)
 
 
 @dataclass(frozen=True)
@@ -143,8 +142,8 @@ class RecordedSource(_DelayedSource):
                 continue
             errs = []
             for prefix in ("r1_r2", "r1_cap"):
-                Tm = _pose(meas, prefix, i)
-                Tt = _pose(truth, prefix, int(frame))
+                Tm = transform_from_columns(meas, prefix, i)
+                Tt = transform_from_columns(truth, prefix, int(frame))
                 E = np.eye(4)
                 E[:3, :3] = Tt[:3, :3].T @ Tm[:3, :3]
                 E[:3, 3] = Tm[:3, 3] - Tt[:3, 3]
@@ -162,14 +161,6 @@ class RecordedSource(_DelayedSource):
             return Arrival(s.frame, s.time_s, status, None)
         T2, Tc = self.truth_poses(s.chaser_q, s.target_q)
         return Arrival(s.frame, s.time_s, "ok", _apply_error(T2, E2), _apply_error(Tc, Ec))
-
-
-def _pose(cols: dict[str, np.ndarray], prefix: str, row: int) -> FloatArray:
-    T = np.eye(4)
-    q = [cols[f"{prefix}_quat_{c}"][row] for c in "wxyz"]
-    T[:3, :3] = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
-    T[:3, 3] = [cols[f"{prefix}_position_{c}"][row] for c in "xyz"]
-    return T
 
 
 def _apply_error(T: FloatArray, E: FloatArray) -> FloatArray:

@@ -12,6 +12,7 @@ from capturekit.core.frames import (
     rotation_from_euler_zyx_deg,
     rotation_from_quat_wxyz,
     skew,
+    transform,
     transform_from_pose,
 )
 
@@ -76,3 +77,18 @@ def test_stacked_inverse():
     T[:, :3, :3] = Rotation.random(5, random_state=rng).as_matrix()
     T[:, :3, 3] = rng.normal(size=(5, 3))
     np.testing.assert_allclose(T @ invert_transform(T), np.tile(np.eye(4), (5, 1, 1)), atol=1e-12)
+
+
+def test_transform_from_columns_reads_back_a_pose_written_as_columns():
+    from capturekit.core.truth import transform_from_columns
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        R = Rotation.random(random_state=rng)
+        p = rng.normal(size=3)
+        q = quat_wxyz_from_rotation(R)
+        cols = {f"x_quat_{c}": np.array([0.0, v]) for c, v in zip("wxyz", q, strict=True)}
+        cols |= {f"x_position_{c}": np.array([0.0, v]) for c, v in zip("xyz", p, strict=True)}
+        np.testing.assert_allclose(
+            transform_from_columns(cols, "x", 1), transform(R.as_matrix(), p), atol=1e-12
+        )
