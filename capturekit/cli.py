@@ -200,7 +200,7 @@ def replay(
     capture: bool,
 ) -> None:
     """Closed-loop GNC on the chaser's own measurements: closed_loop.parquet, .bag, events.json."""
-    from capturekit.core.scenario import PlannerKind
+    from capturekit.core.config.scenario import PlannerKind
     from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.replay import ReplayConfig, parse_sensing
     from capturekit.stages.replay import replay as run_replay
@@ -614,7 +614,7 @@ def campaign_command(
     """Monte Carlo campaign: dispersed runs of the mission, resumable, with statistics."""
     import os
 
-    from capturekit.core.campaign import Executor
+    from capturekit.core.campaign.spec import Executor
 
     _logging(quiet)
     if rerun is not None:

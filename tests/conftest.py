@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from capturekit.core.scenario import Scenario
+from capturekit.core.config.scenario import Scenario
 from capturekit.io.scenario_file import default_scenario_path, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.calibration import StereoCalibration
-from capturekit.core.frames import FloatArray
+from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_write_bytes
 

@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import tomllib
 
-from capturekit.core.campaign import (
+from capturekit.core.campaign.spec import (
     EVENT_COLUMNS,
     CampaignSpec,
     Distribution,

@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from capturekit.core.truth import ColumnSpec, TruthTrajectory
+from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_path
 

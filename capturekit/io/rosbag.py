@@ -24,7 +24,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from capturekit.core.truth import TruthTrajectory
+from capturekit.core.mission.truth import TruthTrajectory
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_path
 

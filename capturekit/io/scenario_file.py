@@ -10,7 +10,7 @@ from typing import Any
 import tomli_w
 import tomllib
 
-from capturekit.core.scenario import Scenario, apply_override, scenario_from_dict
+from capturekit.core.config.scenario import Scenario, apply_override, scenario_from_dict
 from capturekit.errors import ScenarioError
 from capturekit.io.atomic import atomic_write_bytes
 

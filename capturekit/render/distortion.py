@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from capturekit.core.camera import distort_pixels
-from capturekit.core.frames import FloatArray
+from capturekit.core.camera.pinhole import distort_pixels
+from capturekit.core.spatial.frames import FloatArray
 
 
 def distortion_maps(

@@ -8,7 +8,7 @@ code runs on the GPU. No display is needed. The illumination model (docs/renderi
 with n the outward surface normal and s the unit vector towards the Sun, both in Σ_O2:
 Lambertian surfaces lit by a directional Sun and a uniform diffuse fill. Stars are point
 sources at infinity; the optional Earth is a Lambertian sphere at nadir. Output images are
-float32 grey levels before noise and quantization (``core.noise``). A camera with lens
+float32 grey levels before noise and quantization (``core.camera.noise``). A camera with lens
 distortion gets the ideal image resampled through its lens model (``render.distortion``).
 """
 
@@ -21,9 +21,11 @@ from typing import Any, cast
 import moderngl
 import numpy as np
 
-from capturekit.core.camera import PinholeCamera
-from capturekit.core.frames import FloatArray, invert_transform
-from capturekit.core.mesh import (
+from capturekit.core.camera.pinhole import PinholeCamera
+from capturekit.core.config.scenario import RenderConfig, Scenario
+from capturekit.core.mission.scene import SceneState
+from capturekit.core.spatial.frames import FloatArray, invert_transform
+from capturekit.core.spatial.mesh import (
     Material,
     Mesh,
     board_mesh,
@@ -31,8 +33,6 @@ from capturekit.core.mesh import (
     sphere_mesh,
     target_mesh,
 )
-from capturekit.core.scenario import RenderConfig, Scenario
-from capturekit.core.scene import SceneState
 from capturekit.errors import CaptureKitError
 from capturekit.render.distortion import distortion_maps, ideal_margin_px
 
@@ -336,7 +336,7 @@ class Renderer:
         return model
 
     def render_state(self, state: SceneState, camera: str) -> np.ndarray:
-        """The image of one of the scene's cameras (see ``core.scene``)."""
+        """The image of one of the scene's cameras (see ``core.mission.scene``)."""
         items = [RenderItem(name, T) for name, T in state.bodies.items()]
         return self.render(state.cameras[camera], items)
 

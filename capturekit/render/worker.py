@@ -10,9 +10,9 @@ import os
 
 import numpy as np
 
-from capturekit.core.noise import add_noise, frame_rng, quantize
-from capturekit.core.scenario import Scenario
-from capturekit.core.scene import SceneState
+from capturekit.core.camera.noise import add_noise, frame_rng, quantize
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import SceneState
 
 STEREO_CAMERAS = ("base_left", "base_right")
 

@@ -13,8 +13,13 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.frames import FloatArray, euler_zyx_deg, rotation_from_quat_wxyz, transform
-from capturekit.core.metrics import ErrorSummary, pose_errors
+from capturekit.core.mission.metrics import ErrorSummary, pose_errors
+from capturekit.core.spatial.frames import (
+    FloatArray,
+    euler_zyx_deg,
+    rotation_from_quat_wxyz,
+    transform,
+)
 from capturekit.errors import ArtifactError
 
 Columns = Mapping[str, np.ndarray]

@@ -39,12 +39,12 @@ import dartpy as dart
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.arm_planning import CapturePhase, CapturePlanner, ChaserInertia, TargetEstimate
-from capturekit.core.capture import T_cap_from_grasp, grasp_error
-from capturekit.core.control import JointHold, NavState
-from capturekit.core.frames import FloatArray, invert_transform, transform_from_pose
-from capturekit.core.geometry import target_support_frames
-from capturekit.core.scenario import PlannerKind, Scenario
+from capturekit.core.arm.capture import T_cap_from_grasp, grasp_error
+from capturekit.core.arm.planning import CapturePhase, CapturePlanner, ChaserInertia, TargetEstimate
+from capturekit.core.config.scenario import PlannerKind, Scenario
+from capturekit.core.gnc.control import JointHold, NavState
+from capturekit.core.spatial.frames import FloatArray, invert_transform, transform_from_pose
+from capturekit.core.spatial.geometry import target_support_frames
 from capturekit.sim.contacts import ContactMonitor
 from capturekit.sim.models import Models
 

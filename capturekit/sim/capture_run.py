@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.capture import chaser_state_at_rendezvous
-from capturekit.core.frames import rotation_from_euler_zyx_deg, transform_from_pose
-from capturekit.core.scenario import PlannerKind, Scenario, TargetMode
-from capturekit.core.truth import TruthTrajectory
+from capturekit.core.arm.capture import chaser_state_at_rendezvous
+from capturekit.core.config.scenario import PlannerKind, Scenario, TargetMode
+from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.core.spatial.frames import rotation_from_euler_zyx_deg, transform_from_pose
 from capturekit.io.scenario_file import load_scenario
 from capturekit.sim.arm_control import ArmController, CaptureEvents
 from capturekit.sim.contacts import ContactMonitor
@@ -92,7 +92,7 @@ def capture_scenario(
 ) -> Scenario:
     """The scenario with the chaser at the rendezvous pose (and the target settled),
     moving with the target (``co_moving``) or at rest in Σ_O2."""
-    from capturekit.core.scenario import apply_override, scenario_from_dict
+    from capturekit.core.config.scenario import apply_override, scenario_from_dict
     from capturekit.io.scenario_file import parse_override
 
     data = scenario.to_dict()
@@ -124,7 +124,7 @@ class InertialHold:
         self._cfg = sim.scenario.approach
 
     def command(self, nav: Any) -> Any:
-        from capturekit.core.control import ChaserCommand
+        from capturekit.core.gnc.control import ChaserCommand
 
         c, sim = self._cfg, self._sim
         base, _ = sim.states()
@@ -220,8 +220,8 @@ def run_capture(
 def _planned_duration(sim: Simulator, ctrl: ArmController) -> float | None:
     """Capture start (0), plus the reach and the approach of a plan made from the initial
     state, plus the settling allowance and 2 s: how long the run needs."""
-    from capturekit.core.arm_planning import CapturePhase, CapturePlanner
-    from capturekit.core.control import relative_state
+    from capturekit.core.arm.planning import CapturePhase, CapturePlanner
+    from capturekit.core.gnc.control import relative_state
 
     base, target = sim.states()
     nav = relative_state(base, target, sim.T_base_from_r1, sim.T_target_from_r2)
@@ -238,7 +238,7 @@ def _planned_duration(sim: Simulator, ctrl: ArmController) -> float | None:
 
 
 def _with_duration(scenario: Scenario, duration_s: float) -> Scenario:
-    from capturekit.core.scenario import apply_override, scenario_from_dict
+    from capturekit.core.config.scenario import apply_override, scenario_from_dict
 
     data = scenario.to_dict()
     apply_override(data, "simulation.duration_s", float(duration_s))

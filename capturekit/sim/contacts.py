@@ -25,7 +25,7 @@ from typing import Any
 import dartpy as dart
 import numpy as np
 
-from capturekit.core.frames import FloatArray
+from capturekit.core.spatial.frames import FloatArray
 from capturekit.sim.models import Models
 
 log = logging.getLogger(__name__)

@@ -22,7 +22,9 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.control import (
+from capturekit.core.config.scenario import OrbitModel, Scenario
+from capturekit.core.dynamics.orbit import cw_acceleration_xyz
+from capturekit.core.gnc.control import (
     ApproachController,
     ChaserController,
     JointHold,
@@ -34,7 +36,8 @@ from capturekit.core.control import (
     TruthNavigator,
     relative_state,
 )
-from capturekit.core.frames import (
+from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.core.spatial.frames import (
     FloatArray,
     Mat3,
     Vec3,
@@ -50,10 +53,7 @@ from capturekit.core.frames import (
     rotation_from_euler_zyx_deg,
     transform,
 )
-from capturekit.core.geometry import target_support_frames
-from capturekit.core.orbit import cw_acceleration_xyz
-from capturekit.core.scenario import OrbitModel, Scenario
-from capturekit.core.truth import TruthTrajectory
+from capturekit.core.spatial.geometry import target_support_frames
 from capturekit.errors import ScenarioError
 from capturekit.sim.models import Models, build_models, free_joint_positions
 

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 import dartpy as dart
 import numpy as np
 
-from capturekit.core.frames import FloatArray
-from capturekit.core.geometry import Solid, SolidKind, chaser_solids, target_solids
-from capturekit.core.kinematics import ArmGeometry
-from capturekit.core.scenario import Scenario
+from capturekit.core.arm.kinematics import ArmGeometry
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.spatial.frames import FloatArray
+from capturekit.core.spatial.geometry import Solid, SolidKind, chaser_solids, target_solids
 
 COLOURS = {
     "base": (0.8, 0.75, 0.55),

@@ -10,7 +10,7 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from capturekit.core.scenario import Scenario
+from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import versions
 
@@ -128,7 +128,7 @@ class BenchRenderResult:
 
 def bench_render(config: BenchRenderConfig) -> BenchRenderResult:
     """Stereo pairs per second: clean rendering (baseline), noise, and the whole stage."""
-    from capturekit.core.noise import add_noise, frame_rng
+    from capturekit.core.camera.noise import add_noise, frame_rng
     from capturekit.render.renderer import Renderer
     from capturekit.stages.render import RenderImagesConfig, render_images, scene_at, vision_rows
     from capturekit.stages.simulate import SimulateConfig, simulate

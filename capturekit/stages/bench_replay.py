@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from capturekit.core.scenario import Scenario
+from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import versions
 from capturekit.stages.bench import machine

@@ -21,14 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from capturekit.core.calibration import StereoCalibration
-from capturekit.core.frames import FloatArray, pose_of_transform
-from capturekit.core.measurement import SupportMeasurement
-from capturekit.core.metrics import AXES, ErrorSummary, pose_errors, speed_score
-from capturekit.core.noise import add_noise, frame_rng
-from capturekit.core.scenario import Scenario
-from capturekit.core.scene import scene_state_from_columns
-from capturekit.core.truth import transform_from_columns
+from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.camera.measurement import SupportMeasurement
+from capturekit.core.camera.noise import add_noise, frame_rng
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.metrics import AXES, ErrorSummary, pose_errors, speed_score
+from capturekit.core.mission.scene import scene_state_from_columns
+from capturekit.core.mission.truth import transform_from_columns
+from capturekit.core.spatial.frames import FloatArray, pose_of_transform
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import record_stage
 from capturekit.io.published import read_published

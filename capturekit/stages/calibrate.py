@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.calibration import (
+from capturekit.core.camera.calibration import (
     StereoCalibration,
     board_poses,
     canonical_grid_order,
@@ -31,11 +31,11 @@ from capturekit.core.calibration import (
     rotation_angle_deg,
     true_calibration,
 )
-from capturekit.core.camera import PinholeCamera, project
-from capturekit.core.frames import FloatArray, invert_transform, transform
-from capturekit.core.noise import add_noise, frame_rng, quantize
-from capturekit.core.scenario import Scenario
-from capturekit.core.stereo import triangulate
+from capturekit.core.camera.noise import add_noise, frame_rng, quantize
+from capturekit.core.camera.pinhole import PinholeCamera, project
+from capturekit.core.camera.stereo import triangulate
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.spatial.frames import FloatArray, invert_transform, transform
 from capturekit.errors import CaptureKitError
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import write_calibration

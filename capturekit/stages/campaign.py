@@ -1,6 +1,6 @@
 """Stage ``campaign``: Monte Carlo runs of the mission, locally or on Dask.
 
-``campaign(CampaignConfig(...))`` plans the runs of a campaign file (core.campaign: each
+``campaign(CampaignConfig(...))`` plans the runs of a campaign file (core.campaign.spec: each
 run is the base scenario plus ``--set`` overrides), skips the runs whose summary part
 exists, and runs the rest as independent tasks:
 
@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.campaign import (
+from capturekit.core.campaign.spec import (
     CalibrationSource,
     CampaignSpec,
     Executor,
@@ -56,7 +56,7 @@ from capturekit.core.campaign import (
     measurement_errors,
     plan_run,
 )
-from capturekit.core.scenario import Scenario
+from capturekit.core.config.scenario import Scenario
 from capturekit.errors import CaptureKitError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.campaign import (
@@ -174,7 +174,7 @@ def _mission(scenario: Scenario, run_dir: Path, options: MissionOptions) -> dict
     may not start rendering processes of their own, and the campaign's parallelism is the
     workers'.
     """
-    from capturekit.core.scenario import PlannerKind
+    from capturekit.core.config.scenario import PlannerKind
     from capturekit.stages.replay import ReplayConfig, parse_sensing, replay
 
     config = ReplayConfig(
@@ -245,7 +245,7 @@ def _write_chaser_calibration(chaser: Scenario, run_dir: Path, source: Calibrati
 
         calibrate(CalibrateConfig(chaser, run_dir, quiet=True))
         return
-    from capturekit.core.calibration import true_calibration
+    from capturekit.core.camera.calibration import true_calibration
     from capturekit.io.calibration import write_calibration
 
     extra = {"source": "nominal: the exact model of the undrifted cameras (campaign)"}
@@ -524,7 +524,7 @@ def prepare(
     campaign_path: Path, out_dir: Path, runs: int | None, overrides: Sequence[str] = ()
 ) -> Prepared:
     """Read the campaign, create or check ``out_dir`` and write or extend its plan."""
-    from capturekit.core.campaign import campaign_to_plain
+    from capturekit.core.campaign.spec import campaign_to_plain
     from capturekit.io.campaign import plan_row
 
     spec, base_path = read_campaign(campaign_path)
@@ -810,7 +810,7 @@ def rerun(config: RerunConfig) -> RerunResult:
     if config.index < len(prep.plans):
         plan = prep.plans[config.index]
     else:
-        from capturekit.core.campaign import plan_run
+        from capturekit.core.campaign.spec import plan_run
 
         base = load_scenario(prep.scenario_path, prep.spec.meta.overrides).to_dict()
         plan = plan_run(prep.spec, base, config.index)

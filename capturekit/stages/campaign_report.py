@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.campaign import (
+from capturekit.core.campaign.spec import (
     Proportion,
     clopper_pearson_interval,
     rss_slope_mb_per_run,

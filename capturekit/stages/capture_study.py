@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from capturekit.core.scenario import Scenario
+from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import versions
 

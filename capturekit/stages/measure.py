@@ -16,14 +16,18 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.calibration import StereoCalibration
-from capturekit.core.camera import PinholeCamera, project, projection_matrix
-from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, rotation_from_quat_wxyz
-from capturekit.core.geometry import support_centre_triangle, target_corner_points
-from capturekit.core.measurement import SupportMeasurement
-from capturekit.core.scenario import Scenario
-from capturekit.core.scene import T_r1_from_camera, scene_state_from_columns
-from capturekit.core.truth import ColumnSpec
+from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.camera.measurement import SupportMeasurement
+from capturekit.core.camera.pinhole import PinholeCamera, project, projection_matrix
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import T_r1_from_camera, scene_state_from_columns
+from capturekit.core.mission.truth import ColumnSpec
+from capturekit.core.spatial.frames import (
+    FloatArray,
+    quat_wxyz_from_rotation,
+    rotation_from_quat_wxyz,
+)
+from capturekit.core.spatial.geometry import support_centre_triangle, target_corner_points
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration

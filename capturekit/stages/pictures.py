@@ -34,8 +34,8 @@ from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 
-from capturekit.core.frames import FloatArray
-from capturekit.core.scenario import Scenario
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ArtifactError, CaptureKitError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.calibration import read_calibration

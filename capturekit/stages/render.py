@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from capturekit.core.camera import PinholeCamera
-from capturekit.core.scenario import Scenario
-from capturekit.core.scene import SceneState, T_r1_from_camera, scene_state
-from capturekit.core.truth import ColumnSpec, TruthTrajectory
+from capturekit.core.camera.pinhole import PinholeCamera
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import SceneState, T_r1_from_camera, scene_state
+from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.images import write_png

@@ -2,7 +2,7 @@
 
 DART dynamics, the cameras in the loop at the vision rate (rendered, measured by the
 chosen algorithm, delivered after the latency), the navigation filter, guidance, control
-and thrusters (``core.gnc``). Writes ``closed_loop.parquet``, ``closed_loop.bag`` and
+and thrusters (``core.gnc.closed_loop``). Writes ``closed_loop.parquet``, ``closed_loop.bag`` and
 ``events.json`` (docs/closed-loop-schema.md).
 """
 
@@ -21,11 +21,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from capturekit.core.capture import T_cap_from_grasp
-from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation
-from capturekit.core.gnc import ClosedLoopGNC, GncRecord
-from capturekit.core.scenario import PlannerKind, Scenario
-from capturekit.core.truth import ColumnSpec, TruthTrajectory, transform_from_columns
+from capturekit.core.arm.capture import T_cap_from_grasp
+from capturekit.core.config.scenario import PlannerKind, Scenario
+from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
+from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory, transform_from_columns
+from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import record_stage
@@ -150,7 +150,7 @@ def _pose_values(T: FloatArray) -> list[float]:
 def _ee_in_cap(cols: dict[str, FloatArray], k: int, T_cap_from_grasp: FloatArray) -> list[float]:
     """Σ_E's error from the grasp pose on Σ_Cap at truth row k (``core.capture.grasp_error``:
     position and rotation vector in Σ_Cap axes, zero at the grasp; Fig. 19), in m and deg."""
-    from capturekit.core.capture import grasp_error
+    from capturekit.core.arm.capture import grasp_error
 
     T_r1_cap = transform_from_columns(cols, "r1_cap", k)
     T_r1_ee = transform_from_columns(cols, "r1_ee", k)

@@ -11,7 +11,7 @@ events (CP&C against separated when the runs differ by their planner), tracking 
 measurement error tables, overlaid figures.
 
 Snapshots (Figs. 20–22) and the mission's animation are rendered with the mission's own
-renderer from a fixed external viewpoint (``core.viewpoint``) beside the scene.
+renderer from a fixed external viewpoint (``core.camera.viewpoint``) beside the scene.
 """
 
 from __future__ import annotations
@@ -29,13 +29,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from capturekit import __version__
-from capturekit.core.camera import PinholeCamera
-from capturekit.core.frames import FloatArray
-from capturekit.core.geometry import support_centre_triangle
-from capturekit.core.noise import quantize
-from capturekit.core.scenario import Scenario
-from capturekit.core.scene import scene_state_from_columns
-from capturekit.core.viewpoint import external_viewpoint
+from capturekit.core.camera.noise import quantize
+from capturekit.core.camera.pinhole import PinholeCamera
+from capturekit.core.camera.viewpoint import external_viewpoint
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import scene_state_from_columns
+from capturekit.core.spatial.frames import FloatArray
+from capturekit.core.spatial.geometry import support_centre_triangle
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_path
 from capturekit.io.manifest import MANIFEST, read_manifest, record_stage

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from capturekit import __version__
-from capturekit.core.scenario import Scenario
+from capturekit.core.config.scenario import Scenario
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import ensure_run_folder, recover_interrupted
 from capturekit.io.manifest import read_manifest, sha256_file, update_stage

@@ -29,12 +29,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.calibration import StereoCalibration
-from capturekit.core.frames import FloatArray, quat_wxyz_from_rotation, transform
-from capturekit.core.gnc import Arrival
-from capturekit.core.scenario import Scenario
-from capturekit.core.scene import SceneState, scene_state
-from capturekit.core.truth import transform_from_columns
+from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.gnc.closed_loop import Arrival
+from capturekit.core.mission.scene import SceneState, scene_state
+from capturekit.core.mission.truth import transform_from_columns
+from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation, transform
 from capturekit.errors import ArtifactError
 from capturekit.io.parquet import read_table
 

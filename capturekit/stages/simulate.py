@@ -11,16 +11,16 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.camera import T_parent_from_camera
-from capturekit.core.frames import (
+from capturekit.core.arm.kinematics import ArmGeometry
+from capturekit.core.camera.pinhole import T_parent_from_camera
+from capturekit.core.config.scenario import MountFrame, Scenario
+from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.core.spatial.frames import (
     FloatArray,
     invert_transform,
     quat_wxyz_from_rotation,
 )
-from capturekit.core.geometry import target_support_frames
-from capturekit.core.kinematics import ArmGeometry
-from capturekit.core.scenario import MountFrame, Scenario
-from capturekit.core.truth import TruthTrajectory
+from capturekit.core.spatial.geometry import target_support_frames
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import write_truth

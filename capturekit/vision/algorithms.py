@@ -16,11 +16,11 @@ from typing import Protocol
 
 import numpy as np
 
-from capturekit.core.calibration import StereoCalibration
-from capturekit.core.frames import FloatArray
-from capturekit.core.measurement import MeasurementStatus, SupportMeasurement
-from capturekit.core.stereo import triangulate
-from capturekit.core.target_frames import frames_from_corner_points
+from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.camera.measurement import MeasurementStatus, SupportMeasurement
+from capturekit.core.camera.stereo import triangulate
+from capturekit.core.spatial.frames import FloatArray
+from capturekit.core.target.support import frames_from_corner_points
 from capturekit.errors import CaptureKitError, DegenerateGeometryError, ScenarioError
 from capturekit.vision import steps
 from capturekit.vision.refine import check_edge_points, refine_line_arrays

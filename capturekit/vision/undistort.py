@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from capturekit.core.calibration import StereoCalibration
+from capturekit.core.camera.calibration import StereoCalibration
 
 
 class Undistorter:

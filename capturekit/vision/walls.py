@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capturekit.core.camera import project
-from capturekit.core.frames import FloatArray
+from capturekit.core.camera.pinhole import project
+from capturekit.core.spatial.frames import FloatArray
 from capturekit.vision.steps import LINE_NAMES, SEGMENTS
 
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from capturekit.core.calibration import StereoCalibration, true_calibration
+from capturekit.core.camera.calibration import StereoCalibration, true_calibration
 from capturekit.errors import ArtifactError
 from capturekit.io.calibration import read_calibration, write_calibration
 

@@ -9,8 +9,8 @@ import pandas as pd
 import pyarrow.dataset as ds
 import pytest
 
-from capturekit.core.campaign import plan_run
-from capturekit.core.truth import ColumnSpec
+from capturekit.core.campaign.spec import plan_run
+from capturekit.core.mission.truth import ColumnSpec
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.campaign import (
     default_campaign_path,
@@ -76,7 +76,7 @@ def test_the_plan_round_trips(tmp_path, spec_and_base):
 
 
 def _row(spec, base, index, **extra):
-    from capturekit.core.campaign import flatten_events, flatten_values
+    from capturekit.core.campaign.spec import flatten_events, flatten_values
 
     plan = plan_run(spec, base, index)
     return {

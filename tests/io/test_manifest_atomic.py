@@ -71,7 +71,7 @@ def test_unwritable_run_folder(tmp_path):
 def test_parquet_artifacts_get_a_content_hash_without_timings(tmp_path):
     import numpy as np
 
-    from capturekit.core.truth import ColumnSpec
+    from capturekit.core.mission.truth import ColumnSpec
     from capturekit.io.parquet import content_sha256, write_table
 
     specs = [

@@ -2,7 +2,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from capturekit.core.truth import TruthTrajectory
+from capturekit.core.mission.truth import TruthTrajectory
 from capturekit.errors import ArtifactError
 from capturekit.io.parquet import TRUTH_SCHEMA, read_table, read_truth, write_table, write_truth
 
@@ -54,7 +54,7 @@ def test_wrong_or_broken_files(tmp_path):
     (tmp_path / "junk.parquet").write_bytes(b"not parquet")
     with pytest.raises(ArtifactError, match="junk.parquet: not a readable Parquet"):
         read_truth(tmp_path / "junk.parquet")
-    from capturekit.core.truth import ColumnSpec
+    from capturekit.core.mission.truth import ColumnSpec
 
     write_table(
         tmp_path / "other.parquet", {"a": np.zeros(2)}, [ColumnSpec("a", "m", "x")], "other/1"

@@ -1,7 +1,7 @@
 import pytest
 import tomllib
 
-from capturekit.core.scenario import OrbitModel
+from capturekit.core.config.scenario import OrbitModel
 from capturekit.errors import ScenarioError
 from capturekit.io.scenario_file import load_scenario, parse_override, write_scenario
 

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from capturekit.core.calibration import (
+from capturekit.core.camera.calibration import (
     T_camera_from_board,
     marker_points_board,
     refine_marker_centres,
     true_calibration,
 )
-from capturekit.core.camera import PinholeCamera, distort_pixels, project
-from capturekit.core.frames import transform
+from capturekit.core.camera.pinhole import PinholeCamera, distort_pixels, project
+from capturekit.core.spatial.frames import transform
 from capturekit.io.scenario_file import load_scenario
 
 pytest.importorskip("moderngl")

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from capturekit.core.camera import PinholeCamera, project, projection_matrix
-from capturekit.core.geometry import target_corner_points
-from capturekit.core.noise import add_noise, frame_rng, noisy_float
-from capturekit.core.scene import initial_state
+from capturekit.core.camera.noise import add_noise, frame_rng, noisy_float
+from capturekit.core.camera.pinhole import PinholeCamera, project, projection_matrix
+from capturekit.core.mission.scene import initial_state
+from capturekit.core.spatial.geometry import target_corner_points
 from capturekit.io.scenario_file import load_scenario
 
 moderngl = pytest.importorskip("moderngl")
@@ -130,7 +130,7 @@ def test_rendered_scene_content(thin, renderer):
 
 
 def test_optional_earth_at_nadir_with_its_angular_size():
-    from capturekit.core.frames import transform
+    from capturekit.core.spatial.frames import transform
 
     sc = load_scenario(None, ["render.earth=true", "render.stars=0"])
     r = Renderer(sc)

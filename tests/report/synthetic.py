@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.frames import quat_wxyz_from_rotation
-from capturekit.core.truth import ColumnSpec
+from capturekit.core.mission.truth import ColumnSpec
+from capturekit.core.spatial.frames import quat_wxyz_from_rotation
 from capturekit.io.parquet import write_table
 
 REPO = Path(__file__).resolve().parents[2]

@@ -4,16 +4,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.arm_planning import (
+from capturekit.core.arm.capture import chaser_com_in_base
+from capturekit.core.arm.planning import (
     ChaserInertia,
     arm_jacobian,
     base_jacobian,
     generalized_jacobian,
 )
-from capturekit.core.capture import chaser_com_in_base
-from capturekit.core.control import ChaserCommand
-from capturekit.core.frames import invert_transform, transform
-from capturekit.core.scenario import PlannerKind
+from capturekit.core.config.scenario import PlannerKind
+from capturekit.core.gnc.control import ChaserCommand
+from capturekit.core.spatial.frames import invert_transform, transform
 
 dart = pytest.importorskip("dartpy")
 
@@ -104,7 +104,7 @@ def test_generalized_jacobian_gives_the_free_floating_end_effector_velocity(pape
 def test_rendezvous_start_state(paper, at_rendezvous):
     sim = Simulator(at_rendezvous)
     base, target = sim.states()
-    from capturekit.core.control import relative_state
+    from capturekit.core.gnc.control import relative_state
 
     nav = relative_state(base, target, sim.T_base_from_r1, sim.T_target_from_r2)
     np.testing.assert_allclose(nav.T_r1_from_r2[:3, 3], paper.approach.desired_position, atol=1e-9)
@@ -265,7 +265,7 @@ def test_contact_impulses_keep_the_total_momentum(paper):
 def test_momentum_model_predicts_the_free_floating_base(paper):
     """The base left free while the arm reaches: the base pose predicted from the joint
     trajectory alone (momentum model, no DART) is where DART's base went."""
-    from capturekit.core.arm_planning import MomentumModel, predict_base_motion
+    from capturekit.core.arm.planning import MomentumModel, predict_base_motion
 
     sc = capture_scenario(paper, 'orbit.model="none"', "simulation.duration_s=20.0")
     sim = Simulator(

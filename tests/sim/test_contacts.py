@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.arm_planning import ClearanceModel
-from capturekit.core.frames import invert_transform, transform
+from capturekit.core.arm.planning import ClearanceModel
+from capturekit.core.spatial.frames import invert_transform, transform
 
 dart = pytest.importorskip("dartpy")
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.control import ChaserCommand
-from capturekit.core.frames import transform
-from capturekit.core.orbit import cw_state_transition
+from capturekit.core.dynamics.orbit import cw_state_transition
+from capturekit.core.gnc.control import ChaserCommand
+from capturekit.core.spatial.frames import transform
 from tests.conftest import short
 
 dart = pytest.importorskip("dartpy")

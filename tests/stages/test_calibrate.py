@@ -6,9 +6,9 @@ import shutil
 import numpy as np
 import pytest
 
-from capturekit.core.calibration import true_calibration
-from capturekit.core.camera import project
-from capturekit.core.stereo import triangulate
+from capturekit.core.camera.calibration import true_calibration
+from capturekit.core.camera.pinhole import project
+from capturekit.core.camera.stereo import triangulate
 from capturekit.errors import ArtifactError, CaptureKitError
 from capturekit.io.calibration import read_calibration
 from capturekit.io.manifest import read_manifest

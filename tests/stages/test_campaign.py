@@ -16,8 +16,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from capturekit.core.camera import PinholeCamera
-from capturekit.core.campaign import Executor
+from capturekit.core.camera.pinhole import PinholeCamera
+from capturekit.core.campaign.spec import Executor
 from capturekit.errors import CaptureKitError
 from capturekit.io.calibration import read_calibration
 from capturekit.io.campaign import finished_runs, read_summary

@@ -56,8 +56,8 @@ def test_our_error_figures_equal_evos(run):
     from evo.tools import file_interface
     from rosbags.rosbag2 import Reader
 
-    from capturekit.core.frames import rotation_from_quat_wxyz, transform
-    from capturekit.core.metrics import ape_rotation_rmse_deg, ape_translation_rmse
+    from capturekit.core.mission.metrics import ape_rotation_rmse_deg, ape_translation_rmse
+    from capturekit.core.spatial.frames import rotation_from_quat_wxyz, transform
 
     sc, run_dir = run
     measure(MeasureConfig(sc, run_dir, "paper", quiet=True))

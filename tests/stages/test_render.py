@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from capturekit.core.noise import add_noise, frame_rng
+from capturekit.core.camera.noise import add_noise, frame_rng
 from capturekit.errors import ArtifactError
 from capturekit.io.images import read_png
 from capturekit.io.parquet import read_table

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from capturekit.core.frames import euler_zyx_deg, rotation_from_quat_wxyz
+from capturekit.core.spatial.frames import euler_zyx_deg, rotation_from_quat_wxyz
 from capturekit.io.manifest import sha256_file
 from capturekit.io.parquet import read_truth
 from capturekit.io.rosbag import TOPIC_CAPTURE_POSE, TOPIC_TARGET_POSE, read_pose_series

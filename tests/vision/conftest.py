@@ -3,10 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from capturekit.core.calibration import true_calibration
-from capturekit.core.frames import pose_of_transform, transform
-from capturekit.core.noise import add_noise, frame_rng, quantize
-from capturekit.core.scene import initial_state
+from capturekit.core.camera.calibration import true_calibration
+from capturekit.core.camera.noise import add_noise, frame_rng, quantize
+from capturekit.core.mission.scene import initial_state
+from capturekit.core.spatial.frames import pose_of_transform, transform
 from capturekit.io.scenario_file import load_scenario
 
 pytest.importorskip("moderngl")
@@ -65,8 +65,8 @@ def clean_pair(scene):
 
 
 def truth_r1_r2(scene):
-    from capturekit.core.frames import invert_transform
-    from capturekit.core.geometry import target_support_frames
+    from capturekit.core.spatial.frames import invert_transform
+    from capturekit.core.spatial.geometry import target_support_frames
 
     state, sc = scene["state"], scene["scenario"]
     T_o2_r1 = state.bodies["base"] @ transform(np.eye(3), sc.chaser.base.r1_offset)

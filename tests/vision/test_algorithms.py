@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from capturekit.core.measurement import MeasurementStatus
+from capturekit.core.camera.measurement import MeasurementStatus
 from capturekit.errors import ScenarioError
 from capturekit.vision.algorithms import REGISTRY, get_algorithm, register
 from tests.vision.conftest import clean_pair, noisy_pair, pose_error, truth_r1_r2
@@ -16,7 +16,7 @@ class ConstantGuess:
         self.ctx = ctx
 
     def measure(self, left, right, info=None):
-        from capturekit.core.measurement import SupportMeasurement
+        from capturekit.core.camera.measurement import SupportMeasurement
 
         return SupportMeasurement(MeasurementStatus.NOT_RECOGNISED, detail="constant")
 
@@ -79,7 +79,7 @@ def test_hidden_support_is_never_a_pose(scene, name):
 def test_drowned_in_noise_is_never_a_wrong_pose(scene, name):
     from dataclasses import replace
 
-    from capturekit.core.noise import add_noise, frame_rng
+    from capturekit.core.camera.noise import add_noise, frame_rng
 
     sc = scene["scenario"]
     loud = replace(sc.noise, variance=140.0**2)
@@ -109,8 +109,8 @@ def test_side_wall_correction_removes_the_thickness_bias(scene):
 
 
 def test_outer_corners_rebuilt_from_the_inner_triangle(scene):
-    from capturekit.core.frames import transform_from_pose
-    from capturekit.core.geometry import target_corner_points
+    from capturekit.core.spatial.frames import transform_from_pose
+    from capturekit.core.spatial.geometry import target_corner_points
     from capturekit.vision.algorithms import outer_from_inner
 
     P = target_corner_points(scene["scenario"].target)
@@ -125,9 +125,9 @@ def test_outer_corners_rebuilt_from_the_inner_triangle(scene):
 def test_close_range_measured_from_the_inner_triangle():
     """Approaching the desired rendezvous pose, the outer corners leave the images; the
     tracked pose still comes, from the inner triangle and the known bar width."""
-    from capturekit.core.calibration import true_calibration
-    from capturekit.core.noise import add_noise, frame_rng
-    from capturekit.core.scene import initial_state
+    from capturekit.core.camera.calibration import true_calibration
+    from capturekit.core.camera.noise import add_noise, frame_rng
+    from capturekit.core.mission.scene import initial_state
     from capturekit.io.scenario_file import load_scenario
     from capturekit.render.renderer import Renderer
     from capturekit.stages.measure import vision_context

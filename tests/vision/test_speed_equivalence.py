@@ -14,9 +14,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from capturekit.core.frames import transform, transform_from_pose
-from capturekit.core.stereo import triangulate
-from capturekit.core.target_frames import _cross, frames_from_corner_points, support_corner_points
+from capturekit.core.camera.stereo import triangulate
+from capturekit.core.spatial.frames import transform, transform_from_pose
+from capturekit.core.target.support import _cross, frames_from_corner_points, support_corner_points
 from capturekit.vision import steps
 from capturekit.vision.algorithms import SubpixelAlgorithm
 from capturekit.vision.refine import (

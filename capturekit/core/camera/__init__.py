@@ -1,0 +1,2 @@
+"""Camera geometry: pinhole model, stereo reconstruction, calibration, noise, viewpoints,
+measurement records."""

@@ -1,0 +1,42 @@
+"""Typed records of the vision measurement: one per stereo frame."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from capturekit.core.spatial.frames import FloatArray
+
+
+class MeasurementStatus(enum.Enum):
+    """Outcome of one stereo frame; only ``ok`` carries a pose."""
+
+    OK = "ok"
+    NOT_RECOGNISED = "not_recognised"  # the support's six lines were not found
+    OUT_OF_VIEW = "out_of_view"  # the support is (partly) outside an image
+    DEGENERATE = "degenerate"  # lines found, but the reconstructed geometry is inconsistent
+
+
+@dataclass(frozen=True)
+class SupportMeasurement:
+    """What an algorithm extracted from one stereo pair.
+
+    ``corners_left_uv`` / ``corners_right_uv``: P1–P6 in pixels (6, 2); ``corners_xyz``: the
+    triangulated P1–P6 in Σ_R1 (6, 3), on the support's centre plane; the poses are Σ_R2 and
+    Σ_Cap in Σ_R1 by Eqs. 18–31. Arrays are NaN when the status is not ``ok``.
+    """
+
+    status: MeasurementStatus
+    T_r1_from_r2: FloatArray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    T_r1_from_cap: FloatArray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    corners_left_uv: FloatArray = field(default_factory=lambda: np.full((6, 2), np.nan))
+    corners_right_uv: FloatArray = field(default_factory=lambda: np.full((6, 2), np.nan))
+    corners_xyz: FloatArray = field(default_factory=lambda: np.full((6, 3), np.nan))
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    detail: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status is MeasurementStatus.OK

@@ -1,0 +1,1 @@
+"""Monte Carlo campaigns: dispersions as data, per-run parameters, statistics."""

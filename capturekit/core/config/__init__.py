@@ -1,0 +1,1 @@
+"""Scenario and pipeline parameters as typed, validated records."""

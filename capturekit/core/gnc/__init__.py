@@ -1,0 +1,1 @@
+"""The chaser's guidance, navigation and control: filter, guidance laws, control, thrusters."""

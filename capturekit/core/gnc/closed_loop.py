@@ -1,0 +1,354 @@
+"""The chaser's closed-loop GNC: sensors → navigation filter → guidance → control → thrusters.
+
+``ClosedLoopGNC`` is both the simulator's ``Navigator`` and its ``ChaserController``. At each
+GNC instant it samples the gyro, propagates the filter, fuses the vision results that have
+arrived, decides the phase, and commands the thrusters (Section 5.1, Fig. 13). Everything
+it knows of the truth is what its sensors give: the gyro's rate and the measurement
+source's poses.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.spatial.transform import Rotation
+
+from capturekit.core.config.scenario import GyroConfig, Scenario
+from capturekit.core.gnc.control import (
+    ApproachController,
+    ChaserCommand,
+    NavState,
+    RigidState,
+    StraightLineGuidance,
+)
+from capturekit.core.gnc.navigation import FusionResult, PoseMeasurement, RelativeNavigationFilter
+from capturekit.core.gnc.thrusters import ThrusterCommand, ThrusterSet
+from capturekit.core.spatial.frames import FloatArray, rotation_from_euler_zyx_deg
+
+
+class Phase(enum.Enum):
+    """Mission phase of the closed loop (docs/closed-loop-schema.md)."""
+
+    ACQUIRE = "acquire"  # no converged estimate yet: thrusters off
+    APPROACH = "approach"  # straight-line final approach (Eq. 49)
+    STATION_KEEP = "station_keep"  # within the capture thresholds
+    CAPTURE = "capture"
+    CAPTURED = "captured"
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """A vision result reaching the GNC: the image time, status and pose (None unless ok)."""
+
+    frame: int
+    image_time_s: float
+    status: str
+    T_r1_from_r2: FloatArray | None
+    T_r1_from_cap: FloatArray | None = None
+
+
+class MeasurementSource(Protocol):
+    """Where the GNC's pose measurements come from (vision in the loop, ideal, recorded)."""
+
+    def arrivals(self, time_s: float) -> Sequence[Arrival]:
+        """Results available at ``time_s`` not handed out before, in image order."""
+        ...
+
+
+CAPTURE_RETRY_S = 1.0
+"""Wait before planning the capture again when no reach could be planned."""
+
+
+class CaptureArm(Protocol):
+    """What the GNC needs of the arm's controller (``sim.arm_control.ArmController``)."""
+
+    def start(self, time_s: float, estimate: NavState) -> None: ...
+
+    def base_feedforward(self) -> tuple[FloatArray, FloatArray]: ...
+
+    @property
+    def joint_command(self) -> FloatArray: ...
+
+    @property
+    def planning_failed(self) -> bool: ...
+
+    @property
+    def captured(self) -> bool: ...
+
+    @property
+    def failed(self) -> bool: ...
+
+
+class Gyro:
+    """Rate gyro: truth + bias (random walk) + white noise, sampled at the GNC rate."""
+
+    def __init__(self, config: GyroConfig, sample_s: float, rng: np.random.Generator):
+        self.sample_s = float(sample_s)
+        self._rng = rng
+        self._sigma_n = math.radians(config.noise_density_deg_sqrt_s) / math.sqrt(sample_s)
+        self._sigma_walk = math.radians(config.bias_walk_deg_s_sqrt_s) * math.sqrt(sample_s)
+        self.bias = rng.normal(0.0, math.radians(config.bias_initial_deg_s), 3)
+
+    def sample(self, omega_body_true: ArrayLike) -> FloatArray:
+        out = np.asarray(omega_body_true, float) + self.bias + self._rng.normal(0, self._sigma_n, 3)
+        self.bias = self.bias + self._rng.normal(0.0, self._sigma_walk, 3)
+        return np.asarray(out)
+
+
+@dataclass
+class GncRecord:
+    """What the GNC did at one instant (one row of closed_loop.parquet, truth aside)."""
+
+    time_s: float
+    phase: Phase
+    nav_valid: bool
+    T_est: FloatArray  # (4, 4), NaN without an estimate
+    velocity_in_r1: FloatArray
+    omega_in_r1: FloatArray
+    gyro_bias: FloatArray
+    std: FloatArray  # (15,) square roots of the covariance diagonal
+    pose_cov: FloatArray  # (6, 6) of the output pose
+    T_ref: FloatArray
+    arrival: Arrival | None
+    accepted: bool
+    cmd_force: FloatArray
+    cmd_torque: FloatArray
+    joint_command: FloatArray | None
+    thrusters: ThrusterCommand | None
+    propellant_kg: float
+
+
+def _nan_T() -> FloatArray:
+    return np.full((4, 4), np.nan)
+
+
+class ClosedLoopGNC:
+    """Navigator and controller of the closed-loop approach (module doc)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        source: MeasurementSource,
+        T_base_from_r1: FloatArray,
+        T_target_from_r2: FloatArray,
+        mass_kg: float,
+        inertia_base: FloatArray,
+        rng: np.random.Generator,
+        latency_compensation: bool | None = None,
+    ):
+        sc = scenario
+        self.scenario = sc
+        self.source = source
+        ctrl_dt = 1.0 / sc.simulation.control_rate_hz
+        gnc_every = max(1, round(sc.simulation.control_rate_hz / sc.approach.gnc_rate_hz))
+        self.period_s = gnc_every * ctrl_dt
+        nav_cfg = sc.navigation
+        if (
+            latency_compensation is not None
+            and latency_compensation != nav_cfg.latency_compensation
+        ):
+            from dataclasses import replace
+
+            nav_cfg = replace(nav_cfg, latency_compensation=latency_compensation)
+        self.filter = RelativeNavigationFilter(
+            nav_cfg, T_base_from_r1, T_target_from_r2, sc.vision.latency_s, self.period_s
+        )
+        self.gyro = Gyro(nav_cfg.gyro, self.period_s, rng)
+        self.thrusters = ThrusterSet(sc.chaser.thrusters, gnc_every, ctrl_dt)
+        self.mass_kg = float(mass_kg)
+        self.inertia_base = np.asarray(inertia_base, dtype=float)
+        self.T_base_from_r1 = np.asarray(T_base_from_r1, float)
+        self.T_target_from_r2 = np.asarray(T_target_from_r2, float)
+        self.guidance: StraightLineGuidance | None = None
+        self.controller: ApproachController | None = None
+        self.phase = Phase.ACQUIRE
+        self.reached_s: float | None = None
+        self.records: list[GncRecord] = []
+        self.fusions: list[tuple[Arrival, FusionResult]] = []
+        self.arrivals: list[Arrival] = []  # every vision result, ok or not
+        self.propellant_kg = 0.0
+        self._accel_body = np.zeros(3)
+        self._gyro = np.zeros(3)
+        self._pending: GncRecord | None = None
+        self._desired = self._desired_T()
+        # The arm, when the mission goes on to the capture (set by the closed-loop stage).
+        self.arm: CaptureArm | None = None
+        self.capture_feedforward = True  # CP&C: the arm's reaction in the base's command
+        self.capture_started_s: float | None = None
+        self.capture_attempts = 0
+        self._T_grasped: FloatArray | None = None
+        self._next_capture_try_s = 0.0
+
+    def _desired_T(self) -> FloatArray:
+        a = self.scenario.approach
+        T = np.eye(4)
+        T[:3, :3] = rotation_from_euler_zyx_deg(a.desired_attitude_deg).as_matrix()
+        T[:3, 3] = a.desired_position
+        return T
+
+    def within_thresholds(self, T: FloatArray) -> bool:
+        """Whether a pose of Σ_R2 in Σ_R1 is within the capture thresholds of Eq. 49's."""
+        c = self.scenario.capture
+        d = float(np.linalg.norm(T[:3, 3] - self._desired[:3, 3]))
+        ang = float(
+            np.degrees(
+                np.linalg.norm(
+                    Rotation.from_matrix(self._desired[:3, :3].T @ T[:3, :3]).as_rotvec()
+                )
+            )
+        )
+        return d <= c.position_threshold and ang <= c.attitude_threshold_deg
+
+    # ---- Navigator -------------------------------------------------------------------
+
+    def update(self, time_s: float, base: RigidState, target: RigidState) -> NavState:
+        omega_body = base.R_o2_from_body.T @ base.omega_xyz
+        self._gyro = self.gyro.sample(omega_body)
+        f = self.filter
+        last: Arrival | None = None
+        accepted = False
+        if self.phase is Phase.CAPTURED and self._T_grasped is not None:
+            # Rigidly joined: the target stays where it was at the grasp, relative to the
+            # base; the images (the arm in front of the support) are no longer needed.
+            for arrival in self.source.arrivals(time_s):
+                last = arrival
+                self.arrivals.append(arrival)
+            w_b = self._gyro - (f.state.bias if f.state is not None else 0.0)
+            nav = NavState(time_s, self._T_grasped.copy(), np.zeros(3), np.zeros(3), w_b)
+            self._pending = self._record(time_s, nav, last, accepted)
+            return nav
+        f.advance(time_s, self._gyro, self._accel_body)
+        for arrival in self.source.arrivals(time_s):
+            last = arrival
+            self.arrivals.append(arrival)
+            if arrival.T_r1_from_r2 is None:
+                continue
+            m = PoseMeasurement(arrival.image_time_s, arrival.T_r1_from_r2)
+            res = f.fuse(m, time_s, self._gyro, self._accel_body)
+            self.fusions.append((arrival, res))
+            accepted = accepted or res.accepted
+        if not f.initialised:
+            nav = NavState(time_s, _nan_T(), np.zeros(3), np.zeros(3), self._gyro, valid=False)
+            self._pending = self._record(time_s, nav, last, accepted)
+            return nav
+        T = f.T_r1_from_r2()
+        vel, omega, w_b = f.relative_rates(self._gyro)
+        nav = NavState(time_s, T, vel, omega, w_b)
+        if self.guidance is None and self._converged():
+            self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)
+            self.controller = ApproachController(
+                self.guidance, self.scenario.approach, self.mass_kg, self.inertia_base
+            )
+            self.phase = Phase.APPROACH
+        if self.phase is Phase.APPROACH and self.within_thresholds(T):
+            self.phase = Phase.STATION_KEEP
+            self.reached_s = time_s
+        if (
+            self.phase is Phase.STATION_KEEP
+            and self.arm is not None
+            and time_s >= self._next_capture_try_s - 1e-9
+        ):
+            # Section 6.2.2: within the thresholds, the arm goes for the capture point. A
+            # reach that cannot be planned yet is tried again as the base settles.
+            self.arm.start(time_s, nav)
+            self.capture_attempts += 1
+            if self.arm.planning_failed:
+                self._next_capture_try_s = time_s + CAPTURE_RETRY_S
+            else:
+                self.phase = Phase.CAPTURE
+                self.capture_started_s = time_s
+                f.allow_reinitialisation = False
+        if self.phase is Phase.CAPTURE and self.arm is not None and self.arm.captured:
+            self.phase = Phase.CAPTURED
+            self._T_grasped = T.copy()
+        self._pending = self._record(time_s, nav, last, accepted)
+        return nav
+
+    def _converged(self) -> bool:
+        """Whether the filter's attitude and velocity uncertainties allow the approach."""
+        s = self.filter.state
+        if s is None:
+            return False
+        c = self.scenario.navigation
+        sd = np.sqrt(np.maximum(np.diag(s.cov), 0.0))
+        return bool(
+            np.degrees(sd[6:9]).max() <= c.converged_attitude_std_deg
+            and sd[3:6].max() <= c.converged_velocity_std
+        )
+
+    def _record(
+        self, t: float, nav: NavState, arrival: Arrival | None, accepted: bool
+    ) -> GncRecord:
+        f = self.filter
+        if f.initialised:
+            s = f.state
+            assert s is not None
+            std = np.sqrt(np.maximum(np.diag(s.cov), 0.0))
+            pose_cov = f.pose_covariance()
+            bias = s.bias.copy()
+        else:
+            std = np.full(15, np.nan)
+            pose_cov = np.full((6, 6), np.nan)
+            bias = np.full(3, np.nan)
+        T_ref = self.guidance.T_r1_from_r2(t) if self.guidance is not None else _nan_T()
+        return GncRecord(
+            time_s=t,
+            phase=self.phase,
+            nav_valid=nav.valid,
+            T_est=nav.T_r1_from_r2,
+            velocity_in_r1=nav.velocity_in_r1 if nav.valid else np.full(3, np.nan),
+            omega_in_r1=nav.omega_in_r1 if nav.valid else np.full(3, np.nan),
+            gyro_bias=bias,
+            std=std,
+            pose_cov=pose_cov,
+            T_ref=T_ref,
+            arrival=arrival,
+            accepted=accepted,
+            cmd_force=np.zeros(3),
+            cmd_torque=np.zeros(3),
+            joint_command=self.arm.joint_command if self.arm is not None else None,
+            thrusters=None,
+            propellant_kg=self.propellant_kg,
+        )
+
+    # ---- ChaserController ------------------------------------------------------------
+
+    def command(self, nav: NavState) -> ChaserCommand:
+        ff_used = np.zeros(3)
+        if not nav.valid or self.controller is None or self.phase is Phase.CAPTURED:
+            # Captured: chaser and target are one body; the base stops its relative control.
+            force, torque = np.zeros(3), np.zeros(3)
+        else:
+            cmd = self.controller.command(nav)
+            force = np.asarray(cmd.force_base_xyz, float)
+            torque = np.asarray(cmd.torque_base_xyz, float)
+            if self.phase is Phase.CAPTURE and self.arm is not None and self.capture_feedforward:
+                ff_f, ff_t = self.arm.base_feedforward()
+                a = self.scenario.approach
+                wanted = force + ff_f
+                force = np.clip(wanted, -a.max_force, a.max_force)
+                torque = np.clip(torque + ff_t, -a.max_torque, a.max_torque)
+                ff_used = ff_f - (wanted - force)  # what of the feed-forward survived the clip
+        th = self.thrusters.command(force, torque)
+        self.propellant_kg += th.propellant_kg
+        # The feed-forward cancels the arm's reaction on the base: that part of the thrust
+        # does not accelerate the base, and the filter must not integrate it.
+        self._accel_body = (th.mean_force_xyz - ff_used) / self.mass_kg
+        self.filter.set_input(self._gyro, self._accel_body)
+        rec = self._pending
+        if rec is not None:
+            rec.cmd_force, rec.cmd_torque, rec.thrusters = force, torque, th
+            rec.propellant_kg = self.propellant_kg
+            self.records.append(rec)
+            self._pending = None
+        return ChaserCommand(
+            force_base_xyz=th.mean_force_xyz,
+            torque_base_xyz=th.mean_torque_xyz,
+            segments=th.segments,
+        )

@@ -1,0 +1,1 @@
+"""Frames, rotations and transforms; the solids of the chaser and the target; their meshes."""

@@ -1,0 +1,1 @@
+"""The target's capture feature (the triangular support) and the frames built on it."""
