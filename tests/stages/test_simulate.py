@@ -11,7 +11,7 @@ from capturekit.io.parquet import read_truth
 from capturekit.io.rosbag import TOPIC_CAPTURE_POSE, TOPIC_TARGET_POSE, read_pose_series
 from capturekit.stages.simulate import SimulateConfig, simulate
 from tests.conftest import short
-from tests.core.test_target_frames import EQ32, EQ33
+from tests.core.target.test_support import EQ32, EQ33
 
 pytest.importorskip("dartpy")
 
