@@ -8,9 +8,8 @@ import pytest
 
 from capturekit.errors import CaptureKitError, ScenarioError
 from capturekit.io.images import read_png
+from capturekit.report.step_figures import LINE_COLOURS, PICTURES
 from capturekit.stages.pictures import (
-    LINE_COLOURS,
-    PICTURES,
     StepPicturesConfig,
     SupportNotRecognisedError,
     step_pictures,
