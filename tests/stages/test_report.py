@@ -12,14 +12,9 @@ import pytest
 from capturekit.errors import ArtifactError
 from capturekit.io.manifest import read_manifest, sha256_file
 from capturekit.io.published import read_published
-from capturekit.stages.report import (
-    CompareConfig,
-    ReportConfig,
-    compare,
-    load_run,
-    report,
-    snapshot_times,
-)
+from capturekit.report.build import snapshot_times
+from capturekit.report.run_data import load_run
+from capturekit.stages.report import CompareConfig, ReportConfig, compare, report
 from tests.report.synthetic import write_closed_loop
 
 pytest.importorskip("moderngl")

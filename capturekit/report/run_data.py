@@ -1,0 +1,130 @@
+"""A run folder's artifacts as the report reads them (``load_run``).
+
+What a stage did not produce is None (an empty mapping for the measurements' metadata):
+the report says so instead of failing.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from capturekit.core.config.scenario import Scenario
+from capturekit.errors import ArtifactError
+from capturekit.io.manifest import MANIFEST, read_manifest
+from capturekit.io.parquet import TRUTH_SCHEMA, read_table
+from capturekit.io.scenario_file import load_scenario
+
+CLOSED_LOOP_PARQUET = "closed_loop.parquet"
+CLOSED_LOOP_SCHEMA = "capturekit.closed_loop/1"
+EVENTS_JSON = "events.json"
+FRAMES_SCHEMA = "capturekit.frames/1"
+MEASUREMENTS_SCHEMA = "capturekit.measurements/1"
+
+
+@dataclass(frozen=True)
+class RunData:
+    """Everything a report reads from a run folder; None where a stage has not run."""
+
+    run_dir: Path
+    label: str
+    manifest: dict[str, Any]
+    scenario: Scenario | None
+    truth: dict[str, np.ndarray] | None
+    frames: dict[str, np.ndarray] | None
+    measurements: dict[str, np.ndarray] | None
+    measurements_meta: dict[str, Any]
+    closed_loop: dict[str, np.ndarray] | None
+    events: dict[str, Any] | None
+    bench_vision: list[dict[str, str]] | None
+    bench_initial: list[dict[str, str]] | None
+
+    @property
+    def algorithm(self) -> str:
+        return str(self.measurements_meta.get("algorithm", ""))
+
+    def states(self) -> dict[str, np.ndarray]:
+        """The table the scene is drawn from: the closed loop if it ran, else the truth."""
+        if self.closed_loop is not None:
+            return self.closed_loop
+        if self.truth is None:
+            raise ArtifactError(f"{self.run_dir / 'truth.parquet'}: not found")
+        return self.truth
+
+
+def _check_run_folder(run_dir: Path) -> None:
+    if not run_dir.exists():
+        raise ArtifactError(f"{run_dir}: run folder not found")
+    if not run_dir.is_dir():
+        raise ArtifactError(f"{run_dir}: not a folder")
+    if not (run_dir / MANIFEST).exists() and not (run_dir / "truth.parquet").exists():
+        raise ArtifactError(
+            f"{run_dir}: not a run folder (no {MANIFEST}, no truth.parquet); "
+            "make one with `capturekit run --run DIR`"
+        )
+
+
+def _table(path: Path, schema: str) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
+    return read_table(path, schema) if path.exists() else None
+
+
+def _csv_rows(path: Path) -> list[dict[str, str]] | None:
+    if not path.exists():
+        return None
+    try:
+        with path.open(newline="") as fh:
+            return list(csv.DictReader(fh))
+    except (OSError, csv.Error) as exc:
+        raise ArtifactError(f"{path}: unreadable CSV ({exc})") from None
+
+
+def _json(path: Path) -> dict[str, Any] | None:
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{path}: unreadable JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ArtifactError(f"{path}: expected a JSON object")
+    return data
+
+
+def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None = None) -> RunData:
+    """Read a run folder's artifacts (the missing ones as None)."""
+    _check_run_folder(run_dir)
+    if scenario is None and (run_dir / "scenario.toml").exists():
+        scenario = load_scenario(run_dir / "scenario.toml")
+    truth = _table(run_dir / "truth.parquet", TRUTH_SCHEMA)
+    frames = _table(run_dir / "frames.parquet", FRAMES_SCHEMA)
+    meas = _table(run_dir / "measurements.parquet", MEASUREMENTS_SCHEMA)
+    cl = _table(run_dir / CLOSED_LOOP_PARQUET, CLOSED_LOOP_SCHEMA)
+    return RunData(
+        run_dir,
+        label or run_dir.name,
+        read_manifest(run_dir),
+        scenario,
+        truth[0] if truth else None,
+        frames[0] if frames else None,
+        meas[0] if meas else None,
+        meas[1] if meas else {},
+        cl[0] if cl else None,
+        _json(run_dir / EVENTS_JSON),
+        _csv_rows(run_dir / "bench" / "vision.csv"),
+        _csv_rows(run_dir / "bench" / "initial.csv"),
+    )
+
+
+def desired_pose(scenario: Scenario | None) -> tuple[Sequence[float], Sequence[float]] | None:
+    """The desired rendezvous pose of Eq. 49: position (m) and attitude (°); None without
+    a scenario."""
+    if scenario is None:
+        return None
+    a = scenario.approach
+    return tuple(a.desired_position), tuple(a.desired_attitude_deg)
