@@ -164,7 +164,7 @@ def _render_views(config: ReportConfig, run: RunData, snaps: list[Snapshot]) -> 
     )
 
 
-# ---- the stage -------------------------------------------------------------------------------
+# ---- the stage --------------------------------------------------------------------------
 
 
 def report(config: ReportConfig) -> ReportResult:
@@ -178,12 +178,8 @@ def report(config: ReportConfig) -> ReportResult:
         )
     published = read_published()
     out_dir = config.out_dir or config.run_dir / REPORT_DIR
-    snaps = (
-        snapshot_times(run, published)
-        if run.truth is not None or run.closed_loop is not None
-        else []
-    )
-    views = _render_views(config, run, snaps) if snaps else None
+    # The truth or the closed loop is there (checked above): there is a scene to render.
+    views = _render_views(config, run, snapshot_times(run, published))
     files = write_report_folder(out_dir, lambda out: build_report(run, published, views, out))
     wall = time.perf_counter() - t0
     if out_dir.resolve().parent == config.run_dir.resolve() and run.scenario is not None:
