@@ -18,7 +18,7 @@ Interface (what the simulation loop and the closed-loop stage call)::
     #   arm.joint_command (the planner's joint set point).
 
 Modes. ``HOLD`` is today's ``JointHold`` (the same torques, bit for bit). ``CAPTURE``
-(statuses ``REACH``, ``APPROACH``, ``SETTLE``) runs ``core.arm_planning.CapturePlanner`` and a
+(statuses ``REACH``, ``APPROACH``, ``SETTLE``) runs ``core.arm.planner.CapturePlanner`` and a
 computed-torque servo on its set point: τ = H_m (Θ̈_d + K_p e + K_d ė) + c_m with DART's
 joint-space inertia H_m and Coriolis term c_m, clipped to each link's ``max_torque``.
 When the planner is ready, the gripper closes: if the true Σ_E is within the grasp envelope
@@ -40,7 +40,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.arm.capture import T_cap_from_grasp, grasp_error
-from capturekit.core.arm.planning import CapturePhase, CapturePlanner, ChaserInertia, TargetEstimate
+from capturekit.core.arm.momentum import ChaserInertia
+from capturekit.core.arm.planner import CapturePhase, CapturePlanner
+from capturekit.core.arm.target_motion import TargetEstimate
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.control import JointHold, NavState
 from capturekit.core.spatial.frames import FloatArray, invert_transform, transform_from_pose

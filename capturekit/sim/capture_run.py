@@ -220,7 +220,7 @@ def run_capture(
 def _planned_duration(sim: Simulator, ctrl: ArmController) -> float | None:
     """Capture start (0), plus the reach and the approach of a plan made from the initial
     state, plus the settling allowance and 2 s: how long the run needs."""
-    from capturekit.core.arm.planning import CapturePhase, CapturePlanner
+    from capturekit.core.arm.planner import CapturePhase, CapturePlanner
     from capturekit.core.gnc.control import relative_state
 
     base, target = sim.states()

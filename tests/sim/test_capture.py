@@ -5,12 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.arm.capture import chaser_com_in_base
-from capturekit.core.arm.planning import (
-    ChaserInertia,
-    arm_jacobian,
-    base_jacobian,
-    generalized_jacobian,
-)
+from capturekit.core.arm.jacobians import arm_jacobian, base_jacobian, generalized_jacobian
+from capturekit.core.arm.momentum import ChaserInertia
 from capturekit.core.config.scenario import PlannerKind
 from capturekit.core.gnc.control import ChaserCommand
 from capturekit.core.spatial.frames import invert_transform, transform
@@ -265,7 +261,7 @@ def test_contact_impulses_keep_the_total_momentum(paper):
 def test_momentum_model_predicts_the_free_floating_base(paper):
     """The base left free while the arm reaches: the base pose predicted from the joint
     trajectory alone (momentum model, no DART) is where DART's base went."""
-    from capturekit.core.arm.planning import MomentumModel, predict_base_motion
+    from capturekit.core.arm.momentum import MomentumModel, predict_base_motion
 
     sc = capture_scenario(paper, 'orbit.model="none"', "simulation.duration_s=20.0")
     sim = Simulator(

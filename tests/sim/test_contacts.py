@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.arm.planning import ClearanceModel
+from capturekit.core.arm.clearance import ClearanceModel
 from capturekit.core.spatial.frames import invert_transform, transform
 
 dart = pytest.importorskip("dartpy")

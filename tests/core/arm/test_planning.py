@@ -10,22 +10,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.arm.kinematics import ArmGeometry
-from capturekit.core.arm.planning import (
-    ArmLimits,
-    CapturePhase,
-    CapturePlanner,
-    ChaserInertia,
-    ClearanceModel,
-    SmoothProfile,
-    TargetEstimate,
-    _reach_profile,
+from capturekit.core.arm.clearance import ClearanceModel
+from capturekit.core.arm.jacobians import (
     arm_jacobian,
     base_jacobian,
     dls_solve,
     generalized_jacobian,
     ik_newton,
 )
+from capturekit.core.arm.kinematics import ArmGeometry
+from capturekit.core.arm.momentum import ChaserInertia
+from capturekit.core.arm.planner import CapturePhase, CapturePlanner
+from capturekit.core.arm.profiles import SmoothProfile
+from capturekit.core.arm.reach import ArmLimits, reach_profile
+from capturekit.core.arm.target_motion import TargetEstimate
 from capturekit.core.config.scenario import PlannerKind, apply_override, scenario_from_dict
 from capturekit.core.spatial.frames import invert_transform, transform, transform_from_pose
 from capturekit.core.spatial.geometry import target_support_frames
@@ -201,12 +199,12 @@ def test_smooth_profile_is_rest_to_rest_within_limits(d, v_max, a_max):
 def test_reach_profile_respects_joint_rate_and_acceleration_limits(paper):
     limits = ArmLimits.from_config(paper.capture.arm)
     rng = np.random.default_rng(7)
-    from capturekit.core.arm.planning import ReachPlan
+    from capturekit.core.arm.reach import ReachPlan
 
     for _ in range(10):
         delta = rng.uniform(-np.pi, np.pi, 6)
         bias = np.radians(rng.uniform(-30, 30, 6))
-        prof = _reach_profile(delta, bias, limits)
+        prof = reach_profile(delta, bias, limits)
         plan = ReachPlan(0.0, np.zeros(6), delta, bias, prof, None)
         ts = np.linspace(0.0, prof.duration_s, 1500)
         sp = [plan.at(t) for t in ts]

@@ -1,18 +1,6 @@
-"""Planning of the free-floating arm's capture motion (Section 5.2, ref. 25 in spirit).
+"""The arm's capture plan and its execution (Section 5.2, ref. 25 in spirit).
 
-Frames and orderings. Everything here is in the chaser base's CM frame (Σ_R1 has the same
-axes, Eq. 44): positions in the base frame, twists ``[ω; v]`` in base axes (DART's order,
-angular first). The chaser's generalized velocity is ``[ω_b; v_b; Θ̇]``: the base twist
-(of its CM) then the six joint rates. Its mass matrix in these coordinates splits as
-
-    M = [[H_b, H_bm], [H_bmᵀ, H_m]]   (Eq. 5),
-
-and Σ_E's twist is ``J_b V_b + J_m Θ̇`` (Eq. 1). If no external wrench acts on the base,
-its momentum rows ``H_b V_b + H_bm Θ̇`` stay constant, the base reacts by
-``ΔV_b = −H_b⁻¹ H_bm ΔΘ̇``, and Σ_E moves by the generalized Jacobian (Umetani–Yoshida)
-
-    J* = J_m − J_b H_b⁻¹ H_bm.
-
+Frames, Jacobians and the momentum model: ``core.arm.jacobians`` and ``core.arm.momentum``.
 The plan (``CapturePlanner``), from the start of the capture:
 
 1. **Reach** (joint space): from the current joints to the pre-grasp pose (the grasp pose
@@ -54,481 +42,22 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.arm.capture import T_cap_from_grasp, T_cap_from_pregrasp
-from capturekit.core.arm.kinematics import ArmGeometry, solve_ik
-from capturekit.core.config.scenario import (
-    CaptureArmConfig,
-    ChaserConfig,
-    GraspConfig,
-    PlannerKind,
-    Scenario,
+from capturekit.core.arm.clearance import Clearance, ClearanceModel
+from capturekit.core.arm.jacobians import (
+    arm_jacobian,
+    base_jacobian,
+    dls_solve,
+    ik_newton,
+    rotvec_between,
 )
-from capturekit.core.spatial.frames import (
-    FloatArray,
-    cross3,
-    invert_transform,
-    mat3_array,
-    mat3_from_rotvec,
-    mat3_tuple,
-    rotvec_from_mat3,
-    skew,
-    transform,
-)
-from capturekit.core.spatial.geometry import Solid, SolidKind, target_solids, target_support_frames
-
-# ---- kinematics and dynamics -------------------------------------------------------------
-
-
-def arm_jacobian(arm: ArmGeometry, joint_angles_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """(``T_base_from_ee``, J_m): Σ_E's pose and its 6×6 Jacobian ``[ω; v]`` on a fixed base.
-
-    Column i is ``[k_i; k_i × (p_e − p_i)]`` (Eq. 3, angular rows first), k_i joint i's axis
-    and p_i a point on it, in base axes.
-    """
-    Ts = arm.link_transforms_batch(np.asarray(joint_angles_rad, dtype=float)[None, :])[0]
-    T_e = Ts[5] @ arm.T_link6_from_ee
-    k = Ts[:, :3, 2]  # (6, 3) joint axes
-    r = T_e[:3, 3] - Ts[:, :3, 3]
-    J = np.empty((6, 6))
-    J[:3] = k.T
-    J[3, :] = k[:, 1] * r[:, 2] - k[:, 2] * r[:, 1]  # k × r, without np.cross's overhead
-    J[4, :] = k[:, 2] * r[:, 0] - k[:, 0] * r[:, 2]
-    J[5, :] = k[:, 0] * r[:, 1] - k[:, 1] * r[:, 0]
-    return T_e, J
-
-
-def base_jacobian(p_base_to_point: ArrayLike) -> FloatArray:
-    """J_b: the twist ``[ω; v]`` of a point rigidly attached to the base from the base's
-    twist (Eq. 2 in DART's order): ω = ω_b, v = v_b + ω_b × p."""
-    J = np.eye(6)
-    J[3:, :3] = -skew(p_base_to_point)
-    return J
-
-
-@dataclass(frozen=True)
-class ChaserInertia:
-    """The blocks of the chaser's mass matrix in base-axes coordinates (Eq. 5)."""
-
-    H_b: FloatArray  # (6, 6) locked inertia about the base CM
-    H_bm: FloatArray  # (6, 6) coupling
-    H_m: FloatArray  # (6, 6) arm
-
-    @classmethod
-    def from_world(cls, M_world: ArrayLike, R_world_from_base: ArrayLike) -> ChaserInertia:
-        """From a mass matrix whose base coordinates are the base twist in *world* axes
-        (DART's FreeJoint): with S = diag(R, R), H_b = Sᵀ M_bb S and H_bm = Sᵀ M_bm."""
-        M = np.asarray(M_world, dtype=float)
-        R = np.asarray(R_world_from_base, dtype=float)
-        S = np.zeros((6, 6))
-        S[:3, :3] = S[3:, 3:] = R
-        return cls(H_b=S.T @ M[:6, :6] @ S, H_bm=S.T @ M[:6, 6:], H_m=M[6:, 6:].copy())
-
-    def base_reaction(self) -> FloatArray:
-        """H_b⁻¹ H_bm: the base twist change per unit joint-rate change, free-floating."""
-        return np.asarray(np.linalg.solve(self.H_b, self.H_bm), dtype=np.float64)
-
-
-class MomentumModel:
-    """The chaser's mass matrix blocks as functions of the joints, from Table I's masses
-    and inertias and the chain (what DART's ``getMassMatrix`` gives, without DART): for
-    planning ahead along a joint path, where no simulator state exists.
-
-    Momentum about the base CM, base axes: link i's CM velocity is
-    v_b + ω_b × r_i + Σ_{j≤i} k_j × (r_i − p_j) Θ̇_j and its angular velocity
-    ω_b + Σ_{j≤i} k_j Θ̇_j; summing m_i v_i and I_i ω_i + m_i r_i × v_i gives the rows
-    [L; P] = [H_b H_bm] [ω_b; v_b; Θ̇].
-    """
-
-    def __init__(self, chaser: ChaserConfig):
-        from capturekit.core.config.scenario import inertia_matrix
-
-        self.arm = ArmGeometry.from_config(chaser)
-        self.m0 = float(chaser.base.mass)
-        self.I0 = inertia_matrix(chaser.base.moments, chaser.base.products)
-        self.m = np.array([link.mass for link in chaser.arm.links])
-        self.I_link = np.array(
-            [inertia_matrix(link.moments, link.products) for link in chaser.arm.links]
-        )
-        self.a = np.array([link.a for link in chaser.arm.links], dtype=float)
-        self.total_mass = self.m0 + float(self.m.sum())
-
-    def inertia(self, joint_angles_rad: ArrayLike) -> ChaserInertia:
-        Ts = self.arm.link_transforms_batch(np.asarray(joint_angles_rad, dtype=float)[None, :])[0]
-        R, p = Ts[:, :3, :3], Ts[:, :3, 3]
-        k = R[:, :, 2]  # joint axes
-        r = np.einsum("nij,nj->ni", R, self.a) + p  # link CMs
-        I_w = np.einsum("nij,njk,nlk->nil", R, self.I_link, R)  # about the CMs, base axes
-        m = self.m
-        c = (m[:, None] * r).sum(axis=0)
-        H_b = np.zeros((6, 6))
-        L_w = self.I0.copy()
-        for i in range(6):
-            S = skew(r[i])
-            L_w += I_w[i] - m[i] * S @ S
-        H_b[:3, :3] = L_w
-        H_b[:3, 3:] = skew(c)  # L from v_b: Σ m_i r_i × v_b
-        H_b[3:, :3] = -skew(c)  # P from ω_b: Σ m_i ω_b × r_i
-        H_b[3:, 3:] = self.total_mass * np.eye(3)
-        H_bm = np.zeros((6, 6))
-        H_m = np.zeros((6, 6))
-        # Per link, its CM's Jacobian columns (linear, angular) for joints j ≤ i.
-        for i in range(6):
-            Jv = np.zeros((3, 6))
-            Jw = np.zeros((3, 6))
-            for j in range(i + 1):
-                Jw[:, j] = k[j]
-                Jv[:, j] = cross3(k[j], r[i] - p[j])
-            H_bm[3:] += m[i] * Jv
-            H_bm[:3] += I_w[i] @ Jw + m[i] * skew(r[i]) @ Jv
-            H_m += m[i] * Jv.T @ Jv + Jw.T @ I_w[i] @ Jw
-        return ChaserInertia(H_b=H_b, H_bm=H_bm, H_m=H_m)
-
-
-def predict_base_motion(
-    model: MomentumModel,
-    q_path: ArrayLike,
-    times_s: ArrayLike,
-    h0_body: ArrayLike | None = None,
-) -> FloatArray:
-    """(n, 4, 4) poses of the free-floating base along a joint path, relative to its pose
-    at the first sample: the base moves so that the chaser's momentum stays ``h0_body``
-    (``[L; P]`` about the base CM in the first sample's base axes; zero by default) while
-    the joints follow ``q_path`` at ``times_s``. No external wrench acts on the chaser."""
-    q = np.asarray(q_path, dtype=float)
-    t = np.asarray(times_s, dtype=float)
-    h0 = np.zeros(6) if h0_body is None else np.asarray(h0_body, dtype=float)
-    out = np.tile(np.eye(4), (len(t), 1, 1))
-    R, pos = np.eye(3), np.zeros(3)
-    for n in range(1, len(t)):
-        dt = t[n] - t[n - 1]
-        if dt <= 0.0:
-            out[n] = out[n - 1]
-            continue
-        qm = 0.5 * (q[n] + q[n - 1])
-        qd = (q[n] - q[n - 1]) / dt
-        inertia = model.inertia(qm)
-        # The conserved momentum, about the moving base CM, in the current base axes.
-        L0, P0 = h0[:3], h0[3:]
-        L = L0 - cross3(pos, P0)
-        h = np.concatenate([R.T @ L, R.T @ P0])
-        V = np.linalg.solve(inertia.H_b, h - inertia.H_bm @ qd)
-        R = R @ mat3_array(mat3_from_rotvec((V[:3] * dt).tolist()))
-        pos = pos + R @ V[3:] * dt
-        out[n, :3, :3], out[n, :3, 3] = R, pos
-    return out
-
-
-def generalized_jacobian(inertia: ChaserInertia, J_b: ArrayLike, J_m: ArrayLike) -> FloatArray:
-    """J* = J_m − J_b H_b⁻¹ H_bm (Umetani–Yoshida): Σ_E's twist per joint rate when the
-    base floats freely with constant momentum."""
-    out: FloatArray = np.asarray(J_m) - np.asarray(J_b) @ inertia.base_reaction()
-    return out
-
-
-def dls_solve(
-    J: ArrayLike, v: ArrayLike, damping_max: float, threshold: float
-) -> tuple[FloatArray, float]:
-    """Damped least-squares solution of J x = v and J's smallest singular value.
-
-    The damping is zero while every singular value is above ``threshold`` and grows to
-    ``damping_max`` as the smallest one falls to zero: λ² = λ_max² (1 − (σ_min/ε)²).
-    """
-    U, s, Vt = np.linalg.svd(np.asarray(J, dtype=float))
-    s_min = float(s[-1])
-    lam2 = 0.0 if s_min >= threshold else damping_max**2 * (1.0 - (s_min / threshold) ** 2)
-    x: FloatArray = Vt.T @ ((s / (s * s + lam2)) * (U.T @ np.asarray(v, dtype=float)))
-    return x, s_min
-
-
-def rotvec_between(R_from: FloatArray, R_to: FloatArray) -> FloatArray:
-    """Rotation vector (axes of the common parent) of ``R_to R_fromᵀ``."""
-    return np.array(rotvec_from_mat3(mat3_tuple(R_to @ R_from.T)))
-
-
-def ik_newton(
-    arm: ArmGeometry,
-    T_base_from_ee_goal: FloatArray,
-    q_init: ArrayLike,
-    iterations: int = 4,
-    damping: float = 1e-3,
-) -> tuple[FloatArray, float, float]:
-    """A few damped Newton steps of the inverse kinematics from a nearby solution:
-    returns (angles, position error m, attitude error rad)."""
-    q = np.asarray(q_init, dtype=float).copy()
-    for _ in range(iterations):
-        T, J = arm_jacobian(arm, q)
-        e = np.concatenate(
-            [
-                rotvec_between(T[:3, :3], T_base_from_ee_goal[:3, :3]),
-                T_base_from_ee_goal[:3, 3] - T[:3, 3],
-            ]
-        )
-        if np.linalg.norm(e) < 1e-12:
-            break
-        dq, _ = dls_solve(J, e, damping, 1.0)
-        q += dq
-    T, _ = arm_jacobian(arm, q)
-    dp = float(np.linalg.norm(T_base_from_ee_goal[:3, 3] - T[:3, 3]))
-    dr = float(np.linalg.norm(rotvec_between(T[:3, :3], T_base_from_ee_goal[:3, :3])))
-    return q, dp, dr
-
-
-# ---- the target's motion ------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TargetEstimate:
-    """What the chaser knows of Σ_Cap at ``time_s``: its pose in Σ_R1 and its rates relative
-    to Σ_R1 in R1 axes (the rate of its R1 coordinates; ω of R_r1_cap: Ṙ = [ω]× R), and the
-    point the target turns about (its CM, from the target's geometry) in Σ_Cap."""
-
-    time_s: float
-    T_r1_from_cap: FloatArray  # (4, 4)
-    velocity_in_r1: FloatArray  # (3,) of Σ_Cap's origin
-    omega_in_r1: FloatArray  # (3,)
-    centre_in_cap: FloatArray  # (3,)
-
-    @classmethod
-    def from_r2(
-        cls,
-        time_s: float,
-        T_r1_from_r2: ArrayLike,
-        velocity_r2_in_r1: ArrayLike,
-        omega_in_r1: ArrayLike,
-        T_r2_from_cap: ArrayLike,
-        centre_in_cap: ArrayLike,
-    ) -> TargetEstimate:
-        """From Σ_R2's relative state (what the navigation estimates)."""
-        T_r1_r2 = np.asarray(T_r1_from_r2, dtype=float)
-        T = T_r1_r2 @ np.asarray(T_r2_from_cap, dtype=float)
-        w = np.asarray(omega_in_r1, dtype=float)
-        v = np.asarray(velocity_r2_in_r1, dtype=float) + cross3(w, T[:3, 3] - T_r1_r2[:3, 3])
-        return cls(time_s, T, v, w.copy(), np.asarray(centre_in_cap, dtype=float))
-
-    def predict_poses(self, times_s: ArrayLike) -> FloatArray:
-        """(n, 4, 4) ``T_r1_from_cap`` at several times (``predict``'s poses, vectorised)."""
-        tau = np.asarray(times_s, dtype=float) - self.time_s
-        R0, p0 = self.T_r1_from_cap[:3, :3], self.T_r1_from_cap[:3, 3]
-        w = self.omega_in_r1
-        c0 = R0 @ self.centre_in_cap + p0
-        v_c = self.velocity_in_r1 + cross3(w, c0 - p0)
-        dR = Rotation.from_rotvec(tau[:, None] * w[None, :]).as_matrix()
-        out = np.tile(np.eye(4), (len(tau), 1, 1))
-        out[:, :3, :3] = dR @ R0
-        out[:, :3, 3] = c0 + tau[:, None] * v_c + dR @ (p0 - c0)
-        return out
-
-    def predict(self, time_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(T_r1_from_cap, velocity of Σ_Cap's origin, ω) at ``time_s``: the relative motion
-        held as a constant screw, the target turning about its centre at ω while the
-        centre moves at constant velocity."""
-        tau = time_s - self.time_s
-        R0, p0 = self.T_r1_from_cap[:3, :3], self.T_r1_from_cap[:3, 3]
-        w = self.omega_in_r1
-        c0 = R0 @ self.centre_in_cap + p0
-        v_c = self.velocity_in_r1 + cross3(w, c0 - p0)
-        dR = mat3_array(mat3_from_rotvec((w * tau).tolist()))
-        c = c0 + v_c * tau
-        p = c + dR @ (p0 - c0)
-        return transform(dR @ R0, p), v_c + cross3(w, p - c), w.copy()
-
-
-# ---- time scaling -------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SmoothProfile:
-    """Rest-to-rest motion over a distance with bounded speed and acceleration: cruise at
-    ``v`` between two ramps whose acceleration is ``a_peak sin²(π t / t_ramp)`` (smooth, so
-    the commanded torques have no steps)."""
-
-    distance: float
-    v: float
-    t_ramp: float
-
-    @classmethod
-    def fit(cls, distance: float, v_max: float, a_max: float) -> SmoothProfile:
-        """Shortest such profile with speed ≤ ``v_max`` and peak acceleration ≤ ``a_max``."""
-        if distance <= 0.0:
-            return cls(0.0, 0.0, 0.0)
-        v = v_max
-        if distance < 2.0 * v * v / a_max:  # no cruise: the ramps meet
-            v = math.sqrt(0.5 * distance * a_max)
-        return cls(distance, v, 2.0 * v / a_max)
-
-    @property
-    def duration_s(self) -> float:
-        return self.distance / self.v + self.t_ramp if self.distance > 0.0 else 0.0
-
-    def at(self, t: float) -> tuple[float, float, float]:
-        """(position, speed, acceleration) at time t from the start (held outside)."""
-        if self.distance <= 0.0 or t <= 0.0:
-            return (
-                (0.0, 0.0, 0.0) if t <= 0.0 or self.distance <= 0.0 else (self.distance, 0.0, 0.0)
-            )
-        T, tr, v = self.duration_s, self.t_ramp, self.v
-        if t >= T:
-            return self.distance, 0.0, 0.0
-        a_peak = 2.0 * v / tr
-        w = 2.0 * math.pi / tr
-
-        def ramp(u: float) -> tuple[float, float, float]:
-            # Accelerating ramp, u ∈ [0, t_ramp]: a = a_peak sin²(πu/tr).
-            acc = 0.5 * a_peak * (1.0 - math.cos(w * u))
-            vel = 0.5 * a_peak * (u - math.sin(w * u) / w)
-            pos = 0.5 * a_peak * (0.5 * u * u + (math.cos(w * u) - 1.0) / (w * w))
-            return pos, vel, acc
-
-        if t < tr:
-            return ramp(t)
-        if t <= T - tr:
-            return 0.5 * v * tr + v * (t - tr), v, 0.0
-        pos, vel, acc = ramp(T - t)
-        return self.distance - pos, vel, -acc
-
-
-# ---- clearance model ----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Box:
-    name: str
-    T_parent_from_box: FloatArray
-    half: FloatArray
-
-
-def _capsule_points(p0: FloatArray, p1: FloatArray, radius: float, spacing: float) -> FloatArray:
-    """Sphere centres along a segment, inset by the radius at both ends (a capsule that
-    ends where the cylinder does)."""
-    d = p1 - p0
-    length = float(np.linalg.norm(d))
-    inset = min(radius, 0.5 * length)
-    a, b = p0 + d / max(length, 1e-12) * inset, p1 - d / max(length, 1e-12) * inset
-    n = max(2, math.ceil(float(np.linalg.norm(b - a)) / spacing) + 1)
-    out: FloatArray = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
-    return out
-
-
-def _box_distance(points: FloatArray, box: _Box) -> FloatArray:
-    """Distance of points (..., 3) in the box's parent frame to the box (negative inside)."""
-    R, t = box.T_parent_from_box[:3, :3], box.T_parent_from_box[:3, 3]
-    local = np.abs((points - t) @ R) - box.half
-    outside = np.linalg.norm(np.maximum(local, 0.0), axis=-1)
-    inside = np.minimum(local.max(axis=-1), 0.0)
-    out: FloatArray = outside + inside
-    return out
-
-
-def _boxes_of(solids: list[Solid]) -> list[_Box]:
-    boxes = []
-    for s in solids:
-        if s.kind is not SolidKind.BOX:
-            raise ValueError(f"clearance model: {s.name} is not a box")
-        boxes.append(_Box(s.name, s.T_body_from_solid, 0.5 * np.asarray(s.size, dtype=float)))
-    return boxes
-
-
-@dataclass(frozen=True)
-class Clearance:
-    """Smallest distances of the arm model from the target and from the base (m)."""
-
-    target_m: float
-    base_m: float
-    grasped_bar_m: float  # from the solid the gripper closes on
-    other_target_m: float  # from the rest of the target
-
-
-class ClearanceModel:
-    """Spheres along the arm's links and fingers against the target's and the base's boxes.
-
-    Each link cylinder of ``core.geometry.chaser_solids`` becomes a capsule of spheres 1 cm
-    apart; each finger three lines of spheres of its half-thickness. The distances are
-    those of the sphere surfaces to the boxes, exact up to the sampling (≤ 1 mm here). The
-    base is checked against links 2–6 (link 1 is the shoulder module on it).
-    """
-
-    def __init__(self, scenario: Scenario, spacing_m: float = 0.01):
-        chaser, target = scenario.chaser, scenario.target
-        arm = ArmGeometry.from_config(chaser)
-        ends = [*(T0[:3, 3] for T0 in arm.T_parent_from_joint_zero[1:]), arm.T_link6_from_ee[:3, 3]]
-        T_l6_e = arm.T_link6_from_ee
-        g = chaser.gripper
-        palm = T_l6_e[:3, :3] @ np.array([0.0, 0.0, -g.palm_offset]) + T_l6_e[:3, 3]
-        ends[-1] = palm
-        pts, radii, link = [], [], []
-        for i, (lk, com, end) in enumerate(
-            zip(chaser.arm.links, arm.com_in_link, ends, strict=True)
-        ):
-            for p0, p1 in ((np.zeros(3), np.asarray(com)), (np.asarray(com), end)):
-                if np.linalg.norm(p1 - p0) < 1e-6:
-                    continue
-                c = _capsule_points(p0, p1, lk.radius, spacing_m)
-                pts.append(c)
-                radii.append(np.full(len(c), lk.radius))
-                link.append(np.full(len(c), i))
-        half_t = 0.5 * g.finger_thickness
-        y_mid = g.finger_gap + half_t
-        for side in (-1.0, 1.0):
-            for x in np.linspace(-0.5 * g.finger_width + half_t, 0.5 * g.finger_width - half_t, 3):
-                a = np.array([x, side * y_mid, -g.palm_offset])
-                b = a + np.array([0.0, 0.0, g.finger_length])
-                c = _capsule_points(a, b, half_t, spacing_m)
-                c = c @ T_l6_e[:3, :3].T + T_l6_e[:3, 3]
-                pts.append(c)
-                radii.append(np.full(len(c), half_t))
-                link.append(np.full(len(c), 5))
-        self.arm = arm
-        self._pts_local = np.vstack(pts)
-        self._radii = np.concatenate(radii)
-        self._link = np.concatenate(link).astype(int)
-        self._base_mask = self._link >= 1
-        self._base_box = _Box("base", np.eye(4), 0.5 * np.asarray(chaser.base.size, dtype=float))
-        self.target_boxes = _boxes_of(target_solids(target))
-        # The solid the gripper closes on: the one nearest Σ_Cap's origin.
-        cap = target_support_frames(target).T_w_from_cap[:3, 3]
-        d = [float(_box_distance(cap[None, :], b)[0]) for b in self.target_boxes]
-        self.grasped_index = int(np.argmin(d))
-
-    @property
-    def n_spheres(self) -> int:
-        return len(self._radii)
-
-    def sphere_centres(self, joint_angles_rad: ArrayLike) -> FloatArray:
-        """(n, N, 3) sphere centres in the base frame for joint rows (n, 6)."""
-        q = np.atleast_2d(np.asarray(joint_angles_rad, dtype=float))
-        Ts = self.arm.link_transforms_batch(q)  # (n, 6, 4, 4)
-        T = Ts[:, self._link]  # (n, N, 4, 4)
-        R, t = T[..., :3, :3], T[..., :3, 3]
-        out: FloatArray = np.einsum("nkij,kj->nki", R, self._pts_local) + t
-        return out
-
-    def clearance(
-        self, joint_angles_rad: ArrayLike, T_base_from_target: ArrayLike
-    ) -> list[Clearance]:
-        """Clearances for each joint row, the target at ``T_base_from_target`` — one (4, 4)
-        for all rows or (n, 4, 4), one per row."""
-        P = self.sphere_centres(joint_angles_rad)
-        n = P.shape[0]
-        T_bt = np.asarray(T_base_from_target, dtype=float)
-        if T_bt.ndim == 2:
-            T_bt = np.broadcast_to(T_bt, (n, 4, 4))
-        T_tb = invert_transform(T_bt)
-        P_t = np.einsum("nij,nkj->nki", T_tb[:, :3, :3], P) + T_tb[:, None, :3, 3]
-        d_t = np.stack([_box_distance(P_t, b) - self._radii for b in self.target_boxes])
-        d_base = _box_distance(P[:, self._base_mask], self._base_box) - self._radii[self._base_mask]
-        grasped = d_t[self.grasped_index].min(axis=1)
-        others = np.delete(d_t, self.grasped_index, axis=0).min(axis=(0, 2))
-        return [
-            Clearance(
-                target_m=float(min(grasped[k], others[k])),
-                base_m=float(d_base[k].min()),
-                grasped_bar_m=float(grasped[k]),
-                other_target_m=float(others[k]),
-            )
-            for k in range(n)
-        ]
-
-
-# ---- the plan -----------------------------------------------------------------------------
+from capturekit.core.arm.kinematics import ArmGeometry
+from capturekit.core.arm.momentum import ChaserInertia, MomentumModel, predict_base_motion
+from capturekit.core.arm.profiles import SmoothProfile
+from capturekit.core.arm.reach import ArmLimits, ReachPlan, ik_candidates, reach_profile
+from capturekit.core.arm.target_motion import TargetEstimate
+from capturekit.core.config.scenario import CaptureArmConfig, GraspConfig, PlannerKind, Scenario
+from capturekit.core.spatial.frames import FloatArray, cross3, invert_transform, transform
+from capturekit.core.spatial.geometry import target_support_frames
 
 
 class CapturePhase(enum.Enum):
@@ -541,99 +70,6 @@ class CapturePhase(enum.Enum):
     READY = "ready"  # within the tolerances: close the gripper
     CAPTURED = "captured"
     FAILED = "failed"
-
-
-@dataclass(frozen=True)
-class ArmLimits:
-    q_min: FloatArray
-    q_max: FloatArray
-    qd_max: FloatArray
-    qdd_max: FloatArray
-
-    @classmethod
-    def from_config(cls, cfg: CaptureArmConfig) -> ArmLimits:
-        return cls(
-            q_min=np.radians(cfg.joint_min_deg),
-            q_max=np.radians(cfg.joint_max_deg),
-            qd_max=np.radians(cfg.max_rate_deg_s),
-            qdd_max=np.radians(cfg.max_acceleration_deg_s2),
-        )
-
-
-@dataclass(frozen=True)
-class ReachPlan:
-    """q(t) = q0 + s(t)·(q1 − q0) + sin(π s(t))·bias, s from a ``SmoothProfile`` of length 1."""
-
-    t0_s: float
-    q0: FloatArray
-    q1: FloatArray
-    bias: FloatArray
-    profile: SmoothProfile
-    min_clearance: Clearance
-
-    @property
-    def t_end_s(self) -> float:
-        return self.t0_s + self.profile.duration_s
-
-    def at(
-        self, time_s: float, q1_rate: FloatArray | None = None, q1_acc: FloatArray | None = None
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(q, q̇, q̈) at ``time_s``, with the end joints ``q1`` moving at ``q1_rate`` and
-        ``q1_acc`` (re-targeting) if given."""
-        s, sd, sdd = self.profile.at(time_s - self.t0_s)
-        q, qd, qdd = self.at_progress(s, sd, sdd)
-        if q1_rate is not None and q1_acc is not None:
-            qd = qd + s * q1_rate
-            qdd = qdd + 2.0 * sd * q1_rate + s * q1_acc
-        return q, qd, qdd
-
-    def at_progress(
-        self, s: float, sd: float = 0.0, sdd: float = 0.0
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        d = self.q1 - self.q0
-        sn, cs = math.sin(math.pi * s), math.cos(math.pi * s)
-        dq_ds = d + math.pi * cs * self.bias
-        d2q_ds2 = -(math.pi**2) * sn * self.bias
-        return self.q0 + s * d + sn * self.bias, dq_ds * sd, dq_ds * sdd + d2q_ds2 * sd * sd
-
-
-def _reach_profile(delta: FloatArray, bias: FloatArray, limits: ArmLimits) -> SmoothProfile | None:
-    """Fastest s-profile whose joint rates and accelerations stay within the limits.
-
-    |dq/ds| ≤ |Δ| + π|b| and |d²q/ds²| ≤ π²|b| bound q̇ = q' ṡ and q̈ = q' s̈ + q'' ṡ².
-    """
-    g1 = np.abs(delta) + math.pi * np.abs(bias)
-    g2 = math.pi**2 * np.abs(bias)
-    if g1.max() < 1e-12:
-        return SmoothProfile(0.0, 0.0, 0.0)
-    sd_max = float(np.min(limits.qd_max / np.maximum(g1, 1e-12)))
-    # Share the acceleration budget: the ramp's peak s̈ and the centripetal q'' ṡ² term.
-    for _ in range(30):
-        room = limits.qdd_max - g2 * sd_max * sd_max
-        if room.min() > 0.2 * limits.qdd_max.min():
-            break
-        sd_max *= 0.8
-    else:
-        return None
-    sdd_max = float(np.min(room / np.maximum(g1, 1e-12)))
-    return SmoothProfile.fit(1.0, sd_max, sdd_max)
-
-
-def _wrap_near(q: FloatArray, ref: FloatArray, limits: ArmLimits) -> list[FloatArray]:
-    """Representations of q (mod 2π per joint) within the limits: for joints 2–6 the one
-    nearest ``ref``; for joint 1 the nearest two (both ways round)."""
-    options: list[list[float]] = []
-    for j in range(6):
-        cands = [
-            q[j] + 2.0 * math.pi * k
-            for k in range(-3, 4)
-            if limits.q_min[j] <= q[j] + 2.0 * math.pi * k <= limits.q_max[j]
-        ]
-        cands.sort(key=lambda x, j=j: abs(x - ref[j]))  # type: ignore[misc]
-        options.append(cands[: 2 if j == 0 else 1])
-    if any(not o for o in options):
-        return []
-    return [np.array(c) for c in itertools.product(*options)]
 
 
 @dataclass
@@ -839,36 +275,6 @@ class CapturePlanner:
         T_b_cap = invert_transform(T_f_b) @ T_f_cap
         return T_b_cap[-1] @ self.T_cap_from_pregrasp, T_b_cap
 
-    def _ik_candidates(self, goal: FloatArray, q0: FloatArray) -> list[FloatArray]:
-        seeds = [q0]
-        for d1, flip in itertools.product((0.0, math.pi), (False, True)):
-            s = q0.copy()
-            s[0] += d1
-            if flip:
-                s[3] += math.pi
-                s[4] = -s[4]
-                s[5] += math.pi
-            seeds.append(s)
-        rng = np.random.default_rng(0)
-        seeds += list(rng.uniform(-math.pi, math.pi, (8, 6)))
-        sols: list[FloatArray] = []
-        for seed in seeds:
-            q, dp, dr = ik_newton(self.arm, goal, seed, iterations=40, damping=0.05)
-            if dp > 1e-3 or dr > 1e-3:
-                continue
-            q, dp, dr = ik_newton(self.arm, goal, q, iterations=5)
-            if dp > 1e-9 or dr > 1e-9:
-                q, dp, dr = solve_ik(self.arm, goal, q)
-            if dp > 1e-6 or dr > 1e-6:
-                continue
-            w = (q + math.pi) % (2.0 * math.pi) - math.pi
-            if not any(np.allclose(w, s, atol=1e-3) for s in sols):
-                sols.append(w)
-        out: list[FloatArray] = []
-        for s in sols:
-            out.extend(_wrap_near(s, q0, self.limits))
-        return out
-
     def _plan_reach(self, t0: float, q0: FloatArray) -> ReachPlan:
         cfg = self.cfg
         biases = [
@@ -881,7 +287,7 @@ class CapturePlanner:
         best_clear: Clearance | None = None
         for _ in range(2):
             goal = self._pregrasp_goal(t0 + duration)
-            cands = self._ik_candidates(goal, q0)
+            cands = ik_candidates(self.arm, goal, q0, self.limits)
             if not cands:
                 raise _PlanningError(
                     "pre-grasp pose unreachable: no inverse-kinematics solution within the "
@@ -890,7 +296,7 @@ class CapturePlanner:
             best, best_clear = None, None
             options = []
             for q1, bias in itertools.product(cands, biases):
-                prof = _reach_profile(q1 - q0, bias, self.limits)
+                prof = reach_profile(q1 - q0, bias, self.limits)
                 if prof is not None:
                     options.append((prof.duration_s, q1, bias, prof))
             options.sort(key=lambda o: o[0])
@@ -898,7 +304,7 @@ class CapturePlanner:
             turns: list[float] = []
             for _dur, q1, bias, prof in options[:checks]:
                 plan = ReachPlan(t0, q0, q1, bias, prof, Clearance(0.0, 0.0, 0.0, 0.0))
-                times = t0 + np.array([self._time_at_progress(prof, s) for s in samples])
+                times = t0 + np.array([prof.time_at(s) for s in samples])
                 if self.free_floating:
                     # The base turns as the arm moves: aim at the pre-grasp pose as seen
                     # from the base's predicted final pose (a fixed point in q1).
@@ -914,12 +320,7 @@ class CapturePlanner:
                 if np.any(qs < self.limits.q_min - 1e-9) or np.any(qs > self.limits.q_max + 1e-9):
                     continue
                 cl = self.clearance_model.clearance(qs, T_bt)
-                worst = Clearance(
-                    target_m=min(c.target_m for c in cl),
-                    base_m=min(c.base_m for c in cl),
-                    grasped_bar_m=min(c.grasped_bar_m for c in cl),
-                    other_target_m=min(c.other_target_m for c in cl),
-                )
+                worst = Clearance.worst_of(cl)
                 if best_clear is None or worst.target_m > best_clear.target_m:
                     best_clear = worst
                 if worst.target_m >= cfg.reach_clearance and worst.base_m >= cfg.base_clearance:
@@ -955,7 +356,7 @@ class CapturePlanner:
             q1, dp, dr = ik_newton(self.arm, goal, plan.q1, iterations=6)
             if dp > 1e-6 or dr > 1e-6:
                 return None, T_b_cap
-            prof = _reach_profile(q1 - q0, plan.bias, self.limits)
+            prof = reach_profile(q1 - q0, plan.bias, self.limits)
             if prof is None:
                 return None, T_b_cap
             moved = float(np.abs(q1 - plan.q1).max())
@@ -967,18 +368,6 @@ class CapturePlanner:
                 break
         goal, T_b_cap = self._free_floating_goal(plan, times, h0)
         return plan, T_b_cap
-
-    @staticmethod
-    def _time_at_progress(prof: SmoothProfile, s: float) -> float:
-        """Inverse of the profile's position (bisection)."""
-        lo, hi = 0.0, prof.duration_s
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            if prof.at(mid)[0] < s:
-                lo = mid
-            else:
-                hi = mid
-        return 0.5 * (lo + hi)
 
     def _check_approach_line(self, reach: ReachPlan) -> None:
         """The straight approach from the reach's end: reachable, within the joint limits,
@@ -1109,15 +498,7 @@ class CapturePlanner:
             J = J_m - K
             rhs = rhs - K @ st.qd
         qd, _s_min = dls_solve(J, rhs, cfg.dls_damping, cfg.dls_threshold)
-        # Joint rate and acceleration limits, keeping the direction of the motion.
-        scale = float(np.min(lim.qd_max / np.maximum(np.abs(qd), 1e-12)))
-        if scale < 1.0:
-            qd = qd * scale
-        dqd = qd - st.qd
-        a_scale = float(np.min(lim.qdd_max * self.dt / np.maximum(np.abs(dqd), 1e-12)))
-        if a_scale < 1.0:
-            dqd = dqd * a_scale
-        qd = st.qd + dqd
+        qd, dqd = lim.limit_rates(st.qd, qd, self.dt)
         q = st.q + qd * self.dt
         bad = np.flatnonzero((q < lim.q_min) | (q > lim.q_max))
         if bad.size:
