@@ -20,9 +20,13 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
+import numpy as np
+
 from capturekit.errors import ScenarioError
 
 T = TypeVar("T")
+
+Vec3 = tuple[float, ...]
 
 _MISSING = dataclasses.MISSING
 
@@ -171,3 +175,80 @@ def to_plain(obj: Any) -> Any:
     if isinstance(obj, tuple | list):
         return [to_plain(v) for v in obj]
     return obj
+
+
+def inertia_matrix(moments: Vec3, products: Vec3) -> np.ndarray:
+    """3×3 inertia tensor from (Ixx, Iyy, Izz) and tensor entries (Ixy, Ixz, Iyz)."""
+    ixx, iyy, izz = moments
+    ixy, ixz, iyz = products
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]], dtype=float)
+
+
+def check_inertia(key: str, moments: Vec3, products: Vec3) -> None:
+    """Raise ``ScenarioError`` unless the inertia tensor at ``key`` is positive definite."""
+    eig = np.linalg.eigvalsh(inertia_matrix(moments, products))
+    if eig.min() <= 0.0:
+        raise ScenarioError(f"{key}: inertia tensor is not positive definite, got {list(moments)}")
+    # The triangle inequality is not enforced: Table I's B4 (Ixx 1.2329 > Iyy + Izz) breaks
+    # it, and the paper's numbers are the specification (docs/arm.md).
+
+
+# ---- dotted keys (``a.b.c``, ``a.links[2].mass``) into nested dicts ---------------------
+
+
+def _dotted_parts(dotted_key: str) -> list[tuple[str, int | None]]:
+    parts = dotted_key.split(".")
+    if not dotted_key or any(not p for p in parts):
+        raise ScenarioError(f"{dotted_key!r}: expected a dotted key such as orbit.model")
+    out: list[tuple[str, int | None]] = []
+    for part in parts:
+        if not part.endswith("]"):
+            out.append((part, None))
+            continue
+        name, _, idx = part[:-1].partition("[")
+        try:
+            out.append((name, int(idx)))
+        except ValueError:
+            raise ScenarioError(f"{dotted_key}: bad index [{idx}]") from None
+    return out
+
+
+def get_dotted(data: Mapping[str, Any], dotted_key: str) -> Any:
+    """The value at ``dotted_key`` of a nested dict; ``KeyError(dotted_key)`` if there is none
+    (``ScenarioError`` if the key is malformed)."""
+    node: Any = data
+    for name, index in _dotted_parts(dotted_key):
+        if not isinstance(node, Mapping) or name not in node:
+            raise KeyError(dotted_key)
+        node = node[name]
+        if index is not None:
+            if not isinstance(node, list) or not -len(node) <= index < len(node):
+                raise KeyError(dotted_key)
+            node = node[index]
+    return node
+
+
+def set_dotted(data: dict[str, Any], dotted_key: str, value: Any) -> None:
+    """Set ``dotted_key`` in a nested dict in place, creating missing tables (not list
+    entries); ``ScenarioError`` where the path runs through a value or a missing entry."""
+    parts = _dotted_parts(dotted_key)
+    node: Any = data
+    for i, (name, index) in enumerate(parts):
+        last = i == len(parts) - 1
+        if index is None:
+            if last:
+                node[name] = value
+                return
+            child = node.setdefault(name, {})
+            if not isinstance(child, dict):
+                shown = ".".join(dotted_key.split(".")[: i + 1])
+                raise ScenarioError(f"{shown}: is a value, not a table")
+            node = child
+        else:
+            seq = node.get(name)
+            if not isinstance(seq, list) or not -len(seq) <= index < len(seq):
+                raise ScenarioError(f"{dotted_key}: no entry [{index}] in {name}")
+            if last:
+                seq[index] = value
+                return
+            node = seq[index]

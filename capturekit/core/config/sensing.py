@@ -1,0 +1,159 @@
+"""The sensing records: cameras and their mounts, vision, noise, rendering and calibration."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from capturekit.core.config.records import Vec3, param
+from capturekit.errors import ScenarioError
+
+
+class MountFrame(enum.Enum):
+    """Frame a camera is mounted on."""
+
+    R1 = "r1"  # chaser rendezvous frame (base stereo cameras)
+    E = "e"  # end-effector frame (end-effector binocular cameras)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraMount:
+    parent: MountFrame = param()
+    position: Vec3 = param(shape=(3,), doc="optical centre in the parent frame, m")
+    attitude_deg: Vec3 = param(
+        shape=(3,), doc="Z-Y-X Euler angles of the optical frame (x right, y down, z forward)"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class CamerasConfig:
+    width_px: int = param(512, ge=16, le=8192)
+    height_px: int = param(512, ge=16, le=8192)
+    fov_deg: float = param(36.0, gt=1.0, lt=170.0, doc="horizontal field of view")
+    distortion: Vec3 = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0),
+        shape=(5,),
+        ge=-1.0,
+        le=1.0,
+        doc="lens distortion k1, k2, p1, p2, k3 (OpenCV's model), all four cameras; 0 = none",
+    )
+    base_left: CameraMount = param()
+    base_right: CameraMount = param()
+    ee_left: CameraMount = param()
+    ee_right: CameraMount = param()
+
+    @property
+    def distorted(self) -> bool:
+        """Whether the lens has any distortion (every distortion step is skipped if not)."""
+        return any(k != 0.0 for k in self.distortion)
+
+
+@dataclass(frozen=True, kw_only=True)
+class OutageConfig:
+    """A stretch of image times during which the support is out of the cameras' view."""
+
+    start_s: float = param(ge=0.0)
+    end_s: float = param(gt=0.0)
+
+    def validate(self, prefix: str) -> None:
+        if self.end_s <= self.start_s:
+            raise ScenarioError(
+                f"{prefix}.end_s: expected more than start_s ({self.start_s}), got {self.end_s}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class VisionConfig:
+    rate_hz: float = param(4.0, gt=0.0, le=200.0)
+    latency_s: float = param(0.5, ge=0.0, le=10.0, doc="image time to result (Section 6.2.2)")
+    outages: tuple[OutageConfig, ...] = param((), doc="closed loop: support out of view")
+    # The operator's reference points (Section 4.2.4) in pixels of the first frame; when
+    # absent they are derived from the first frame's truth (the operator's click).
+    pr1_left: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, left image")
+    pr2_left: Vec3 | None = param(None, shape=(2,), doc="on the panel, left image")
+    pr1_right: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, right image")
+    pr2_right: Vec3 | None = param(None, shape=(2,), doc="on the panel, right image")
+
+
+@dataclass(frozen=True, kw_only=True)
+class NoiseConfig:
+    """Image noise: Eqs. 16–17's additive Gaussian plus dark current and read noise."""
+
+    mean: float = param(20.0, ge=0.0, le=255.0, doc="grey levels (Eq. 17)")
+    variance: float = param(400.0, ge=0.0, le=65025.0, doc="grey levels² (Eq. 17)")
+    dark_current_dn_s: float = param(0.0, ge=0.0, le=1e5, doc="mean dark signal rate, DN/s")
+    integration_time_s: float = param(0.01, gt=0.0, le=10.0, doc="exposure time")
+    read_noise_dn: float = param(0.0, ge=0.0, le=255.0, doc="σ of the read-out noise, DN")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AlbedoConfig:
+    bus: float = param(0.45, ge=0.0, le=1.0, doc="gold-foil multilayer insulation")
+    panel: float = param(0.10, ge=0.0, le=1.0, doc="solar cells")
+    panel_grid: float = param(0.55, ge=0.0, le=1.0, doc="metal grid between the cells")
+    support: float = param(0.85, ge=0.0, le=1.0, doc="white-painted booms")
+    arm: float = param(0.75, ge=0.0, le=1.0)
+    base: float = param(0.55, ge=0.0, le=1.0)
+    board_white: float = param(0.90, ge=0.0, le=1.0, doc="calibration board")
+    board_marker: float = param(0.04, ge=0.0, le=1.0, doc="calibration markers")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RenderConfig:
+    """Illumination and rendering (docs/rendering.md)."""
+
+    sun_direction: Vec3 = param((-0.6, 0.35, -0.72), shape=(3,), doc="towards the Sun, Σ_O2")
+    sun_irradiance: float = param(1.3, ge=0.0, le=100.0, doc="relative units")
+    ambient: float = param(0.03, ge=0.0, le=10.0, doc="diffuse fill (Earthshine), relative")
+    exposure: float = param(1.0, gt=0.0, le=100.0, doc="grey levels per unit radiance / 255")
+    msaa_samples: int = param(4, ge=0, le=16, doc="multisample anti-aliasing of edges")
+    panel_cell: float = param(0.10, gt=0.0, le=1.0, doc="solar-cell pitch, m")
+    panel_gap: float = param(0.008, ge=0.0, le=0.1, doc="grid line width, m")
+    stars: int = param(400, ge=0, le=100000, doc="stars on the sky")
+    star_brightness: float = param(120.0, ge=0.0, le=255.0, doc="grey level of the brightest")
+    earth: bool = param(False, doc="draw the Earth (nadir, +z of Σ_O2) in the background")
+    earth_albedo: float = param(0.3, ge=0.0, le=1.0)
+    near: float = param(0.05, gt=0.0, doc="near clipping distance, m")
+    far: float = param(500.0, gt=0.0, doc="far clipping distance, m")
+    albedo: AlbedoConfig = param(AlbedoConfig())
+
+    def validate(self, prefix: str) -> None:
+        if float(np.linalg.norm(self.sun_direction)) < 1e-9:
+            raise ScenarioError(
+                f"{prefix}.sun_direction: expected a non-zero vector, "
+                f"got {list(self.sun_direction)}"
+            )
+        if self.far <= self.near:
+            raise ScenarioError(
+                f"{prefix}.far: expected a value > near ({self.near}), got {self.far}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class CalibrationConfig:
+    """The emulated calibration of the base stereo pair (Section 4.2.5)."""
+
+    rows: int = param(7, ge=3, le=30, doc="markers per column of the array")
+    cols: int = param(7, ge=3, le=30, doc="markers per row of the array")
+    spacing: float = param(0.06, gt=0.0, le=1.0, doc="marker pitch, m")
+    diameter: float = param(0.03, gt=0.0, le=1.0, doc="marker diameter, m")
+    margin: float = param(0.04, ge=0.0, le=1.0, doc="white border around the array, m")
+    views: int = param(24, ge=3, le=500, doc="board poses")
+    min_distance: float = param(1.0, gt=0.0, doc="closest board distance from Σ_R1, m")
+    max_distance: float = param(2.5, gt=0.0, doc="farthest board distance, m")
+    max_tilt_deg: float = param(35.0, ge=0.0, le=80.0, doc="board tilt from facing the rig")
+    noisy: bool = param(True, doc="add the camera noise model to the calibration images")
+
+    def validate(self, prefix: str) -> None:
+        if self.max_distance < self.min_distance:
+            raise ScenarioError(
+                f"{prefix}.max_distance: expected a value >= min_distance ({self.min_distance}),"
+                f" got {self.max_distance}"
+            )
+        if self.diameter >= self.spacing:
+            raise ScenarioError(
+                f"{prefix}.diameter: expected a value < spacing ({self.spacing}), "
+                f"got {self.diameter}"
+            )
