@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -240,6 +240,35 @@ def _add_impulse(
     ]
 
 
+@dataclass
+class _RunLog:
+    """The hot loop's per-row logs (lists, appended to in place), stacked once at the end."""
+
+    qc: list[FloatArray] = field(default_factory=list)
+    dqc: list[FloatArray] = field(default_factory=list)
+    qt: list[list[float]] = field(default_factory=list)
+    dqt: list[list[float]] = field(default_factory=list)
+    link6: list[FloatArray] = field(default_factory=list)
+    hc: list[list[float]] = field(default_factory=list)
+    ht: list[list[float]] = field(default_factory=list)
+    cmd: list[tuple[float, ...]] = field(default_factory=list)  # base f, τ (body); joints; target
+
+    def stacked(self, n_steps: int) -> tuple[FloatArray, ...]:
+        """(qc, dqc, qt, dqt, link6, total momentum, commands) as arrays of n_steps + 1 rows
+        (the commands' last row, after the last step, is zero)."""
+        cmd_rows = np.zeros((n_steps + 1, 6 + 6 + 3))
+        cmd_rows[:n_steps] = np.asarray(self.cmd, dtype=float).reshape(n_steps, 15)
+        return (
+            np.array(self.qc, dtype=float),
+            np.array(self.dqc, dtype=float),
+            np.array(self.qt, dtype=float),
+            np.array(self.dqt, dtype=float),
+            np.array(self.link6, dtype=float),
+            np.array(self.hc, dtype=float) + np.array(self.ht, dtype=float),
+            cmd_rows,
+        )
+
+
 class Simulator:
     """One mission run: models, initial state, controllers and the stepping loop.
 
@@ -335,16 +364,52 @@ class Simulator:
         )
 
     def run(self, progress: ProgressCallback | None = None) -> SimulationResult:
-        """Step to the scenario's duration; one truth row per control step.
+        """Step to the scenario's duration; one truth row per control step."""
+        sim = self.scenario.simulation
+        n_steps = round(sim.duration_s * sim.control_rate_hz)
+        samplers = self._samplers_by_period()
+        log = _RunLog()
+        wall = self._hot_loop(n_steps, samplers, log, progress)
+        if progress is not None:
+            progress(n_steps, n_steps)
+        dt_ctrl = 1.0 / sim.control_rate_hz
+        t = np.arange(n_steps + 1, dtype=float) * dt_ctrl
+        truth = self._truth(t, *log.stacked(n_steps))
+        return SimulationResult(truth=truth, wall_time_s=wall, steps=n_steps)
 
-        The per-step arithmetic is on plain Python floats (``*_l`` lists, ``Vec3`` tuples):
-        a step handles dozens of 3- and 6-vectors, and numpy's ~1 µs dispatch per
-        operation on them cost more than DART's step. Rows are logged into lists and
-        stacked once at the end.
+    def _samplers_by_period(self) -> list[tuple[int, Sampler]]:
+        """Each sampler with its period in control steps (its rate must divide the control
+        rate)."""
+        sim = self.scenario.simulation
+        samplers: list[tuple[int, Sampler]] = []
+        for sampler in self.samplers:
+            per = sim.control_rate_hz / sampler.rate_hz
+            if abs(per - round(per)) > 1e-9 or round(per) < 1:
+                raise ScenarioError(
+                    f"vision.rate_hz: expected a divisor of simulation.control_rate_hz "
+                    f"({sim.control_rate_hz}), got {sampler.rate_hz}"
+                )
+            samplers.append((round(per), sampler))
+        return samplers
+
+    def _hot_loop(
+        self,
+        n_steps: int,
+        samplers: list[tuple[int, Sampler]],
+        log: _RunLog,
+        progress: ProgressCallback | None,
+    ) -> float:
+        """The hot loop: every control step of the run, logged into ``log``; returns the
+        loop's wall time (s).
+
+        The one long function of the simulator, on purpose: it runs once per control step
+        (~10⁵ times a run), so its per-step work stays inline and on plain Python floats
+        (``*_l`` lists, ``Vec3`` tuples): a step handles dozens of 3- and 6-vectors, and
+        numpy's ~1 µs dispatch per operation on them cost more than DART's step. DART's
+        bound methods are looked up once before the loop; rows go into lists.
         """
         sc, m = self.scenario, self.models
         sim = sc.simulation
-        n_steps = round(sim.duration_s * sim.control_rate_hz)
         n_rows = n_steps + 1
         dt_ctrl = 1.0 / sim.control_rate_hz
         dt = m.world.getTimeStep()
@@ -374,14 +439,8 @@ class Simulator:
         n_constraints = m.world.getConstraintSolver().getNumConstraints
         max_f, max_t = sc.approach.max_force, sc.approach.max_torque
 
-        log_qc: list[FloatArray] = []
-        log_dqc: list[FloatArray] = []
-        log_qt: list[list[float]] = []
-        log_dqt: list[list[float]] = []
-        log_link6: list[FloatArray] = []
-        log_hc: list[list[float]] = []
-        log_ht: list[list[float]] = []
-        log_cmd: list[tuple[float, ...]] = []  # base force, torque (body); joints; target
+        log_qc, log_dqc, log_qt, log_dqt = log.qc, log.dqc, log.qt, log.dqt
+        log_link6, log_hc, log_ht, log_cmd = log.link6, log.hc, log.ht, log.cmd
 
         qc, dqc = chaser_q(), chaser_dq()
         qt_l, dqt_l = target_q().tolist(), target.getVelocities().tolist()
@@ -396,15 +455,6 @@ class Simulator:
         tau_target_body: list[float] = [0.0, 0.0, 0.0]
         zero3: Vec3 = (0.0, 0.0, 0.0)
         report_every = max(1, n_steps // 200)
-        samplers: list[tuple[int, Sampler]] = []
-        for sampler in self.samplers:
-            per = sim.control_rate_hz / sampler.rate_hz
-            if abs(per - round(per)) > 1e-9 or round(per) < 1:
-                raise ScenarioError(
-                    f"vision.rate_hz: expected a divisor of simulation.control_rate_hz "
-                    f"({sim.control_rate_hz}), got {sampler.rate_hz}"
-                )
-            samplers.append((round(per), sampler))
         step_wrench: list[tuple[Sequence[float], Sequence[float]]] = []
         t_wall = time.perf_counter()
         for k in range(n_rows):
@@ -510,22 +560,7 @@ class Simulator:
                     monitor.after_step(k * dt_ctrl + (sub + 1) * dt)
             if progress is not None and k % report_every == 0:
                 progress(k, n_steps)
-        cmd_rows = np.zeros((n_rows, 6 + 6 + 3))
-        cmd_rows[:n_steps] = np.asarray(log_cmd, dtype=float).reshape(n_steps, 15)
-        logged = (
-            np.array(log_qc, dtype=float),
-            np.array(log_dqc, dtype=float),
-            np.array(log_qt, dtype=float),
-            np.array(log_dqt, dtype=float),
-            np.array(log_link6, dtype=float),
-            np.array(log_hc, dtype=float) + np.array(log_ht, dtype=float),
-            cmd_rows,
-        )
-        wall = time.perf_counter() - t_wall
-        if progress is not None:
-            progress(n_steps, n_steps)
-        truth = self._truth(np.arange(n_rows, dtype=float) * dt_ctrl, *logged)
-        return SimulationResult(truth=truth, wall_time_s=wall, steps=n_steps)
+        return time.perf_counter() - t_wall
 
     def _truth(
         self,
