@@ -124,8 +124,8 @@ class ArmController:
         self._hold_torques = self._hold.torques
         self.planner = CapturePlanner(scenario, self.kind, self.dt)
         frames = target_support_frames(scenario.target)
-        self.T_target_from_cap = frames.T_w_from_cap
-        self.T_r2_from_cap = invert_transform(frames.T_w_from_r2) @ frames.T_w_from_cap
+        self.T_target_from_cap = frames.T_points_from_cap
+        self.T_r2_from_cap = invert_transform(frames.T_points_from_r2) @ frames.T_points_from_cap
         self.T_cap_from_grasp = T_cap_from_grasp(scenario.capture)
         self.T_link6_from_ee = models.arm.T_link6_from_ee
         cfg = scenario.capture.arm
@@ -257,9 +257,9 @@ class ArmController:
 
     def T_cap_from_ee(self) -> FloatArray:
         """The true Σ_E in the true Σ_Cap now."""
-        T_w_e = self.models.links[5].getTransform().matrix() @ self.T_link6_from_ee
-        T_w_cap = self.models.target_body.getTransform().matrix() @ self.T_target_from_cap
-        out: FloatArray = invert_transform(T_w_cap) @ T_w_e
+        T_o2_from_ee = self.models.links[5].getTransform().matrix() @ self.T_link6_from_ee
+        T_o2_from_cap = self.models.target_body.getTransform().matrix() @ self.T_target_from_cap
+        out: FloatArray = invert_transform(T_o2_from_cap) @ T_o2_from_ee
         return out
 
     def ee_error_in_cap(self) -> FloatArray:

@@ -176,7 +176,7 @@ def _project_root_twist(
 
 
 def _project_rigid_body(
-    R_w_b: Mat3,
+    R_o2_from_base: Mat3,
     inertia_body_inv: Mat3,
     mass: float,
     position: Sequence[float],
@@ -187,7 +187,7 @@ def _project_rigid_body(
     hp = h_world[3:]
     p_x_hp = cross_vec3(position, hp)
     L_cm = (hl[0] - p_x_hp[0], hl[1] - p_x_hp[1], hl[2] - p_x_hp[2])
-    omega = mat3_vec(R_w_b, mat3_vec(inertia_body_inv, mat3_t_vec(R_w_b, L_cm)))
+    omega = mat3_vec(R_o2_from_base, mat3_vec(inertia_body_inv, mat3_t_vec(R_o2_from_base, L_cm)))
     return [*omega, hp[0] / mass, hp[1] / mass, hp[2] / mass]
 
 
@@ -294,8 +294,8 @@ class Simulator:
         self._set_initial_state()
         m = self.models
         frames = target_support_frames(scenario.target)
-        self.T_target_from_r2 = frames.T_w_from_r2
-        self.T_target_from_cap = frames.T_w_from_cap
+        self.T_target_from_r2 = frames.T_points_from_r2
+        self.T_target_from_cap = frames.T_points_from_cap
         self.T_base_from_r1 = m.arm.T_base_from_r1
         self.T_link6_from_ee = m.arm.T_link6_from_ee
         M = m.chaser.getMassMatrix()
@@ -577,15 +577,15 @@ class Simulator:
         n = t.shape[0]
         rot_b = Rotation.from_rotvec(qc[:, :3])
         rot_t = Rotation.from_rotvec(qt[:, :3])
-        T_w_b = np.tile(np.eye(4), (n, 1, 1))
-        T_w_b[:, :3, :3], T_w_b[:, :3, 3] = rot_b.as_matrix(), qc[:, 3:6]
-        T_w_t = np.tile(np.eye(4), (n, 1, 1))
-        T_w_t[:, :3, :3], T_w_t[:, :3, 3] = rot_t.as_matrix(), qt[:, 3:6]
-        T_r1_w = invert_transform(T_w_b @ self.T_base_from_r1)
-        T_r1_r2 = T_r1_w @ T_w_t @ self.T_target_from_r2
-        T_r1_cap = T_r1_w @ T_w_t @ self.T_target_from_cap
-        T_w_e = link6 @ self.T_link6_from_ee
-        T_r1_e = T_r1_w @ T_w_e
+        T_o2_from_base = np.tile(np.eye(4), (n, 1, 1))
+        T_o2_from_base[:, :3, :3], T_o2_from_base[:, :3, 3] = rot_b.as_matrix(), qc[:, 3:6]
+        T_o2_from_target = np.tile(np.eye(4), (n, 1, 1))
+        T_o2_from_target[:, :3, :3], T_o2_from_target[:, :3, 3] = rot_t.as_matrix(), qt[:, 3:6]
+        T_r1_from_o2 = invert_transform(T_o2_from_base @ self.T_base_from_r1)
+        T_r1_from_r2 = T_r1_from_o2 @ T_o2_from_target @ self.T_target_from_r2
+        T_r1_from_cap = T_r1_from_o2 @ T_o2_from_target @ self.T_target_from_cap
+        T_o2_from_ee = link6 @ self.T_link6_from_ee
+        T_r1_from_ee = T_r1_from_o2 @ T_o2_from_ee
 
         def quat(T: FloatArray) -> FloatArray:
             return quat_wxyz_from_rotation(Rotation.from_matrix(T[:, :3, :3]))
@@ -602,14 +602,14 @@ class Simulator:
             target_quat_wxyz=quat_wxyz_from_rotation(rot_t),
             target_velocity_xyz=dqt[:, 3:6],
             target_omega_xyz=dqt[:, :3],
-            r1_r2_position_xyz=T_r1_r2[:, :3, 3],
-            r1_r2_quat_wxyz=quat(T_r1_r2),
-            r1_cap_position_xyz=T_r1_cap[:, :3, 3],
-            r1_cap_quat_wxyz=quat(T_r1_cap),
-            ee_position_xyz=T_w_e[:, :3, 3],
-            ee_quat_wxyz=quat(T_w_e),
-            r1_ee_position_xyz=T_r1_e[:, :3, 3],
-            r1_ee_quat_wxyz=quat(T_r1_e),
+            r1_r2_position_xyz=T_r1_from_r2[:, :3, 3],
+            r1_r2_quat_wxyz=quat(T_r1_from_r2),
+            r1_cap_position_xyz=T_r1_from_cap[:, :3, 3],
+            r1_cap_quat_wxyz=quat(T_r1_from_cap),
+            ee_position_xyz=T_o2_from_ee[:, :3, 3],
+            ee_quat_wxyz=quat(T_o2_from_ee),
+            r1_ee_position_xyz=T_r1_from_ee[:, :3, 3],
+            r1_ee_quat_wxyz=quat(T_r1_from_ee),
             momentum_linear_xyz=h[:, 3:],
             momentum_angular_xyz=h[:, :3],
             base_force_xyz=cmd[:, :3],

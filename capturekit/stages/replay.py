@@ -152,9 +152,9 @@ def _ee_in_cap(cols: dict[str, FloatArray], k: int, T_cap_from_grasp: FloatArray
     position and rotation vector in Σ_Cap axes, zero at the grasp; Fig. 19), in m and deg."""
     from capturekit.core.arm.capture import grasp_error
 
-    T_r1_cap = transform_from_columns(cols, "r1_cap", k)
-    T_r1_ee = transform_from_columns(cols, "r1_ee", k)
-    e = grasp_error(np.linalg.inv(T_r1_cap) @ T_r1_ee, T_cap_from_grasp)
+    T_r1_from_cap = transform_from_columns(cols, "r1_cap", k)
+    T_r1_from_ee = transform_from_columns(cols, "r1_ee", k)
+    e = grasp_error(np.linalg.inv(T_r1_from_cap) @ T_r1_from_ee, T_cap_from_grasp)
     return [*e[:3].tolist(), *np.degrees(e[3:]).tolist()]
 
 

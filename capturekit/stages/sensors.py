@@ -81,10 +81,13 @@ class _DelayedSource:
         self, chaser_q: FloatArray, target_q: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """(T_r1_from_r2, T_r1_from_cap) of the simulator's state."""
-        T_w_r1 = _T(chaser_q[:3], chaser_q[3:6]) @ self.T_base_from_r1
-        T_w_t = _T(target_q[:3], target_q[3:6])
-        T_r1_w = np.linalg.inv(T_w_r1)
-        return T_r1_w @ T_w_t @ self.T_target_from_r2, T_r1_w @ T_w_t @ self.T_target_from_cap
+        T_o2_from_r1 = _T(chaser_q[:3], chaser_q[3:6]) @ self.T_base_from_r1
+        T_o2_from_target = _T(target_q[:3], target_q[3:6])
+        T_r1_from_o2 = np.linalg.inv(T_o2_from_r1)
+        return (
+            T_r1_from_o2 @ T_o2_from_target @ self.T_target_from_r2,
+            T_r1_from_o2 @ T_o2_from_target @ self.T_target_from_cap,
+        )
 
     def in_outage(self, time_s: float) -> bool:
         return any(o.start_s <= time_s < o.end_s for o in self.scenario.vision.outages)

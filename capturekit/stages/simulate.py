@@ -70,17 +70,17 @@ def tf_tree(
     """The TF tree of a run: o2 → base → link1 … link6 → ee, o2 → target → r2 / cap,
     base → r1 → cameras."""
     arm = ArmGeometry.from_config(scenario.chaser)
-    T_base_links = arm.link_transforms_batch(truth.joint_angles_rad)
+    T_base_from_links = arm.link_transforms_batch(truth.joint_angles_rad)
     dynamic: dict[str, tuple[str, FloatArray, FloatArray]] = {
         "base": ("o2", truth.base_position_xyz, truth.base_quat_wxyz),
         "target": ("o2", truth.target_position_xyz, truth.target_quat_wxyz),
     }
     parent = "base"
-    T_prev = np.broadcast_to(np.eye(4), T_base_links[:, 0].shape)
+    T_prev = np.broadcast_to(np.eye(4), T_base_from_links[:, 0].shape)
     for i in range(6):
-        T_rel = invert_transform(T_prev) @ T_base_links[:, i]
+        T_rel = invert_transform(T_prev) @ T_base_from_links[:, i]
         dynamic[f"link{i + 1}"] = (parent, *_pose_series(T_rel))
-        parent, T_prev = f"link{i + 1}", T_base_links[:, i]
+        parent, T_prev = f"link{i + 1}", T_base_from_links[:, i]
 
     def static(parent: str, child: str, T: FloatArray) -> StaticFrame:
         p, q = _pose_series(T)
@@ -90,8 +90,8 @@ def tf_tree(
     statics = [
         static("base", "r1", arm.T_base_from_r1),
         static("link6", "ee", arm.T_link6_from_ee),
-        static("target", "r2", frames.T_w_from_r2),
-        static("target", "cap", frames.T_w_from_cap),
+        static("target", "r2", frames.T_points_from_r2),
+        static("target", "cap", frames.T_points_from_cap),
     ]
     cams = scenario.cameras
     for name, mount in (

@@ -144,7 +144,7 @@ def pose_from_corners(
         if thickness_correction:
             # The cameras see the bars' front faces, half a thickness in front of the centre
             # plane on which P1–P6 are defined: move the points back along the normal.
-            shift = 0.5 * ctx.bar_thickness_m * frames.T_w_from_r2[:3, 0]
+            shift = 0.5 * ctx.bar_thickness_m * frames.T_points_from_r2[:3, 0]
             P = P + shift[None, :]
             # One shift of all six points moves both frames by it and turns neither: the
             # frames of the moved points, without computing Eqs. 18–31 again.
@@ -182,8 +182,8 @@ def pose_from_corners(
         )
     return SupportMeasurement(
         MeasurementStatus.OK,
-        frames.T_w_from_r2,
-        frames.T_w_from_cap,
+        frames.T_points_from_r2,
+        frames.T_points_from_cap,
         uv_left,
         uv_right,
         P,
@@ -361,7 +361,7 @@ class SubpixelAlgorithm(_Tracked):
         cal, t = self.ctx.calibration, self.ctx.bar_thickness_m
         P_seen = triangulate(cal.C_left, cal.C_right, found.corners[0], found.corners[1])
         try:
-            normal = frames_from_corner_points(P_seen).T_w_from_r2[:3, 0]
+            normal = frames_from_corner_points(P_seen).T_points_from_r2[:3, 0]
         except DegenerateGeometryError:
             return found.corners[0], found.corners[1]
         offsets = np.stack(

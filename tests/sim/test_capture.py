@@ -58,14 +58,14 @@ def test_dart_jacobians_match_the_chain(paper):
     offset = models.arm.T_link6_from_ee[:3, 3]
     for _ in range(20):
         R = Rotation.random(random_state=rng).as_matrix()
-        T_w_b = transform(R, rng.normal(size=3))
+        T_o2_from_base = transform(R, rng.normal(size=3))
         q = rng.uniform(-np.pi, np.pi, 6)
-        models.chaser.setPositions(np.concatenate([free_joint_positions(T_w_b), q]))
+        models.chaser.setPositions(np.concatenate([free_joint_positions(T_o2_from_base), q]))
         J_w = models.links[5].getWorldJacobian(offset)  # (6, 12), rows [ω; v]
-        T_b_e, J_m = arm_jacobian(models.arm, q)
+        T_base_from_ee, J_m = arm_jacobian(models.arm, q)
         np.testing.assert_allclose(S(R).T @ J_w[:, 6:], J_m, atol=1e-10)
         J_b = S(R).T @ J_w[:, :6] @ S(R)  # base twist in base axes
-        np.testing.assert_allclose(J_b, base_jacobian(T_b_e[:3, 3]), atol=1e-10)
+        np.testing.assert_allclose(J_b, base_jacobian(T_base_from_ee[:3, 3]), atol=1e-10)
 
 
 def test_generalized_jacobian_gives_the_free_floating_end_effector_velocity(paper):
@@ -88,8 +88,8 @@ def test_generalized_jacobian_gives_the_free_floating_end_effector_velocity(pape
         models.chaser.setVelocities(np.concatenate([S(R) @ V_b, qd]))
         P, L = body_sum_momentum(models)
         assert np.abs(P).max() < 1e-10 and np.abs(L).max() < 1e-10
-        T_b_e, J_m = arm_jacobian(models.arm, q)
-        J_star = generalized_jacobian(inertia, base_jacobian(T_b_e[:3, 3]), J_m)
+        T_base_from_ee, J_m = arm_jacobian(models.arm, q)
+        J_star = generalized_jacobian(inertia, base_jacobian(T_base_from_ee[:3, 3]), J_m)
         e = models.links[5]
         twist = np.concatenate([e.getAngularVelocity(), e.getLinearVelocity(offset)])
         np.testing.assert_allclose(S(R).T @ twist, J_star @ qd, atol=1e-10)
@@ -108,8 +108,8 @@ def test_rendezvous_start_state(paper, at_rendezvous):
     assert np.abs(nav.velocity_in_r1).max() < 1e-4  # the arm's CM offset: within 0.1 mm/s
     np.testing.assert_allclose(nav.omega_in_r1, 0.0, atol=1e-12)
     theta = sim.models.chaser.getPositions()[6:]
-    T_w_b = sim.models.base.getWorldTransform().matrix()
-    com = T_w_b[:3, :3] @ chaser_com_in_base(paper.chaser, theta) + T_w_b[:3, 3]
+    T_o2_from_base = sim.models.base.getWorldTransform().matrix()
+    com = T_o2_from_base[:3, :3] @ chaser_com_in_base(paper.chaser, theta) + T_o2_from_base[:3, 3]
     np.testing.assert_allclose(com, sim.models.chaser.getCOM(), atol=1e-12)
 
 
@@ -171,11 +171,15 @@ def test_capture_of_the_three_axis_target(paper):
     tr = run.truth
     after = tr.time_s >= ev.captured_s
     assert after.sum() > 300
-    T_w_t = np.tile(np.eye(4), (after.sum(), 1, 1))
-    T_w_t[:, :3, :3] = Rotation.from_quat(np.roll(tr.target_quat_wxyz[after], -1, 1)).as_matrix()
-    T_w_t[:, :3, 3] = tr.target_position_xyz[after]
+    T_o2_from_target = np.tile(np.eye(4), (after.sum(), 1, 1))
+    T_o2_from_target[:, :3, :3] = Rotation.from_quat(
+        np.roll(tr.target_quat_wxyz[after], -1, 1)
+    ).as_matrix()
+    T_o2_from_target[:, :3, 3] = tr.target_position_xyz[after]
     p_e_in_t = np.einsum(
-        "nji,nj->ni", T_w_t[:, :3, :3], tr.ee_position_xyz[after] - T_w_t[:, :3, 3]
+        "nji,nj->ni",
+        T_o2_from_target[:, :3, :3],
+        tr.ee_position_xyz[after] - T_o2_from_target[:, :3, 3],
     )
     assert np.ptp(p_e_in_t, axis=0).max() < 1e-3
     # The base kept station: CP&C fed the arm's reaction forward.
@@ -234,8 +238,8 @@ def test_contact_impulses_keep_the_total_momentum(paper):
     m = sim.models
     # Aim the base at the target's bus at 0.4 m/s.
     dq = m.chaser.getVelocities()
-    T_w_b = m.base.getWorldTransform().matrix()
-    towards = m.target_body.getWorldTransform().translation() - T_w_b[:3, 3]
+    T_o2_from_base = m.base.getWorldTransform().matrix()
+    towards = m.target_body.getWorldTransform().translation() - T_o2_from_base[:3, 3]
     dq[3:6] += 0.4 * towards / np.linalg.norm(towards)
     m.chaser.setVelocities(dq)
     P0, L0 = body_sum_momentum(m)
@@ -271,16 +275,18 @@ def test_momentum_model_predicts_the_free_floating_base(paper):
     )
     tr = sim.run().truth
     R = Rotation.from_quat(np.roll(tr.base_quat_wxyz, -1, axis=1)).as_matrix()
-    T_w_b = np.tile(np.eye(4), (len(tr.time_s), 1, 1))
-    T_w_b[:, :3, :3], T_w_b[:, :3, 3] = R, tr.base_position_xyz
-    T_b0_b = invert_transform(T_w_b[0]) @ T_w_b
-    turn = np.degrees(Rotation.from_matrix(T_b0_b[-1, :3, :3]).magnitude())
+    T_o2_from_base = np.tile(np.eye(4), (len(tr.time_s), 1, 1))
+    T_o2_from_base[:, :3, :3], T_o2_from_base[:, :3, 3] = R, tr.base_position_xyz
+    T_base0_from_base = invert_transform(T_o2_from_base[0]) @ T_o2_from_base
+    turn = np.degrees(Rotation.from_matrix(T_base0_from_base[-1, :3, :3]).magnitude())
     assert turn > 5.0  # the reaction is large: this is what CP&C's feed-forward cancels
     model = MomentumModel(sc.chaser)
     pred = predict_base_motion(model, tr.joint_angles_rad, tr.time_s)
-    err = np.degrees(Rotation.from_matrix(pred[-1, :3, :3].T @ T_b0_b[-1, :3, :3]).magnitude())
+    err = np.degrees(
+        Rotation.from_matrix(pred[-1, :3, :3].T @ T_base0_from_base[-1, :3, :3]).magnitude()
+    )
     assert err < 0.01 * turn
-    assert np.linalg.norm(pred[-1, :3, 3] - T_b0_b[-1, :3, 3]) < 2e-3
+    assert np.linalg.norm(pred[-1, :3, 3] - T_base0_from_base[-1, :3, 3]) < 2e-3
 
 
 def test_free_floating_capture_from_stowed_is_refused_with_its_reason(paper):

@@ -15,10 +15,10 @@ from capturekit.sim.contacts import ContactMonitor  # noqa: E402
 from capturekit.sim.models import build_models, free_joint_positions  # noqa: E402
 
 
-def place(models, T_w_base, theta, T_w_target=None):
-    models.chaser.setPositions(np.concatenate([free_joint_positions(T_w_base), theta]))
+def place(models, T_o2_from_base, theta, T_o2_from_target=None):
+    models.chaser.setPositions(np.concatenate([free_joint_positions(T_o2_from_base), theta]))
     models.target.setPositions(
-        free_joint_positions(np.eye(4) if T_w_target is None else T_w_target)
+        free_joint_positions(np.eye(4) if T_o2_from_target is None else T_o2_from_target)
     )
 
 
@@ -94,18 +94,20 @@ def test_planning_model_agrees_with_fcl(paper, models):
     rng = np.random.default_rng(3)
     base_link = {"base"}
     compared = 0
-    T_w_b = transform(np.eye(3), [-2.35, 0.75, 0.0])
+    T_o2_from_base = transform(np.eye(3), [-2.35, 0.75, 0.0])
     q_grasp = np.radians([3.0, -167.0, 79.0, -3.0, -88.0, 132.0])
     for _ in range(40):
         q = q_grasp + rng.normal(size=6) * np.radians(6.0)
-        T_w_t = transform(Rotation.from_rotvec(rng.normal(size=3) * 0.05).as_matrix(), np.zeros(3))
-        place(models, T_w_b, q, T_w_t)
+        T_o2_from_target = transform(
+            Rotation.from_rotvec(rng.normal(size=3) * 0.05).as_matrix(), np.zeros(3)
+        )
+        place(models, T_o2_from_base, q, T_o2_from_target)
         fcl = min(
             float(p.group.distance(mon._option, mon._result))
             for p in mon._pairs
             if p.chaser_body not in base_link
         )
-        c = model.clearance(q, invert_transform(T_w_b) @ T_w_t)[0]
+        c = model.clearance(q, invert_transform(T_o2_from_base) @ T_o2_from_target)[0]
         if fcl <= 0.0 or c.target_m <= 0.0:
             continue  # in contact: FCL's distance is 0
         compared += 1

@@ -69,9 +69,11 @@ def truth_r1_r2(scene):
     from capturekit.core.spatial.geometry import target_support_frames
 
     state, sc = scene["state"], scene["scenario"]
-    T_o2_r1 = state.bodies["base"] @ transform(np.eye(3), sc.chaser.base.r1_offset)
+    T_o2_from_r1 = state.bodies["base"] @ transform(np.eye(3), sc.chaser.base.r1_offset)
     return (
-        invert_transform(T_o2_r1) @ scene["T_target"] @ target_support_frames(sc.target).T_w_from_r2
+        invert_transform(T_o2_from_r1)
+        @ scene["T_target"]
+        @ target_support_frames(sc.target).T_points_from_r2
     )
 
 

@@ -56,8 +56,8 @@ def test_shifted_points_give_translated_frames(psi, p, shift):
     recomputed = frames_from_corner_points(P + v)
     translated = frames_from_corner_points(P).translated(v)
     for a, b in (
-        (recomputed.T_w_from_r2, translated.T_w_from_r2),
-        (recomputed.T_w_from_cap, translated.T_w_from_cap),
+        (recomputed.T_points_from_r2, translated.T_points_from_r2),
+        (recomputed.T_points_from_cap, translated.T_points_from_cap),
         (recomputed.centre_triangle_xyz, translated.centre_triangle_xyz),
     ):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
@@ -65,11 +65,11 @@ def test_shifted_points_give_translated_frames(psi, p, shift):
 
 def test_translated_leaves_the_original_alone():
     frames = frames_from_corner_points(support_corner_points(Q_BODY, 0.04))
-    before = frames.T_w_from_r2.copy(), frames.T_w_from_cap.copy()
+    before = frames.T_points_from_r2.copy(), frames.T_points_from_cap.copy()
     moved = frames.translated([0.1, 0.2, 0.3])
-    np.testing.assert_array_equal(frames.T_w_from_r2, before[0])
-    np.testing.assert_array_equal(frames.T_w_from_cap, before[1])
-    np.testing.assert_array_equal(moved.T_w_from_r2[:3, :3], frames.T_w_from_r2[:3, :3])
+    np.testing.assert_array_equal(frames.T_points_from_r2, before[0])
+    np.testing.assert_array_equal(frames.T_points_from_cap, before[1])
+    np.testing.assert_array_equal(moved.T_points_from_r2[:3, :3], frames.T_points_from_r2[:3, :3])
 
 
 def _reference_frames(P):
@@ -94,8 +94,8 @@ def test_frames_are_the_reference_computation():
         P = P + rng.normal(0, 1e-3, P.shape)
         frames = frames_from_corner_points(P)
         T_r2, T_cap = _reference_frames(P)
-        np.testing.assert_allclose(frames.T_w_from_r2, T_r2, rtol=0, atol=1e-15)
-        np.testing.assert_allclose(frames.T_w_from_cap, T_cap, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(frames.T_points_from_r2, T_r2, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(frames.T_points_from_cap, T_cap, rtol=0, atol=1e-15)
 
 
 def test_cross_is_np_cross():
@@ -311,9 +311,9 @@ def _reference_subpixel(ctx, pairs):
             uv[side], new[side] = corners, lines
         P = triangulate(cal.C_left, cal.C_right, uv["left"], uv["right"])
         frames = frames_from_corner_points(P)
-        P = P + 0.5 * ctx.bar_thickness_m * frames.T_w_from_r2[:3, 0][None, :]
+        P = P + 0.5 * ctx.bar_thickness_m * frames.T_points_from_r2[:3, 0][None, :]
         frames = frames_from_corner_points(P)
-        out.append((frames.T_w_from_r2, frames.T_w_from_cap, uv["left"], uv["right"], P))
+        out.append((frames.T_points_from_r2, frames.T_points_from_cap, uv["left"], uv["right"], P))
         last = new
     return out
 

@@ -85,24 +85,26 @@ def chaser_state_at_rendezvous(scenario: Scenario) -> dict[str, list[float]]:
     from capturekit.core.spatial.geometry import target_support_frames
 
     ti, ap = scenario.target.initial, scenario.approach
-    T_o2_t = transform_from_pose(ti.position, ti.attitude_deg)
+    T_o2_from_target = transform_from_pose(ti.position, ti.attitude_deg)
     frames = target_support_frames(scenario.target)
-    T_r1_r2 = transform_from_pose(ap.desired_position, ap.desired_attitude_deg)
+    T_r1_from_r2 = transform_from_pose(ap.desired_position, ap.desired_attitude_deg)
     arm = ArmGeometry.from_config(scenario.chaser)
-    T_o2_base = (
-        T_o2_t
-        @ frames.T_w_from_r2
-        @ invert_transform(T_r1_r2)
+    T_o2_from_base = (
+        T_o2_from_target
+        @ frames.T_points_from_r2
+        @ invert_transform(T_r1_from_r2)
         @ invert_transform(arm.T_base_from_r1)
     )
     theta0 = np.radians(scenario.chaser.arm.initial_joint_angles_deg)
-    com = T_o2_base[:3, :3] @ chaser_com_in_base(scenario.chaser, theta0) + T_o2_base[:3, 3]
+    com = (
+        T_o2_from_base[:3, :3] @ chaser_com_in_base(scenario.chaser, theta0) + T_o2_from_base[:3, 3]
+    )
     w = np.radians(ti.rate_deg_s)
     v = np.asarray(ti.velocity, dtype=float) + np.cross(w, com - np.asarray(ti.position))
-    att = euler_zyx_deg(Rotation.from_matrix(T_o2_base[:3, :3]))
-    assert np.allclose(rotation_from_euler_zyx_deg(att).as_matrix(), T_o2_base[:3, :3])
+    att = euler_zyx_deg(Rotation.from_matrix(T_o2_from_base[:3, :3]))
+    assert np.allclose(rotation_from_euler_zyx_deg(att).as_matrix(), T_o2_from_base[:3, :3])
     return {
-        "position": T_o2_base[:3, 3].tolist(),
+        "position": T_o2_from_base[:3, 3].tolist(),
         "attitude_deg": att.tolist(),
         "velocity": v.tolist(),
         "rate_deg_s": list(ti.rate_deg_s),

@@ -85,9 +85,11 @@ class ClearanceModel:
         chaser, target = scenario.chaser, scenario.target
         arm = ArmGeometry.from_config(chaser)
         ends = [*(T0[:3, 3] for T0 in arm.T_parent_from_joint_zero[1:]), arm.T_link6_from_ee[:3, 3]]
-        T_l6_e = arm.T_link6_from_ee
+        T_link6_from_ee = arm.T_link6_from_ee
         g = chaser.gripper
-        palm = T_l6_e[:3, :3] @ np.array([0.0, 0.0, -g.palm_offset]) + T_l6_e[:3, 3]
+        palm = (
+            T_link6_from_ee[:3, :3] @ np.array([0.0, 0.0, -g.palm_offset]) + T_link6_from_ee[:3, 3]
+        )
         ends[-1] = palm
         pts, radii, link = [], [], []
         for i, (lk, com, end) in enumerate(
@@ -107,7 +109,7 @@ class ClearanceModel:
                 a = np.array([x, side * y_mid, -g.palm_offset])
                 b = a + np.array([0.0, 0.0, g.finger_length])
                 c = _capsule_points(a, b, half_t, spacing_m)
-                c = c @ T_l6_e[:3, :3].T + T_l6_e[:3, 3]
+                c = c @ T_link6_from_ee[:3, :3].T + T_link6_from_ee[:3, 3]
                 pts.append(c)
                 radii.append(np.full(len(c), half_t))
                 link.append(np.full(len(c), 5))
@@ -119,7 +121,7 @@ class ClearanceModel:
         self._base_box = _Box("base", np.eye(4), 0.5 * np.asarray(chaser.base.size, dtype=float))
         self.target_boxes = _boxes_of(target_solids(target))
         # The solid the gripper closes on: the one nearest Σ_Cap's origin.
-        cap = target_support_frames(target).T_w_from_cap[:3, 3]
+        cap = target_support_frames(target).T_points_from_cap[:3, 3]
         d = [float(_box_distance(cap[None, :], b)[0]) for b in self.target_boxes]
         self.grasped_index = int(np.argmin(d))
 

@@ -113,8 +113,8 @@ class CapturePlanner:
         self.arm = ArmGeometry.from_config(scenario.chaser)
         self.limits = ArmLimits.from_config(self.cfg)
         frames = target_support_frames(scenario.target)
-        self.T_target_from_cap = frames.T_w_from_cap
-        self.T_cap_from_target = invert_transform(frames.T_w_from_cap)
+        self.T_target_from_cap = frames.T_points_from_cap
+        self.T_cap_from_target = invert_transform(frames.T_points_from_cap)
         self.centre_in_cap = self.T_cap_from_target[:3, 3].copy()
         self.T_cap_from_grasp = T_cap_from_grasp(scenario.capture)
         self.T_cap_from_pregrasp = T_cap_from_pregrasp(
@@ -147,8 +147,8 @@ class CapturePlanner:
     def T_base_from_cap(self, time_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Predicted Σ_Cap in the base frame and its rates (base = R1 axes) at ``time_s``."""
         assert self.estimate is not None
-        T_r1_cap, v, w = self.estimate.predict(time_s)
-        return self.arm.T_base_from_r1 @ T_r1_cap, v, w
+        T_r1_from_cap, v, w = self.estimate.predict(time_s)
+        return self.arm.T_base_from_r1 @ T_r1_from_cap, v, w
 
     def T_base_from_cap_batch(self, times_s: ArrayLike) -> FloatArray:
         """(n, 4, 4) predicted Σ_Cap in the base frame at several times."""
@@ -159,13 +159,13 @@ class CapturePlanner:
     def _reference(self, time_s: float) -> tuple[FloatArray, FloatArray]:
         """Σ_E's reference pose (base frame) and twist ``[ω; v]`` on the approach line."""
         assert self.events.reach_end_s is not None
-        T_b_cap, v_cap, w = self.T_base_from_cap(time_s)
+        T_base_from_cap, v_cap, w = self.T_base_from_cap(time_s)
         sigma, sigma_d, _ = self.approach.at(time_s - self.events.reach_end_s)
         back = self.cfg.pregrasp_standoff - sigma
-        T_cap_ee = self.T_cap_from_grasp @ transform(np.eye(3), [0.0, 0.0, -back])
-        T_ref = T_b_cap @ T_cap_ee
+        T_cap_from_ee = self.T_cap_from_grasp @ transform(np.eye(3), [0.0, 0.0, -back])
+        T_ref = T_base_from_cap @ T_cap_from_ee
         axis = T_ref[:3, 2]
-        v_ref = v_cap + cross3(w, T_ref[:3, 3] - T_b_cap[:3, 3]) + axis * sigma_d
+        v_ref = v_cap + cross3(w, T_ref[:3, 3] - T_base_from_cap[:3, 3]) + axis * sigma_d
         return T_ref, np.concatenate([w, v_ref])
 
     # ---- start and re-targeting --------------------------------------------------------
@@ -230,8 +230,8 @@ class CapturePlanner:
         return rate, acc
 
     def _pregrasp_goal(self, time_s: float) -> FloatArray:
-        T_b_cap, _, _ = self.T_base_from_cap(time_s)
-        return T_b_cap @ self.T_cap_from_pregrasp
+        T_base_from_cap, _, _ = self.T_base_from_cap(time_s)
+        return T_base_from_cap @ self.T_cap_from_pregrasp
 
     def _momentum_now(self) -> FloatArray:
         """The chaser's momentum ``[L; P]`` about the base CM in base axes, from the last
@@ -267,13 +267,13 @@ class CapturePlanner:
         predicted base frame at each of ``times``) when the base floats: its motion from
         ``times[0]`` along the planned joints keeps the momentum ``h0_body``."""
         q_path = np.array([reach.at(t)[0] for t in times])
-        T_f_b = predict_base_motion(self.momentum, q_path, times, h0_body)
+        T_base0_from_base = predict_base_motion(self.momentum, q_path, times, h0_body)
         self._last_base_turn_deg = math.degrees(
-            float(np.linalg.norm(Rotation.from_matrix(T_f_b[-1, :3, :3]).as_rotvec()))
+            float(np.linalg.norm(Rotation.from_matrix(T_base0_from_base[-1, :3, :3]).as_rotvec()))
         )
-        T_f_cap = self.arm.T_base_from_r1 @ self._inertial_estimate().predict_poses(times)
-        T_b_cap = invert_transform(T_f_b) @ T_f_cap
-        return T_b_cap[-1] @ self.T_cap_from_pregrasp, T_b_cap
+        T_base0_from_cap = self.arm.T_base_from_r1 @ self._inertial_estimate().predict_poses(times)
+        T_base_from_cap = invert_transform(T_base0_from_base) @ T_base0_from_cap
+        return T_base_from_cap[-1] @ self.T_cap_from_pregrasp, T_base_from_cap
 
     def _plan_reach(self, t0: float, q0: FloatArray) -> ReachPlan:
         cfg = self.cfg
@@ -308,12 +308,12 @@ class CapturePlanner:
                 if self.free_floating:
                     # The base turns as the arm moves: aim at the pre-grasp pose as seen
                     # from the base's predicted final pose (a fixed point in q1).
-                    aimed, T_b_cap = self._free_floating_reach(plan, times, q0)
+                    aimed, T_base_from_cap = self._free_floating_reach(plan, times, q0)
                     turns.append(self._last_base_turn_deg)
                     if aimed is None:
                         continue
                     plan, prof = aimed, aimed.profile
-                    T_bt = T_b_cap @ self.T_cap_from_target
+                    T_bt = T_base_from_cap @ self.T_cap_from_target
                 else:
                     T_bt = self.T_base_from_cap_batch(times) @ self.T_cap_from_target
                 qs = np.array([plan.at_progress(s)[0] for s in samples])
@@ -350,15 +350,15 @@ class CapturePlanner:
         """Re-aim a reach at the pre-grasp pose seen from the base's predicted final pose:
         the base's motion depends on the path, the path's end on the goal, so iterate."""
         h0 = self.momentum.inertia(q0).H_b @ self._V_b
-        T_b_cap = np.empty((0, 4, 4))
+        T_base_from_cap = np.empty((0, 4, 4))
         for _ in range(6):
-            goal, T_b_cap = self._free_floating_goal(plan, times, h0)
+            goal, T_base_from_cap = self._free_floating_goal(plan, times, h0)
             q1, dp, dr = ik_newton(self.arm, goal, plan.q1, iterations=6)
             if dp > 1e-6 or dr > 1e-6:
-                return None, T_b_cap
+                return None, T_base_from_cap
             prof = reach_profile(q1 - q0, plan.bias, self.limits)
             if prof is None:
-                return None, T_b_cap
+                return None, T_base_from_cap
             moved = float(np.abs(q1 - plan.q1).max())
             plan = ReachPlan(plan.t0_s, q0, q1, plan.bias, prof, plan.min_clearance)
             times = plan.t0_s + (times - times[0]) * prof.duration_s / max(
@@ -366,8 +366,8 @@ class CapturePlanner:
             )
             if moved < 1e-5:
                 break
-        goal, T_b_cap = self._free_floating_goal(plan, times, h0)
-        return plan, T_b_cap
+        goal, T_base_from_cap = self._free_floating_goal(plan, times, h0)
+        return plan, T_base_from_cap
 
     def _check_approach_line(self, reach: ReachPlan) -> None:
         """The straight approach from the reach's end: reachable, within the joint limits,
@@ -377,13 +377,13 @@ class CapturePlanner:
         if self.free_floating:
             times = np.linspace(reach.t0_s, reach.t_end_s, 41)
             h0 = self.momentum.inertia(reach.q0).H_b @ self._V_b
-            T_b_cap = self._free_floating_goal(reach, times, h0)[1][-1]
+            T_base_from_cap = self._free_floating_goal(reach, times, h0)[1][-1]
         else:
-            T_b_cap, _, _ = self.T_base_from_cap(t_end)
+            T_base_from_cap, _, _ = self.T_base_from_cap(t_end)
         q = reach.q1.copy()
         qs = []
         for back in np.linspace(self.cfg.pregrasp_standoff, 0.0, 7):
-            goal = T_b_cap @ self.T_cap_from_grasp @ transform(np.eye(3), [0.0, 0.0, -back])
+            goal = T_base_from_cap @ self.T_cap_from_grasp @ transform(np.eye(3), [0.0, 0.0, -back])
             q, dp, dr = ik_newton(self.arm, goal, q, iterations=8)
             if dp > 1e-4 or dr > 1e-3:
                 raise _PlanningError(
@@ -394,7 +394,7 @@ class CapturePlanner:
         q_path = np.array(qs)
         if np.any(q_path < self.limits.q_min) or np.any(q_path > self.limits.q_max):
             raise _PlanningError("the approach to the grasp pose leaves the joint limits")
-        cl = self.clearance_model.clearance(q_path, T_b_cap @ self.T_cap_from_target)
+        cl = self.clearance_model.clearance(q_path, T_base_from_cap @ self.T_cap_from_target)
         bar = min(c.grasped_bar_m for c in cl)
         other = min(c.other_target_m for c in cl)
         if bar <= 0.0 or other < self.cfg.reach_clearance:
@@ -519,19 +519,21 @@ class CapturePlanner:
         the measured joints and the predicted target (what the chaser believes)."""
         from capturekit.core.arm.capture import grasp_error
 
-        T_b_cap, _, _ = self.T_base_from_cap(time_s)
-        T_b_e = self.arm.T_base_from_ee(q_meas)
-        return grasp_error(invert_transform(T_b_cap) @ T_b_e, self.T_cap_from_grasp)
+        T_base_from_cap, _, _ = self.T_base_from_cap(time_s)
+        T_base_from_ee = self.arm.T_base_from_ee(q_meas)
+        return grasp_error(
+            invert_transform(T_base_from_cap) @ T_base_from_ee, self.T_cap_from_grasp
+        )
 
     def _check_settle(self, time_s: float, q_meas: FloatArray, qd_meas: FloatArray) -> None:
         if self.phase is not CapturePhase.SETTLE:
             return
         g = self.grasp_cfg
         err = self.estimated_grasp_error(time_s, q_meas)
-        T_b_cap, v_cap, w = self.T_base_from_cap(time_s)
+        T_base_from_cap, v_cap, w = self.T_base_from_cap(time_s)
         T_e, J_m = arm_jacobian(self.arm, q_meas)
         tw = J_m @ qd_meas
-        v_rel = tw[3:] - (v_cap + cross3(w, T_e[:3, 3] - T_b_cap[:3, 3]))
+        v_rel = tw[3:] - (v_cap + cross3(w, T_e[:3, 3] - T_base_from_cap[:3, 3]))
         w_rel = tw[:3] - w
         ok = (
             np.linalg.norm(err[:3]) <= g.position_tolerance

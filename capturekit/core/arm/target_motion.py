@@ -40,10 +40,10 @@ class TargetEstimate:
         centre_in_cap: ArrayLike,
     ) -> TargetEstimate:
         """From Σ_R2's relative state (what the navigation estimates)."""
-        T_r1_r2 = np.asarray(T_r1_from_r2, dtype=float)
-        T = T_r1_r2 @ np.asarray(T_r2_from_cap, dtype=float)
+        T_r1_from_r2 = np.asarray(T_r1_from_r2, dtype=float)
+        T = T_r1_from_r2 @ np.asarray(T_r2_from_cap, dtype=float)
         w = np.asarray(omega_in_r1, dtype=float)
-        v = np.asarray(velocity_r2_in_r1, dtype=float) + cross3(w, T[:3, 3] - T_r1_r2[:3, 3])
+        v = np.asarray(velocity_r2_in_r1, dtype=float) + cross3(w, T[:3, 3] - T_r1_from_r2[:3, 3])
         return cls(time_s, T, v, w.copy(), np.asarray(centre_in_cap, dtype=float))
 
     def predict_poses(self, times_s: ArrayLike) -> FloatArray:

@@ -65,10 +65,10 @@ def T_parent_from_camera(mount: CameraMount) -> FloatArray:
     return transform(rotation_from_euler_zyx_deg(mount.attitude_deg).as_matrix(), mount.position)
 
 
-def projection_matrix(K: ArrayLike, T_w_from_camera: ArrayLike) -> FloatArray:
+def projection_matrix(K: ArrayLike, T_world_from_camera: ArrayLike) -> FloatArray:
     """3×4 C = K [R | t] mapping homogeneous points of frame W to pixels (Eq. 6)."""
-    T_cam_from_w = np.linalg.inv(np.asarray(T_w_from_camera, dtype=float))
-    return np.asarray(K, dtype=float) @ T_cam_from_w[:3, :]
+    T_cam_from_world = np.linalg.inv(np.asarray(T_world_from_camera, dtype=float))
+    return np.asarray(K, dtype=float) @ T_cam_from_world[:3, :]
 
 
 def normalized_projection(C: ArrayLike) -> FloatArray:

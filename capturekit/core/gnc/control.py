@@ -202,13 +202,13 @@ def _relative_state(
     pb, pt = _vec3(base.position_xyz), _vec3(target.position_xyz)
     vb, vt = _vec3(base.velocity_xyz), _vec3(target.velocity_xyz)
     lever_1, lever_2 = mat3_vec(R_b, p_b1), mat3_vec(R_t, p_t2)  # R1, R2 origins from the CMs
-    r1_w = (pb[0] + lever_1[0], pb[1] + lever_1[1], pb[2] + lever_1[2])
-    r2_w = (pt[0] + lever_2[0], pt[1] + lever_2[1], pt[2] + lever_2[2])
+    r1_in_o2 = (pb[0] + lever_1[0], pb[1] + lever_1[1], pb[2] + lever_1[2])
+    r2_in_o2 = (pt[0] + lever_2[0], pt[1] + lever_2[1], pt[2] + lever_2[2])
     wxl_1, wxl_2 = cross_vec3(w_b, lever_1), cross_vec3(w_t, lever_2)
-    R_w_r1 = _mat3_mat3(R_b, R_b1)
-    R_w_r2 = _mat3_mat3(R_t, R_t2)
-    d_w = _sub3(r2_w, r1_w)
-    wxd = cross_vec3(w_b, d_w)
+    R_o2_from_r1 = _mat3_mat3(R_b, R_b1)
+    R_o2_from_r2 = _mat3_mat3(R_t, R_t2)
+    d_in_o2 = _sub3(r2_in_o2, r1_in_o2)
+    wxd = cross_vec3(w_b, d_in_o2)
     # Rate of the R1-frame coordinates of d: R1ᵀ (ḋ − ω_b × d), ḋ = v_r2 − v_r1.
     d_dot_rel = (
         (vt[0] + wxl_2[0]) - (vb[0] + wxl_1[0]) - wxd[0],
@@ -217,10 +217,12 @@ def _relative_state(
     )
     return NavState(
         time_s=time_s,
-        # T_r1_from_r2 = T_w_r1⁻¹ T_w_r2 = (R1ᵀ R2, R1ᵀ d).
-        T_r1_from_r2=_transform_array(mat3_t_mat3(R_w_r1, R_w_r2), mat3_t_vec(R_w_r1, d_w)),
-        velocity_in_r1=np.array(mat3_t_vec(R_w_r1, d_dot_rel)),
-        omega_in_r1=np.array(mat3_t_vec(R_w_r1, _sub3(w_t, w_b))),
+        # T_r1_from_r2 = T_o2_from_r1⁻¹ T_o2_from_r2 = (R1ᵀ R2, R1ᵀ d).
+        T_r1_from_r2=_transform_array(
+            mat3_t_mat3(R_o2_from_r1, R_o2_from_r2), mat3_t_vec(R_o2_from_r1, d_in_o2)
+        ),
+        velocity_in_r1=np.array(mat3_t_vec(R_o2_from_r1, d_dot_rel)),
+        omega_in_r1=np.array(mat3_t_vec(R_o2_from_r1, _sub3(w_t, w_b))),
         omega_base_in_base=np.array(mat3_t_vec(R_b, w_b)),
     )
 
@@ -269,19 +271,19 @@ class StraightLineGuidance:
     """
 
     def __init__(self, T_r1_from_r2_initial: ArrayLike, config: ApproachConfig, t0_s: float = 0.0):
-        T_r2_r1_0 = invert_transform(T_r1_from_r2_initial)
-        T_r1_r2_f = transform(
+        T_r2_from_r1_initial = invert_transform(T_r1_from_r2_initial)
+        T_r1_from_r2_final = transform(
             rotation_from_euler_zyx_deg(config.desired_attitude_deg).as_matrix(),
             config.desired_position,
         )
-        T_r2_r1_f = invert_transform(T_r1_r2_f)
-        self._p0 = T_r2_r1_0[:3, 3]
-        self._p1 = T_r2_r1_f[:3, 3]
+        T_r2_from_r1_final = invert_transform(T_r1_from_r2_final)
+        self._p0 = T_r2_from_r1_initial[:3, 3]
+        self._p1 = T_r2_from_r1_final[:3, 3]
         # Slerp of R2→R1 between the two attitudes, R(s) = R0 · exp(s Ω), Ω = log(R0ᵀ R1),
         # which is what scipy's Slerp([0, 1], ...) computes; R0 and Ω are taken from scipy
         # (as Slerp does), the per-call exp is frames' Rodrigues on floats.
-        rot_0 = Rotation.from_matrix(T_r2_r1_0[:3, :3])
-        rot_1 = Rotation.from_matrix(T_r2_r1_f[:3, :3])
+        rot_0 = Rotation.from_matrix(T_r2_from_r1_initial[:3, :3])
+        rot_1 = Rotation.from_matrix(T_r2_from_r1_final[:3, :3])
         self._R0: Mat3 = mat3_tuple(rot_0.as_matrix())
         self._omega_total: Vec3 = _vec3((rot_0.inv() * rot_1).as_rotvec())
         self._p0_l: Vec3 = _vec3(self._p0)

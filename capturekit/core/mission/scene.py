@@ -40,21 +40,23 @@ def scene_state(
 ) -> SceneState:
     """Body and camera poses at one instant."""
     arm = ArmGeometry.from_config(scenario.chaser)
-    T_o2_base = transform(rotation_from_quat_wxyz(base_quat_wxyz).as_matrix(), base_position_xyz)
-    T_o2_target = transform(
+    T_o2_from_base = transform(
+        rotation_from_quat_wxyz(base_quat_wxyz).as_matrix(), base_position_xyz
+    )
+    T_o2_from_target = transform(
         rotation_from_quat_wxyz(target_quat_wxyz).as_matrix(), target_position_xyz
     )
     links = arm.link_transforms(joint_angles_rad)
-    bodies = {"target": T_o2_target, "base": T_o2_base}
+    bodies = {"target": T_o2_from_target, "base": T_o2_from_base}
     for i, T in enumerate(links):
-        bodies[f"link{i + 1}"] = T_o2_base @ T
-    T_o2_r1 = T_o2_base @ arm.T_base_from_r1
-    T_o2_ee = T_o2_base @ links[-1] @ arm.T_link6_from_ee
+        bodies[f"link{i + 1}"] = T_o2_from_base @ T
+    T_o2_from_r1 = T_o2_from_base @ arm.T_base_from_r1
+    T_o2_from_ee = T_o2_from_base @ links[-1] @ arm.T_link6_from_ee
     cams = scenario.cameras
     cameras = {}
     for name in CAMERA_NAMES:
         mount = getattr(cams, name)
-        parent = T_o2_r1 if mount.parent is MountFrame.R1 else T_o2_ee
+        parent = T_o2_from_r1 if mount.parent is MountFrame.R1 else T_o2_from_ee
         cameras[name] = parent @ T_parent_from_camera(mount)
     return SceneState(bodies, cameras)
 

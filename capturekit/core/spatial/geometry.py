@@ -103,7 +103,7 @@ def gripper_solids(chaser: ChaserConfig) -> list[Solid]:
     behind Σ_E) ``finger_length`` along +z_E.
     """
     g = chaser.gripper
-    T_l6_e = ArmGeometry.from_config(chaser).T_link6_from_ee
+    T_link6_from_ee = ArmGeometry.from_config(chaser).T_link6_from_ee
     z_mid = -g.palm_offset + 0.5 * g.finger_length
     y_mid = g.finger_gap + 0.5 * g.finger_thickness
     size = np.array([g.finger_width, g.finger_thickness, g.finger_length])
@@ -111,7 +111,7 @@ def gripper_solids(chaser: ChaserConfig) -> list[Solid]:
         Solid(
             name,
             SolidKind.BOX,
-            T_l6_e @ transform(np.eye(3), [0.0, side * y_mid, z_mid]),
+            T_link6_from_ee @ transform(np.eye(3), [0.0, side * y_mid, z_mid]),
             size,
             "arm",
         )
@@ -130,8 +130,11 @@ def chaser_solids(chaser: ChaserConfig) -> list[list[Solid]]:
     bodies: list[list[Solid]] = [
         [Solid("base", SolidKind.BOX, np.eye(4), np.asarray(chaser.base.size, float), "base")]
     ]
-    T_l6_e = geo.T_link6_from_ee
-    palm = T_l6_e[:3, :3] @ np.array([0.0, 0.0, -chaser.gripper.palm_offset]) + T_l6_e[:3, 3]
+    T_link6_from_ee = geo.T_link6_from_ee
+    palm = (
+        T_link6_from_ee[:3, :3] @ np.array([0.0, 0.0, -chaser.gripper.palm_offset])
+        + T_link6_from_ee[:3, 3]
+    )
     ends = [*(T0[:3, 3] for T0 in geo.T_parent_from_joint_zero[1:]), palm]
     for link, com, end in zip(chaser.arm.links, geo.com_in_link, ends, strict=True):
         solids = []

@@ -20,8 +20,8 @@ from capturekit.errors import DegenerateGeometryError
 class SupportFrames:
     """Σ_R2 and Σ_Cap in the frame the corner points were given in (Eqs. 22–31)."""
 
-    T_w_from_r2: FloatArray
-    T_w_from_cap: FloatArray
+    T_points_from_r2: FloatArray
+    T_points_from_cap: FloatArray
     centre_triangle_xyz: FloatArray  # (3, 3): rows Q1, Q2, Q3 (Eqs. 18–20)
 
     def translated(self, shift_xyz: ArrayLike) -> SupportFrames:
@@ -33,7 +33,7 @@ class SupportFrames:
         to rounding.
         """
         v = np.asarray(shift_xyz, dtype=float)
-        T_r2, T_cap = self.T_w_from_r2.copy(), self.T_w_from_cap.copy()
+        T_r2, T_cap = self.T_points_from_r2.copy(), self.T_points_from_cap.copy()
         T_r2[:3, 3] += v
         T_cap[:3, 3] += v
         return SupportFrames(T_r2, T_cap, self.centre_triangle_xyz + v)
@@ -84,8 +84,8 @@ def frames_from_corner_points(corners_xyz: ArrayLike) -> SupportFrames:
     o_cap = n_r2
     a_cap = _cross(n_cap, o_cap)
     return SupportFrames(
-        T_w_from_r2=_transform(n_r2, o_r2, a_r2, r_r2),
-        T_w_from_cap=_transform(n_cap, o_cap, a_cap, r_cap),
+        T_points_from_r2=_transform(n_r2, o_r2, a_r2, r_r2),
+        T_points_from_cap=_transform(n_cap, o_cap, a_cap, r_cap),
         centre_triangle_xyz=Q,
     )
 

@@ -37,13 +37,15 @@ def test_eq44_is_the_constant_offset_of_r1(arm):
 @given(theta=angles, pose=poses)
 def test_capture_point_in_ee_frame_closes_the_chain(arm, theta, pose):
     """ᴱT_Cap chains back to the measurement: ᴿ¹T_E · ᴱT_Cap = ᴿ¹T_Cap, for any joints."""
-    T_r1_cap = transform_from_pose(*pose)
-    T_e_cap = T_ee_from_cap(arm, theta, T_r1_cap)
-    np.testing.assert_allclose(arm.T_r1_from_ee(theta) @ T_e_cap, T_r1_cap, atol=1e-12)
+    T_r1_from_cap = transform_from_pose(*pose)
+    T_ee_from_cap_theta = T_ee_from_cap(arm, theta, T_r1_from_cap)
+    np.testing.assert_allclose(
+        arm.T_r1_from_ee(theta) @ T_ee_from_cap_theta, T_r1_from_cap, atol=1e-12
+    )
     # Eq. 42 written out with Eq. 43 and the chain's ⁰T_E.
     T0e = arm.T_base_from_ee(theta)
     np.testing.assert_allclose(
-        T_e_cap, np.linalg.inv(T0e) @ arm.T_base_from_r1 @ T_r1_cap, atol=1e-12
+        T_ee_from_cap_theta, np.linalg.inv(T0e) @ arm.T_base_from_r1 @ T_r1_from_cap, atol=1e-12
     )
 
 
@@ -52,12 +54,12 @@ def test_capture_point_in_ee_frame_closes_the_chain(arm, theta, pose):
 def test_capture_point_at_the_grasp_pose_gives_zero_error(paper, arm, theta):
     G = T_cap_from_grasp(paper.capture)
     # A capture frame placed so that Σ_E is exactly at the grasp pose.
-    T_r1_cap = arm.T_r1_from_ee(theta) @ invert_transform(G)
-    T_cap_e = invert_transform(T_ee_from_cap(arm, theta, T_r1_cap))
-    np.testing.assert_allclose(grasp_error(T_cap_e, G), 0.0, atol=1e-12)
+    T_r1_from_cap = arm.T_r1_from_ee(theta) @ invert_transform(G)
+    T_cap_from_ee = invert_transform(T_ee_from_cap(arm, theta, T_r1_from_cap))
+    np.testing.assert_allclose(grasp_error(T_cap_from_ee, G), 0.0, atol=1e-12)
     # And the desired end-effector pose is where Σ_E is.
     np.testing.assert_allclose(
-        desired_ee_in_base(arm, T_r1_cap, G), arm.T_base_from_ee(theta), atol=1e-12
+        desired_ee_in_base(arm, T_r1_from_cap, G), arm.T_base_from_ee(theta), atol=1e-12
     )
 
 

@@ -29,8 +29,8 @@ def test_stowed_arm_is_out_of_both_base_cameras_view(paper):
     pts_base = arm_samples(arm, theta0)
     pts_r1 = pts_base - arm.T_base_from_r1[:3, 3]
     for mount in (paper.cameras.base_left, paper.cameras.base_right):
-        T_cam_r1 = invert_transform(T_parent_from_camera(mount))
-        pts_cam = (T_cam_r1[:3, :3] @ pts_r1.T).T + T_cam_r1[:3, 3]
+        T_cam_from_r1 = invert_transform(T_parent_from_camera(mount))
+        pts_cam = (T_cam_from_r1[:3, :3] @ pts_r1.T).T + T_cam_from_r1[:3, 3]
         assert not cam.in_view(pts_cam, margin_m=radius).any()
     # Stowed over the base, not through it.
     assert not inside_base(pts_base, paper.chaser.base.size, 0.0).any()
@@ -46,10 +46,10 @@ def test_capture_frame_reachable_from_desired_rendezvous_pose(paper):
     arm = ArmGeometry.from_config(paper.chaser)
     frames = target_support_frames(paper.target)
     ap, cap = paper.approach, paper.capture
-    T_r1_r2 = transform_from_pose(ap.desired_position, ap.desired_attitude_deg)
-    T_r2_cap = invert_transform(frames.T_w_from_r2) @ frames.T_w_from_cap
-    T_cap_ee = transform_from_pose(cap.ee_in_cap_position, cap.ee_in_cap_attitude_deg)
-    goal = arm.T_base_from_r1 @ T_r1_r2 @ T_r2_cap @ T_cap_ee
+    T_r1_from_r2 = transform_from_pose(ap.desired_position, ap.desired_attitude_deg)
+    T_r2_from_cap = invert_transform(frames.T_points_from_r2) @ frames.T_points_from_cap
+    T_cap_from_ee = transform_from_pose(cap.ee_in_cap_position, cap.ee_in_cap_attitude_deg)
+    goal = arm.T_base_from_r1 @ T_r1_from_r2 @ T_r2_from_cap @ T_cap_from_ee
     theta0 = np.radians(paper.chaser.arm.initial_joint_angles_deg)
     theta, dp, dr = solve_ik(arm, goal, theta0)
     assert dp < 1e-8 and dr < 1e-8

@@ -163,12 +163,12 @@ def test_prediction_is_the_exact_screw_motion_about_the_centre(w, v, tau):
 
 def test_estimate_from_r2_carries_the_rates_to_cap(paper):
     frames = target_support_frames(paper.target)
-    T_r2_cap = invert_transform(frames.T_w_from_r2) @ frames.T_w_from_cap
-    T_r1_r2 = transform_from_pose([1.6, 0.1, -0.05], [3.0, -2.0, 1.0])
+    T_r2_from_cap = invert_transform(frames.T_points_from_r2) @ frames.T_points_from_cap
+    T_r1_from_r2 = transform_from_pose([1.6, 0.1, -0.05], [3.0, -2.0, 1.0])
     w, v = np.array([0.01, -0.02, 0.03]), np.array([0.004, 0.0, -0.002])
-    est = TargetEstimate.from_r2(0.0, T_r1_r2, v, w, T_r2_cap, np.zeros(3))
+    est = TargetEstimate.from_r2(0.0, T_r1_from_r2, v, w, T_r2_from_cap, np.zeros(3))
     # Σ_Cap rides on Σ_R2: its origin's velocity is that of a point of the rigid target.
-    p_r2, p_cap = T_r1_r2[:3, 3], est.T_r1_from_cap[:3, 3]
+    p_r2, p_cap = T_r1_from_r2[:3, 3], est.T_r1_from_cap[:3, 3]
     np.testing.assert_allclose(est.velocity_in_r1, v + np.cross(w, p_cap - p_r2), atol=1e-15)
 
 
@@ -233,10 +233,12 @@ def test_clearance_of_the_gripper_around_the_bar(paper, arm):
     for gap in (0.005, 0.015, 0.02, 0.04):
         # Bar frame in Σ_E: thickness (its x) along z_E, width (y) along y_E, length (z)
         # along x_E.
-        T_e_bar = transform(np.column_stack([[0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0]]), [0, 0, 0])
-        T_e_bar[:3, 3] = [0.0, 0.0, -g.palm_offset + gap + bar.half[0]]
-        T_b_target = T_e @ T_e_bar @ invert_transform(bar.T_parent_from_box)
-        c = model.clearance(q, T_b_target)[0]
+        T_ee_from_bar = transform(
+            np.column_stack([[0, 0, -1.0], [0, 1.0, 0], [1.0, 0, 0]]), [0, 0, 0]
+        )
+        T_ee_from_bar[:3, 3] = [0.0, 0.0, -g.palm_offset + gap + bar.half[0]]
+        T_base_from_target = T_e @ T_ee_from_bar @ invert_transform(bar.T_parent_from_box)
+        c = model.clearance(q, T_base_from_target)[0]
         assert c.grasped_bar_m == pytest.approx(min(gap, lateral), abs=1e-9)
 
 
@@ -255,10 +257,10 @@ def test_stowed_arm_clearance_from_base_and_target(paper):
 def rendezvous_estimate(scenario, planner, omega=(0.0, 0.0, 0.0), offset=(0.0, 0.0, 0.0)):
     frames = target_support_frames(scenario.target)
     ap = scenario.approach
-    T_r1_r2 = transform_from_pose(np.add(ap.desired_position, offset), ap.desired_attitude_deg)
-    T_r2_cap = invert_transform(frames.T_w_from_r2) @ frames.T_w_from_cap
+    T_r1_from_r2 = transform_from_pose(np.add(ap.desired_position, offset), ap.desired_attitude_deg)
+    T_r2_from_cap = invert_transform(frames.T_points_from_r2) @ frames.T_points_from_cap
     return TargetEstimate.from_r2(
-        0.0, T_r1_r2, np.zeros(3), np.array(omega), T_r2_cap, planner.centre_in_cap
+        0.0, T_r1_from_r2, np.zeros(3), np.array(omega), T_r2_from_cap, planner.centre_in_cap
     )
 
 
@@ -311,14 +313,16 @@ def test_plan_tracks_a_target_turning_relative_to_the_base(paper):
     traj = fly_kinematic(planner, q0)
     assert planner.phase is CapturePhase.READY, planner.events.failure_reason
     t, q = traj[-1][0], traj[-1][1]
-    T_b_cap, _, _ = planner.T_base_from_cap(t)
-    assert math.degrees(np.linalg.norm(Rotation.from_matrix(T_b_cap[:3, :3]).as_rotvec())) > 30
+    T_base_from_cap, _, _ = planner.T_base_from_cap(t)
+    assert (
+        math.degrees(np.linalg.norm(Rotation.from_matrix(T_base_from_cap[:3, :3]).as_rotvec())) > 30
+    )
     err = planner.estimated_grasp_error(t, q)
     assert np.linalg.norm(err[:3]) < paper.capture.grasp.position_tolerance
     # Without the prediction (the start pose held) the reach would end far off.
     still = rendezvous_estimate(paper, planner)
     T_still = planner.arm.T_base_from_r1 @ still.T_r1_from_cap
-    assert np.linalg.norm(T_still[:3, 3] - T_b_cap[:3, 3]) > 0.2
+    assert np.linalg.norm(T_still[:3, 3] - T_base_from_cap[:3, 3]) > 0.2
 
 
 def test_plan_fails_clearly_when_the_target_is_out_of_reach(paper):

@@ -52,8 +52,8 @@ def test_canonical_grid_order_undoes_index_symmetries(k):
 
 def _tilted_view(paper, tilt_deg=40.0):
     truth = true_calibration(paper)
-    T_r1_board = transform_from_pose([1.5, -0.25, -0.2], [90.0 + tilt_deg, 0.0, 90.0 - 25.0])
-    return truth, T_camera_from_board(truth.T_r1_from_left, T_r1_board)
+    T_r1_from_board = transform_from_pose([1.5, -0.25, -0.2], [90.0 + tilt_deg, 0.0, 90.0 - 25.0])
+    return truth, T_camera_from_board(truth.T_r1_from_left, T_r1_from_board)
 
 
 def test_circle_centre_shift_matches_the_image_ellipse(paper):

@@ -94,15 +94,15 @@ class ScipyGuidance:
 
     def __init__(self, T_r1_from_r2_initial, config, t0_s=0.0):
         self.progress = StraightLineGuidance(T_r1_from_r2_initial, config, t0_s).progress
-        T_r2_r1_0 = invert_transform(T_r1_from_r2_initial)
-        T_r2_r1_f = invert_transform(
+        T_r2_from_r1_initial = invert_transform(T_r1_from_r2_initial)
+        T_r2_from_r1_final = invert_transform(
             transform(
                 rotation_from_euler_zyx_deg(config.desired_attitude_deg).as_matrix(),
                 config.desired_position,
             )
         )
-        self.p0, self.p1 = T_r2_r1_0[:3, 3], T_r2_r1_f[:3, 3]
-        mats = np.stack([T_r2_r1_0[:3, :3], T_r2_r1_f[:3, :3]])
+        self.p0, self.p1 = T_r2_from_r1_initial[:3, 3], T_r2_from_r1_final[:3, 3]
+        mats = np.stack([T_r2_from_r1_initial[:3, :3], T_r2_from_r1_final[:3, :3]])
         self.slerp = Slerp([0.0, 1.0], Rotation.from_matrix(mats))
 
     def T_r1_from_r2(self, t_s):
@@ -155,18 +155,18 @@ def rate_atol(T: np.ndarray, dt_s: float = 1e-3) -> float:
 def scipy_relative_state(base, target, T_base_from_r1, T_target_from_r2):
     """relative_state as first written, with numpy and 4×4 transforms."""
     R_b, R_t = base.R_o2_from_body, target.R_o2_from_body
-    r1_w = base.position_xyz + R_b @ T_base_from_r1[:3, 3]
-    r2_w = target.position_xyz + R_t @ T_target_from_r2[:3, 3]
-    v_r1 = base.velocity_xyz + np.cross(base.omega_xyz, r1_w - base.position_xyz)
-    v_r2 = target.velocity_xyz + np.cross(target.omega_xyz, r2_w - target.position_xyz)
-    R_w_r1 = R_b @ T_base_from_r1[:3, :3]
-    T_w_r1 = transform(R_w_r1, r1_w)
-    T_w_r2 = transform(R_t @ T_target_from_r2[:3, :3], r2_w)
-    d_w = r2_w - r1_w
+    r1_in_o2 = base.position_xyz + R_b @ T_base_from_r1[:3, 3]
+    r2_in_o2 = target.position_xyz + R_t @ T_target_from_r2[:3, 3]
+    v_r1 = base.velocity_xyz + np.cross(base.omega_xyz, r1_in_o2 - base.position_xyz)
+    v_r2 = target.velocity_xyz + np.cross(target.omega_xyz, r2_in_o2 - target.position_xyz)
+    R_o2_from_r1 = R_b @ T_base_from_r1[:3, :3]
+    T_o2_from_r1 = transform(R_o2_from_r1, r1_in_o2)
+    T_o2_from_r2 = transform(R_t @ T_target_from_r2[:3, :3], r2_in_o2)
+    d_in_o2 = r2_in_o2 - r1_in_o2
     return (
-        invert_transform(T_w_r1) @ T_w_r2,
-        R_w_r1.T @ (v_r2 - v_r1 - np.cross(base.omega_xyz, d_w)),
-        R_w_r1.T @ (target.omega_xyz - base.omega_xyz),
+        invert_transform(T_o2_from_r1) @ T_o2_from_r2,
+        R_o2_from_r1.T @ (v_r2 - v_r1 - np.cross(base.omega_xyz, d_in_o2)),
+        R_o2_from_r1.T @ (target.omega_xyz - base.omega_xyz),
         R_b.T @ base.omega_xyz,
     )
 
@@ -191,16 +191,17 @@ rigid_states = st.builds(
     time_s=st.floats(0.0, 100.0),
 )
 def test_truth_navigator_equals_numpy(base, target, qb, pb, qt, pt, time_s):
-    T_b_r1, T_t_r2 = pose(qb, pb), pose(qt, pt)
-    nav = TruthNavigator(T_b_r1, T_t_r2).update(time_s, base, target)
+    T_base_from_r1, T_target_from_r2 = pose(qb, pb), pose(qt, pt)
+    nav = TruthNavigator(T_base_from_r1, T_target_from_r2).update(time_s, base, target)
     assert nav.time_s == time_s and nav.valid
-    want = scipy_relative_state(base, target, T_b_r1, T_t_r2)
+    want = scipy_relative_state(base, target, T_base_from_r1, T_target_from_r2)
     got = (nav.T_r1_from_r2, nav.velocity_in_r1, nav.omega_in_r1, nav.omega_base_in_base)
     for g, w in zip(got, want, strict=True):
         assert isinstance(g, np.ndarray) and g.shape == w.shape
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(
-        relative_state(base, target, T_b_r1, T_t_r2).T_r1_from_r2, nav.T_r1_from_r2
+        relative_state(base, target, T_base_from_r1, T_target_from_r2).T_r1_from_r2,
+        nav.T_r1_from_r2,
     )
 
 

@@ -24,8 +24,8 @@ class Truth:
     """Base and target drifting and turning at constant rates in an inertial frame."""
 
     def __init__(self, paper, rng, speed=0.03, rate_deg_s=1.0):
-        self.T_b_r1 = ArmGeometry.from_config(paper.chaser).T_base_from_r1
-        self.T_t_r2 = target_support_frames(paper.target).T_w_from_r2
+        self.T_base_from_r1 = ArmGeometry.from_config(paper.chaser).T_base_from_r1
+        self.T_target_from_r2 = target_support_frames(paper.target).T_points_from_r2
         self.w_b = np.radians(rng.uniform(-0.5, 0.5, 3))
         self.w_t = np.radians(rate_deg_s) * rng.normal(size=3) / np.sqrt(3)
         self.R_b0 = Rotation.from_euler("ZYX", rng.uniform(-5, 5, 3), degrees=True)
@@ -33,12 +33,12 @@ class Truth:
         self.p_t0 = np.array([4.5, 0.2, -0.1]) + rng.normal(0, 0.1, 3)
         self.v_rel = rng.normal(size=3) * speed / np.sqrt(3)
 
-    def T_r1_r2(self, t):
+    def T_r1_from_r2(self, t):
         R_b = (self.R_b0 * Rotation.from_rotvec(self.w_b * t)).as_matrix()
         R_t = (self.R_t0 * Rotation.from_rotvec(self.w_t * t)).as_matrix()
         T_nb = _T(R_b, np.zeros(3))
         T_nt = _T(R_t, self.p_t0 + self.v_rel * t)
-        return np.linalg.inv(T_nb @ self.T_b_r1) @ T_nt @ self.T_t_r2
+        return np.linalg.inv(T_nb @ self.T_base_from_r1) @ T_nt @ self.T_target_from_r2
 
 
 def _noisy(f, T, rng):
@@ -55,7 +55,7 @@ def fly(paper, seed, duration=30.0, compensate=True, outage=(), outliers=(), nav
     rng = np.random.default_rng(seed)
     truth = Truth(paper, rng)
     cfg = replace(nav or paper.navigation, latency_compensation=compensate)
-    f = RelativeNavigationFilter(cfg, truth.T_b_r1, truth.T_t_r2, LATENCY, GNC_DT)
+    f = RelativeNavigationFilter(cfg, truth.T_base_from_r1, truth.T_target_from_r2, LATENCY, GNC_DT)
     bias = np.radians(cfg.gyro.bias_initial_deg_s) * rng.normal(size=3)
     sigma_g = np.radians(cfg.gyro.noise_density_deg_sqrt_s) / np.sqrt(GNC_DT)
     images = []
@@ -66,7 +66,7 @@ def fly(paper, seed, duration=30.0, compensate=True, outage=(), outliers=(), nav
         while n_img * VISION_DT <= t + 1e-9:
             t_img = n_img * VISION_DT
             if not any(a <= t_img < b for a, b in outage):
-                T = _noisy(f, truth.T_r1_r2(t_img), rng)
+                T = _noisy(f, truth.T_r1_from_r2(t_img), rng)
                 if any(a <= t_img < b for a, b in outliers):
                     T[:3, 3] += [0.0, 0.5, 0.0]
                 images.append((t_img, T))
@@ -78,7 +78,7 @@ def fly(paper, seed, duration=30.0, compensate=True, outage=(), outliers=(), nav
             results.append((t, f.fuse(PoseMeasurement(t_img, T), t, gyro, np.zeros(3))))
         if not f.initialised:
             continue
-        T_est, T_true = f.T_r1_from_r2(), truth.T_r1_r2(t)
+        T_est, T_true = f.T_r1_from_r2(), truth.T_r1_from_r2(t)
         e = np.concatenate(
             [
                 T_est[:3, 3] - T_true[:3, 3],

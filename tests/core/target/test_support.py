@@ -28,29 +28,31 @@ EQ33 = (_PUBLISHED["r1_cap_position"], _PUBLISHED["r1_cap_attitude_deg"])
 
 def initial_T_r1_from_target(sc):
     """Σ_R1 → target body at t = 0 from Eqs. 12–14 and Eq. 44, independent of DART."""
-    T_o2_base = transform_from_pose(sc.chaser.initial.position, sc.chaser.initial.attitude_deg)
-    T_o2_target = transform_from_pose(sc.target.initial.position, sc.target.initial.attitude_deg)
-    T_base_r1 = transform(np.eye(3), sc.chaser.base.r1_offset)
-    return invert_transform(T_o2_base @ T_base_r1) @ T_o2_target
+    T_o2_from_base = transform_from_pose(sc.chaser.initial.position, sc.chaser.initial.attitude_deg)
+    T_o2_from_target = transform_from_pose(
+        sc.target.initial.position, sc.target.initial.attitude_deg
+    )
+    T_base_from_r1 = transform(np.eye(3), sc.chaser.base.r1_offset)
+    return invert_transform(T_o2_from_base @ T_base_from_r1) @ T_o2_from_target
 
 
 def test_eq32_eq33_from_true_corner_points(paper):
     T = initial_T_r1_from_target(paper)
     P_r1 = (T[:3, :3] @ target_corner_points(paper.target).T).T + T[:3, 3]
     frames = frames_from_corner_points(P_r1)
-    p, psi = pose_of_transform(frames.T_w_from_r2)
+    p, psi = pose_of_transform(frames.T_points_from_r2)
     np.testing.assert_allclose(p, EQ32[0], atol=1e-4)
     np.testing.assert_allclose(psi, EQ32[1], atol=1e-3)
-    p, psi = pose_of_transform(frames.T_w_from_cap)
+    p, psi = pose_of_transform(frames.T_points_from_cap)
     np.testing.assert_allclose(p, EQ33[0], atol=2e-4)
     np.testing.assert_allclose(psi, EQ33[1], atol=0.02)
 
 
 def test_r2_parallel_to_body_frame(paper):
     frames = target_support_frames(paper.target)
-    np.testing.assert_allclose(frames.T_w_from_r2[:3, :3], np.eye(3), atol=1e-12)
-    np.testing.assert_allclose(frames.T_w_from_r2[:3, 3], [0, 0.75, 0], atol=1e-12)
-    np.testing.assert_allclose(frames.T_w_from_cap[:3, 3], [0, 0.75, 0.225], atol=1e-12)
+    np.testing.assert_allclose(frames.T_points_from_r2[:3, :3], np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(frames.T_points_from_r2[:3, 3], [0, 0.75, 0], atol=1e-12)
+    np.testing.assert_allclose(frames.T_points_from_cap[:3, 3], [0, 0.75, 0.225], atol=1e-12)
 
 
 @given(st.floats(0.005, 0.15))
@@ -77,8 +79,8 @@ def test_frames_are_equivariant_under_rigid_motion(psi, p):
     T = transform_from_pose(p, psi)
     moved = (T[:3, :3] @ P.T).T + T[:3, 3]
     a, b = frames_from_corner_points(P), frames_from_corner_points(moved)
-    np.testing.assert_allclose(T @ a.T_w_from_r2, b.T_w_from_r2, atol=1e-9)
-    np.testing.assert_allclose(T @ a.T_w_from_cap, b.T_w_from_cap, atol=1e-9)
+    np.testing.assert_allclose(T @ a.T_points_from_r2, b.T_points_from_r2, atol=1e-9)
+    np.testing.assert_allclose(T @ a.T_points_from_cap, b.T_points_from_cap, atol=1e-9)
 
 
 def target_corner_points_default():
@@ -88,11 +90,11 @@ def target_corner_points_default():
 
 def test_frames_are_rotations(paper):
     frames = target_support_frames(paper.target)
-    for T in (frames.T_w_from_r2, frames.T_w_from_cap):
+    for T in (frames.T_points_from_r2, frames.T_points_from_cap):
         R = T[:3, :3]
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0)
-    assert Rotation.from_matrix(frames.T_w_from_cap[:3, :3]).magnitude() > 0
+    assert Rotation.from_matrix(frames.T_points_from_cap[:3, :3]).magnitude() > 0
 
 
 def test_degenerate_points_raise():
