@@ -19,7 +19,11 @@ from scipy.spatial.transform import Rotation
 from capturekit.core.arm.capture import chaser_state_at_rendezvous
 from capturekit.core.config.scenario import PlannerKind, Scenario, TargetMode
 from capturekit.core.mission.truth import TruthTrajectory
-from capturekit.core.spatial.frames import rotation_from_euler_zyx_deg, transform_from_pose
+from capturekit.core.spatial.frames import (
+    rotation_from_euler_zyx_deg,
+    rotation_from_quat_wxyz,
+    transform_from_pose,
+)
 from capturekit.io.scenario_file import load_scenario
 from capturekit.sim.arm_control import ArmController, CaptureEvents
 from capturekit.sim.contacts import ContactMonitor
@@ -197,12 +201,12 @@ def run_capture(
         ap = sc.approach
         T_des = transform_from_pose(ap.desired_position, ap.desired_attitude_deg)
         dp = np.linalg.norm(truth.r1_r2_position_xyz[during] - T_des[:3, 3], axis=1)
-        R = Rotation.from_quat(np.roll(truth.r1_r2_quat_wxyz[during], -1, axis=1))
+        R = rotation_from_quat_wxyz(truth.r1_r2_quat_wxyz[during])
         da = (Rotation.from_matrix(T_des[:3, :3]).inv() * R).magnitude()
     else:  # the base's pose in Σ_O2 at the start
         p_b = truth.base_position_xyz[during]
         dp = np.linalg.norm(p_b - p_b[0], axis=1)
-        R = Rotation.from_quat(np.roll(truth.base_quat_wxyz[during], -1, axis=1))
+        R = rotation_from_quat_wxyz(truth.base_quat_wxyz[during])
         da = (R[0].inv() * R).magnitude()
     q_ms = 1e3 * mon.distance_time_s / max(1, mon.distance_queries)
     return CaptureRun(

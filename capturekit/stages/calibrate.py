@@ -28,14 +28,18 @@ from capturekit.core.camera.calibration import (
     marker_points_board,
     refine_marker_centres,
     reprojection_difference_px,
-    rotation_angle_deg,
     true_calibration,
 )
 from capturekit.core.camera.noise import add_noise, frame_rng, quantize
 from capturekit.core.camera.pinhole import PinholeCamera, project
 from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.scenario import Scenario
-from capturekit.core.spatial.frames import FloatArray, invert_transform, transform
+from capturekit.core.spatial.frames import (
+    FloatArray,
+    invert_transform,
+    rotation_angle_deg,
+    transform,
+)
 from capturekit.errors import CaptureKitError
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import write_calibration

@@ -25,7 +25,11 @@ from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory, transform_from_columns
-from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
+from capturekit.core.spatial.frames import (
+    FloatArray,
+    quat_wxyz_from_rotation,
+    rotation_from_quat_wxyz,
+)
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import record_stage
@@ -423,7 +427,7 @@ def _events(
     T_true = np.tile(np.eye(4), (t.size, 1, 1))
     T_true[:, :3, 3] = np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"])
     q = np.column_stack([table[f"r1_r2_quat_{c}"] for c in "wxyz"])
-    T_true[:, :3, :3] = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    T_true[:, :3, :3] = rotation_from_quat_wxyz(q).as_matrix()
     statuses = [a.status for a in gnc.arrivals]
     reached_truth = next(
         (float(t[i]) for i in range(t.size) if gnc.within_thresholds(T_true[i])), None

@@ -9,7 +9,7 @@ from capturekit.core.arm.jacobians import arm_jacobian, base_jacobian, generaliz
 from capturekit.core.arm.momentum import ChaserInertia
 from capturekit.core.config.scenario import PlannerKind
 from capturekit.core.gnc.control import ChaserCommand
-from capturekit.core.spatial.frames import invert_transform, transform
+from capturekit.core.spatial.frames import invert_transform, rotation_from_quat_wxyz, transform
 
 dart = pytest.importorskip("dartpy")
 
@@ -139,7 +139,7 @@ def test_feedforward_keeps_a_free_floating_base_still(paper, planner):
     )
     truth = sim.run().truth
     assert sim.arm_controller.status is ArmStatus.REACH
-    R = Rotation.from_quat(np.roll(truth.base_quat_wxyz, -1, axis=1))
+    R = rotation_from_quat_wxyz(truth.base_quat_wxyz)
     turn = np.degrees((R[0].inv() * R).magnitude().max())
     shift = np.linalg.norm(truth.base_position_xyz - truth.base_position_xyz[0], axis=1).max()
     moved = np.degrees(np.ptp(truth.joint_angles_rad, axis=0).max())
@@ -274,7 +274,7 @@ def test_momentum_model_predicts_the_free_floating_base(paper):
         arm_controller=lambda m: ArmController(sc, m, planner="separated", auto_start=True),
     )
     tr = sim.run().truth
-    R = Rotation.from_quat(np.roll(tr.base_quat_wxyz, -1, axis=1)).as_matrix()
+    R = rotation_from_quat_wxyz(tr.base_quat_wxyz).as_matrix()
     T_o2_from_base = np.tile(np.eye(4), (len(tr.time_s), 1, 1))
     T_o2_from_base[:, :3, :3], T_o2_from_base[:, :3, 3] = R, tr.base_position_xyz
     T_base0_from_base = invert_transform(T_o2_from_base[0]) @ T_o2_from_base

@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from capturekit.core.dynamics.orbit import cw_state_transition
 from capturekit.core.gnc.control import ChaserCommand
-from capturekit.core.spatial.frames import transform
+from capturekit.core.spatial.frames import rotation_from_quat_wxyz, transform
 from tests.conftest import short
 
 dart = pytest.importorskip("dartpy")
@@ -60,7 +60,7 @@ def body_sum_momentum(models, qc, dqc, qt, dqt):
 def logged_state(truth, i):
     qc = np.concatenate(
         [
-            Rotation.from_quat(np.roll(truth.base_quat_wxyz[i], -1)).as_rotvec(),
+            rotation_from_quat_wxyz(truth.base_quat_wxyz[i]).as_rotvec(),
             truth.base_position_xyz[i],
             truth.joint_angles_rad[i],
         ]
@@ -70,7 +70,7 @@ def logged_state(truth, i):
     )
     qt = np.concatenate(
         [
-            Rotation.from_quat(np.roll(truth.target_quat_wxyz[i], -1)).as_rotvec(),
+            rotation_from_quat_wxyz(truth.target_quat_wxyz[i]).as_rotvec(),
             truth.target_position_xyz[i],
         ]
     )
@@ -139,7 +139,7 @@ def test_momentum_follows_the_applied_impulse():
     sim = Simulator(sc, controller=ConstantThrust(force, torque))
     truth = sim.run().truth
     dt = 1.0 / sc.simulation.control_rate_hz
-    R = Rotation.from_quat(np.roll(truth.base_quat_wxyz[:-1], -1, axis=1)).as_matrix()
+    R = rotation_from_quat_wxyz(truth.base_quat_wxyz[:-1]).as_matrix()
     impulse = (R @ force).sum(axis=0) * dt
     P0, _ = body_sum_momentum(sim.models, *logged_state(truth, 0))
     P1, _ = body_sum_momentum(sim.models, *logged_state(truth, truth.n_rows - 1))
@@ -177,5 +177,5 @@ def test_three_axis_target_settles_to_its_attitude():
     sim = Simulator(sc, controller=ZeroThrust())
     truth = sim.run().truth
     R_des = Rotation.from_euler("ZYX", sc.target.three_axis.attitude_deg, degrees=True)
-    R_end = Rotation.from_quat(np.roll(truth.target_quat_wxyz[-1], -1))
+    R_end = rotation_from_quat_wxyz(truth.target_quat_wxyz[-1])
     assert np.degrees((R_des.inv() * R_end).magnitude()) < 0.1

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from capturekit.core.camera.stereo import triangulate
-from capturekit.core.spatial.frames import transform, transform_from_pose
-from capturekit.core.target.support import _cross, frames_from_corner_points, support_corner_points
+from capturekit.core.spatial.frames import cross3, transform, transform_from_pose
+from capturekit.core.target.support import frames_from_corner_points, support_corner_points
 from capturekit.vision import steps
 from capturekit.vision.algorithms import SubpixelAlgorithm
 from capturekit.vision.refine import (
@@ -98,11 +98,11 @@ def test_frames_are_the_reference_computation():
         np.testing.assert_allclose(frames.T_points_from_cap, T_cap, rtol=0, atol=1e-15)
 
 
-def test_cross_is_np_cross():
+def test_cross3_is_np_cross():
     rng = np.random.default_rng(1)
     for _ in range(200):
         a, b = rng.normal(size=3) * 10.0 ** rng.integers(-6, 6), rng.normal(size=3)
-        np.testing.assert_array_equal(_cross(a, b), np.cross(a, b))
+        np.testing.assert_array_equal(cross3(a, b), np.cross(a, b))
 
 
 def _reference_triangulate(CL, CR, uvL, uvR):

@@ -256,12 +256,6 @@ def reprojection_difference_px(C_a: ArrayLike, C_b: ArrayLike, points_xyz: Array
     return np.asarray(np.linalg.norm(a[:, :2] / a[:, 2:] - b[:, :2] / b[:, 2:], axis=1))
 
 
-def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
-    """Angle of the rotation between two rotation matrices, degrees."""
-    R = np.asarray(R_a, float).T @ np.asarray(R_b, float)
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-
-
 def T_camera_from_board(T_r1_from_cam: ArrayLike, T_r1_from_board: ArrayLike) -> FloatArray:
     """Board pose in a camera's optical frame."""
     return invert_transform(T_r1_from_cam) @ np.asarray(T_r1_from_board, float)

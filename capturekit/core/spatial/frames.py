@@ -38,16 +38,28 @@ def euler_zyx_deg(rotation: Rotation) -> FloatArray:
     return np.asarray(rotation.as_euler(EULER_SEQUENCE, degrees=True), dtype=float)
 
 
+def quat_xyzw_from_wxyz(quat_wxyz: ArrayLike) -> FloatArray:
+    """Scalar-last (scipy's order) from scalar-first quaternion(s), shape (..., 4).
+
+    The only place quaternion components are reordered: the project's records and tables
+    are scalar-first (``*_quat_wxyz``), scipy's ``Rotation.from_quat``/``as_quat`` scalar-last.
+    """
+    return np.asarray(np.asarray(quat_wxyz, dtype=float)[..., [1, 2, 3, 0]], dtype=float)
+
+
+def quat_wxyz_from_xyzw(quat_xyzw: ArrayLike) -> FloatArray:
+    """Scalar-first from scalar-last (scipy's order) quaternion(s), shape (..., 4)."""
+    return np.asarray(np.asarray(quat_xyzw, dtype=float)[..., [3, 0, 1, 2]], dtype=float)
+
+
 def quat_wxyz_from_rotation(rotation: Rotation) -> FloatArray:
     """Scalar-first unit quaternion(s) with a non-negative scalar part (unique sign)."""
-    xyzw = rotation.as_quat(canonical=True)
-    return np.asarray(np.roll(xyzw, 1, axis=-1), dtype=float)
+    return quat_wxyz_from_xyzw(rotation.as_quat(canonical=True))
 
 
 def rotation_from_quat_wxyz(quat_wxyz: ArrayLike) -> Rotation:
     """Rotation from scalar-first quaternion(s)."""
-    q = np.asarray(quat_wxyz, dtype=float)
-    return Rotation.from_quat(np.roll(q, -1, axis=-1))
+    return Rotation.from_quat(quat_xyzw_from_wxyz(quat_wxyz))
 
 
 def transform(rotation_matrix: ArrayLike, translation_xyz: ArrayLike) -> FloatArray:
@@ -90,6 +102,16 @@ def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> FloatArray:
     """Angle of the rotation between two attitudes given as matrices, in degrees."""
     R_rel = np.einsum("...ji,...jk->...ik", np.asarray(R_a, float), np.asarray(R_b, float))
     return np.degrees(Rotation.from_matrix(R_rel).magnitude())
+
+
+def rotation_angle_deg_from_quats(quat_wxyz: ArrayLike, reference_wxyz: ArrayLike) -> FloatArray:
+    """Angle (deg) of the rotation between unit quaternions (n, 4), scalar first, and one
+    reference quaternion (4,): 2 arccos |q·r| (either sign of a quaternion is the same
+    attitude)."""
+    q = np.asarray(quat_wxyz, float)
+    r = np.asarray(reference_wxyz, float)
+    dot = np.clip(np.abs(q @ r), 0.0, 1.0)
+    return np.asarray(np.degrees(2.0 * np.arccos(dot)), dtype=float)
 
 
 def cross3(a: FloatArray, b: FloatArray) -> FloatArray:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from capturekit.core.spatial.frames import FloatArray
+from capturekit.core.spatial.frames import FloatArray, cross3
 from capturekit.errors import DegenerateGeometryError
 
 
@@ -46,14 +46,6 @@ def _unit(v: FloatArray, what: str) -> FloatArray:
     return v / n
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a × b of two 3-vectors: ``np.cross``'s products and differences in the same order
-    (the same result), without its axis and broadcasting machinery, which took most of this
-    module's time per stereo frame."""
-    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
 def _transform(x: FloatArray, y: FloatArray, z: FloatArray, origin: FloatArray) -> FloatArray:
     """``transform(np.column_stack([x, y, z]), origin)``, in fewer steps."""
     T = np.eye(4)
@@ -74,15 +66,15 @@ def frames_from_corner_points(corners_xyz: ArrayLike) -> SupportFrames:
     Q1, Q2, Q3 = Q
     M = 0.5 * (Q1 + Q2)
     r_r2 = 0.5 * (Q3 + M)
-    n_r2 = _unit(_cross(Q1 - Q3, Q2 - Q3), "Q3Q1 × Q3Q2")
+    n_r2 = _unit(cross3(Q1 - Q3, Q2 - Q3), "Q3Q1 × Q3Q2")
     o_r2 = _unit(M - Q3, "Q3M")
-    a_r2 = _cross(n_r2, o_r2)
+    a_r2 = cross3(n_r2, o_r2)
     # Q3M lies in the triangle's plane, so n ⟂ o exactly; the cross product keeps it a rotation.
 
     r_cap = 0.5 * (Q3 + Q2)
     n_cap = _unit(Q2 - Q3, "Q3Q2")
     o_cap = n_r2
-    a_cap = _cross(n_cap, o_cap)
+    a_cap = cross3(n_cap, o_cap)
     return SupportFrames(
         T_points_from_r2=_transform(n_r2, o_r2, a_r2, r_r2),
         T_points_from_cap=_transform(n_cap, o_cap, a_cap, r_cap),

@@ -11,11 +11,10 @@ from capturekit.core.camera.calibration import (
     circle_centre_shift_px,
     marker_points_board,
     refine_marker_centres,
-    rotation_angle_deg,
     true_calibration,
 )
 from capturekit.core.camera.pinhole import PinholeCamera, project
-from capturekit.core.spatial.frames import transform_from_pose
+from capturekit.core.spatial.frames import rotation_angle_deg, transform_from_pose
 
 
 def test_marker_points_row_by_row(paper):

@@ -92,3 +92,34 @@ def test_transform_from_columns_reads_back_a_pose_written_as_columns():
         np.testing.assert_allclose(
             transform_from_columns(cols, "x", 1), transform(R.as_matrix(), p), atol=1e-12
         )
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 5))
+def test_quaternion_reorder_round_trips_and_matches_scipy(seed, n):
+    from capturekit.core.spatial.frames import quat_wxyz_from_xyzw, quat_xyzw_from_wxyz
+
+    rot = Rotation.random(n, random_state=seed)
+    xyzw = rot.as_quat()
+    wxyz = quat_wxyz_from_xyzw(xyzw)
+    np.testing.assert_array_equal(wxyz[:, 0], xyzw[:, 3])
+    np.testing.assert_array_equal(quat_xyzw_from_wxyz(wxyz), xyzw)
+    np.testing.assert_array_equal(quat_wxyz_from_xyzw(quat_xyzw_from_wxyz(wxyz)), wxyz)
+    np.testing.assert_array_equal(rot.as_quat(scalar_first=True), wxyz)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 2))
+def test_quaternion_rotation_angle_agrees_with_the_matrix_one(seed):
+    from capturekit.core.spatial.frames import (
+        quat_wxyz_from_rotation,
+        rotation_angle_deg,
+        rotation_angle_deg_from_quats,
+    )
+
+    rot, ref = Rotation.random(6, random_state=seed), Rotation.random(random_state=seed + 1)
+    by_quat = rotation_angle_deg_from_quats(
+        quat_wxyz_from_rotation(rot), quat_wxyz_from_rotation(ref)
+    )
+    by_matrix = rotation_angle_deg(ref.as_matrix(), rot.as_matrix())
+    np.testing.assert_allclose(by_quat, by_matrix, atol=1e-5)
