@@ -70,7 +70,7 @@ uniform float gain;
 uniform float albedo[8];
 uniform float panel_grid_albedo;
 uniform float panel_cell;
-uniform float panel_gap;
+uniform float panel_grid_line_width_m;
 uniform float marker_albedo;
 uniform vec2 marker_origin;
 uniform float marker_spacing;
@@ -98,7 +98,7 @@ void main() {
     if (v_material == 1) {  // solar panel: cells in a metal grid
         vec2 c = v_uv / panel_cell;
         vec2 f = abs(fract(c + 0.5) - 0.5) * panel_cell;  // distance to nearest grid line
-        float d = min(f.x, f.y) - 0.5 * panel_gap;
+        float d = min(f.x, f.y) - 0.5 * panel_grid_line_width_m;
         a = mix(a, panel_grid_albedo, coverage(d, fw));
     } else if (v_material == 5) {  // calibration board: circular markers on white
         vec2 g = (v_uv - marker_origin) / marker_spacing;
@@ -267,7 +267,7 @@ class Renderer:
         _set(prog, "albedo", values)
         _set(prog, "panel_grid_albedo", alb.panel_grid)
         _set(prog, "panel_cell", c.panel_cell)
-        _set(prog, "panel_gap", c.panel_gap)
+        _set(prog, "panel_grid_line_width_m", c.panel_grid_line_width_m)
         _set(prog, "marker_albedo", alb.board_marker)
 
     def _make_stars(self) -> moderngl.VertexArray | None:

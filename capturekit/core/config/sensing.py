@@ -110,7 +110,7 @@ class RenderConfig:
     exposure: float = param(1.0, gt=0.0, le=100.0, doc="grey levels per unit radiance / 255")
     msaa_samples: int = param(4, ge=0, le=16, doc="multisample anti-aliasing of edges")
     panel_cell: float = param(0.10, gt=0.0, le=1.0, doc="solar-cell pitch, m")
-    panel_gap: float = param(0.008, ge=0.0, le=0.1, doc="grid line width, m")
+    panel_grid_line_width_m: float = param(0.008, ge=0.0, le=0.1, doc="grid line width, m")
     stars: int = param(400, ge=0, le=100000, doc="stars on the sky")
     star_brightness: float = param(120.0, ge=0.0, le=255.0, doc="grey level of the brightest")
     earth: bool = param(False, doc="draw the Earth (nadir, +z of Σ_O2) in the background")
