@@ -18,7 +18,7 @@ Interface (what the simulation loop and the closed-loop stage call)::
     #   arm.joint_command (the planner's joint set point).
 
 Modes. ``HOLD`` is today's ``JointHold`` (the same torques, bit for bit). ``CAPTURE``
-(statuses ``REACH``, ``APPROACH``, ``SETTLE``) runs ``core.arm_planning.CapturePlanner`` and a
+(statuses ``REACH``, ``APPROACH``, ``SETTLE``) runs ``core.arm.planner.CapturePlanner`` and a
 computed-torque servo on its set point: τ = H_m (Θ̈_d + K_p e + K_d ė) + c_m with DART's
 joint-space inertia H_m and Coriolis term c_m, clipped to each link's ``max_torque``.
 When the planner is ready, the gripper closes: if the true Σ_E is within the grasp envelope
@@ -40,7 +40,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.arm.capture import T_cap_from_grasp, grasp_error
-from capturekit.core.arm.planning import CapturePhase, CapturePlanner, ChaserInertia, TargetEstimate
+from capturekit.core.arm.momentum import ChaserInertia
+from capturekit.core.arm.planner import CapturePhase, CapturePlanner
+from capturekit.core.arm.target_motion import TargetEstimate
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.control import JointHold, NavState
 from capturekit.core.spatial.frames import FloatArray, invert_transform, transform_from_pose
@@ -122,8 +124,8 @@ class ArmController:
         self._hold_torques = self._hold.torques
         self.planner = CapturePlanner(scenario, self.kind, self.dt)
         frames = target_support_frames(scenario.target)
-        self.T_target_from_cap = frames.T_w_from_cap
-        self.T_r2_from_cap = invert_transform(frames.T_w_from_r2) @ frames.T_w_from_cap
+        self.T_target_from_cap = frames.T_points_from_cap
+        self.T_r2_from_cap = invert_transform(frames.T_points_from_r2) @ frames.T_points_from_cap
         self.T_cap_from_grasp = T_cap_from_grasp(scenario.capture)
         self.T_link6_from_ee = models.arm.T_link6_from_ee
         cfg = scenario.capture.arm
@@ -255,9 +257,9 @@ class ArmController:
 
     def T_cap_from_ee(self) -> FloatArray:
         """The true Σ_E in the true Σ_Cap now."""
-        T_w_e = self.models.links[5].getTransform().matrix() @ self.T_link6_from_ee
-        T_w_cap = self.models.target_body.getTransform().matrix() @ self.T_target_from_cap
-        out: FloatArray = invert_transform(T_w_cap) @ T_w_e
+        T_o2_from_ee = self.models.links[5].getTransform().matrix() @ self.T_link6_from_ee
+        T_o2_from_cap = self.models.target_body.getTransform().matrix() @ self.T_target_from_cap
+        out: FloatArray = invert_transform(T_o2_from_cap) @ T_o2_from_ee
         return out
 
     def ee_error_in_cap(self) -> FloatArray:

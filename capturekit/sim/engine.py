@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -176,7 +176,7 @@ def _project_root_twist(
 
 
 def _project_rigid_body(
-    R_w_b: Mat3,
+    R_o2_from_base: Mat3,
     inertia_body_inv: Mat3,
     mass: float,
     position: Sequence[float],
@@ -187,7 +187,7 @@ def _project_rigid_body(
     hp = h_world[3:]
     p_x_hp = cross_vec3(position, hp)
     L_cm = (hl[0] - p_x_hp[0], hl[1] - p_x_hp[1], hl[2] - p_x_hp[2])
-    omega = mat3_vec(R_w_b, mat3_vec(inertia_body_inv, mat3_t_vec(R_w_b, L_cm)))
+    omega = mat3_vec(R_o2_from_base, mat3_vec(inertia_body_inv, mat3_t_vec(R_o2_from_base, L_cm)))
     return [*omega, hp[0] / mass, hp[1] / mass, hp[2] / mass]
 
 
@@ -240,6 +240,35 @@ def _add_impulse(
     ]
 
 
+@dataclass
+class _RunLog:
+    """The hot loop's per-row logs (lists, appended to in place), stacked once at the end."""
+
+    qc: list[FloatArray] = field(default_factory=list)
+    dqc: list[FloatArray] = field(default_factory=list)
+    qt: list[list[float]] = field(default_factory=list)
+    dqt: list[list[float]] = field(default_factory=list)
+    link6: list[FloatArray] = field(default_factory=list)
+    hc: list[list[float]] = field(default_factory=list)
+    ht: list[list[float]] = field(default_factory=list)
+    cmd: list[tuple[float, ...]] = field(default_factory=list)  # base f, τ (body); joints; target
+
+    def stacked(self, n_steps: int) -> tuple[FloatArray, ...]:
+        """(qc, dqc, qt, dqt, link6, total momentum, commands) as arrays of n_steps + 1 rows
+        (the commands' last row, after the last step, is zero)."""
+        cmd_rows = np.zeros((n_steps + 1, 6 + 6 + 3))
+        cmd_rows[:n_steps] = np.asarray(self.cmd, dtype=float).reshape(n_steps, 15)
+        return (
+            np.array(self.qc, dtype=float),
+            np.array(self.dqc, dtype=float),
+            np.array(self.qt, dtype=float),
+            np.array(self.dqt, dtype=float),
+            np.array(self.link6, dtype=float),
+            np.array(self.hc, dtype=float) + np.array(self.ht, dtype=float),
+            cmd_rows,
+        )
+
+
 class Simulator:
     """One mission run: models, initial state, controllers and the stepping loop.
 
@@ -265,8 +294,8 @@ class Simulator:
         self._set_initial_state()
         m = self.models
         frames = target_support_frames(scenario.target)
-        self.T_target_from_r2 = frames.T_w_from_r2
-        self.T_target_from_cap = frames.T_w_from_cap
+        self.T_target_from_r2 = frames.T_points_from_r2
+        self.T_target_from_cap = frames.T_points_from_cap
         self.T_base_from_r1 = m.arm.T_base_from_r1
         self.T_link6_from_ee = m.arm.T_link6_from_ee
         M = m.chaser.getMassMatrix()
@@ -335,16 +364,52 @@ class Simulator:
         )
 
     def run(self, progress: ProgressCallback | None = None) -> SimulationResult:
-        """Step to the scenario's duration; one truth row per control step.
+        """Step to the scenario's duration; one truth row per control step."""
+        sim = self.scenario.simulation
+        n_steps = round(sim.duration_s * sim.control_rate_hz)
+        samplers = self._samplers_by_period()
+        log = _RunLog()
+        wall = self._hot_loop(n_steps, samplers, log, progress)
+        if progress is not None:
+            progress(n_steps, n_steps)
+        dt_ctrl = 1.0 / sim.control_rate_hz
+        t = np.arange(n_steps + 1, dtype=float) * dt_ctrl
+        truth = self._truth(t, *log.stacked(n_steps))
+        return SimulationResult(truth=truth, wall_time_s=wall, steps=n_steps)
 
-        The per-step arithmetic is on plain Python floats (``*_l`` lists, ``Vec3`` tuples):
-        a step handles dozens of 3- and 6-vectors, and numpy's ~1 µs dispatch per
-        operation on them cost more than DART's step. Rows are logged into lists and
-        stacked once at the end.
+    def _samplers_by_period(self) -> list[tuple[int, Sampler]]:
+        """Each sampler with its period in control steps (its rate must divide the control
+        rate)."""
+        sim = self.scenario.simulation
+        samplers: list[tuple[int, Sampler]] = []
+        for sampler in self.samplers:
+            per = sim.control_rate_hz / sampler.rate_hz
+            if abs(per - round(per)) > 1e-9 or round(per) < 1:
+                raise ScenarioError(
+                    f"vision.rate_hz: expected a divisor of simulation.control_rate_hz "
+                    f"({sim.control_rate_hz}), got {sampler.rate_hz}"
+                )
+            samplers.append((round(per), sampler))
+        return samplers
+
+    def _hot_loop(
+        self,
+        n_steps: int,
+        samplers: list[tuple[int, Sampler]],
+        log: _RunLog,
+        progress: ProgressCallback | None,
+    ) -> float:
+        """The hot loop: every control step of the run, logged into ``log``; returns the
+        loop's wall time (s).
+
+        The one long function of the simulator, on purpose: it runs once per control step
+        (~10⁵ times a run), so its per-step work stays inline and on plain Python floats
+        (``*_l`` lists, ``Vec3`` tuples): a step handles dozens of 3- and 6-vectors, and
+        numpy's ~1 µs dispatch per operation on them cost more than DART's step. DART's
+        bound methods are looked up once before the loop; rows go into lists.
         """
         sc, m = self.scenario, self.models
         sim = sc.simulation
-        n_steps = round(sim.duration_s * sim.control_rate_hz)
         n_rows = n_steps + 1
         dt_ctrl = 1.0 / sim.control_rate_hz
         dt = m.world.getTimeStep()
@@ -374,14 +439,8 @@ class Simulator:
         n_constraints = m.world.getConstraintSolver().getNumConstraints
         max_f, max_t = sc.approach.max_force, sc.approach.max_torque
 
-        log_qc: list[FloatArray] = []
-        log_dqc: list[FloatArray] = []
-        log_qt: list[list[float]] = []
-        log_dqt: list[list[float]] = []
-        log_link6: list[FloatArray] = []
-        log_hc: list[list[float]] = []
-        log_ht: list[list[float]] = []
-        log_cmd: list[tuple[float, ...]] = []  # base force, torque (body); joints; target
+        log_qc, log_dqc, log_qt, log_dqt = log.qc, log.dqc, log.qt, log.dqt
+        log_link6, log_hc, log_ht, log_cmd = log.link6, log.hc, log.ht, log.cmd
 
         qc, dqc = chaser_q(), chaser_dq()
         qt_l, dqt_l = target_q().tolist(), target.getVelocities().tolist()
@@ -396,15 +455,6 @@ class Simulator:
         tau_target_body: list[float] = [0.0, 0.0, 0.0]
         zero3: Vec3 = (0.0, 0.0, 0.0)
         report_every = max(1, n_steps // 200)
-        samplers: list[tuple[int, Sampler]] = []
-        for sampler in self.samplers:
-            per = sim.control_rate_hz / sampler.rate_hz
-            if abs(per - round(per)) > 1e-9 or round(per) < 1:
-                raise ScenarioError(
-                    f"vision.rate_hz: expected a divisor of simulation.control_rate_hz "
-                    f"({sim.control_rate_hz}), got {sampler.rate_hz}"
-                )
-            samplers.append((round(per), sampler))
         step_wrench: list[tuple[Sequence[float], Sequence[float]]] = []
         t_wall = time.perf_counter()
         for k in range(n_rows):
@@ -510,22 +560,7 @@ class Simulator:
                     monitor.after_step(k * dt_ctrl + (sub + 1) * dt)
             if progress is not None and k % report_every == 0:
                 progress(k, n_steps)
-        cmd_rows = np.zeros((n_rows, 6 + 6 + 3))
-        cmd_rows[:n_steps] = np.asarray(log_cmd, dtype=float).reshape(n_steps, 15)
-        logged = (
-            np.array(log_qc, dtype=float),
-            np.array(log_dqc, dtype=float),
-            np.array(log_qt, dtype=float),
-            np.array(log_dqt, dtype=float),
-            np.array(log_link6, dtype=float),
-            np.array(log_hc, dtype=float) + np.array(log_ht, dtype=float),
-            cmd_rows,
-        )
-        wall = time.perf_counter() - t_wall
-        if progress is not None:
-            progress(n_steps, n_steps)
-        truth = self._truth(np.arange(n_rows, dtype=float) * dt_ctrl, *logged)
-        return SimulationResult(truth=truth, wall_time_s=wall, steps=n_steps)
+        return time.perf_counter() - t_wall
 
     def _truth(
         self,
@@ -542,15 +577,15 @@ class Simulator:
         n = t.shape[0]
         rot_b = Rotation.from_rotvec(qc[:, :3])
         rot_t = Rotation.from_rotvec(qt[:, :3])
-        T_w_b = np.tile(np.eye(4), (n, 1, 1))
-        T_w_b[:, :3, :3], T_w_b[:, :3, 3] = rot_b.as_matrix(), qc[:, 3:6]
-        T_w_t = np.tile(np.eye(4), (n, 1, 1))
-        T_w_t[:, :3, :3], T_w_t[:, :3, 3] = rot_t.as_matrix(), qt[:, 3:6]
-        T_r1_w = invert_transform(T_w_b @ self.T_base_from_r1)
-        T_r1_r2 = T_r1_w @ T_w_t @ self.T_target_from_r2
-        T_r1_cap = T_r1_w @ T_w_t @ self.T_target_from_cap
-        T_w_e = link6 @ self.T_link6_from_ee
-        T_r1_e = T_r1_w @ T_w_e
+        T_o2_from_base = np.tile(np.eye(4), (n, 1, 1))
+        T_o2_from_base[:, :3, :3], T_o2_from_base[:, :3, 3] = rot_b.as_matrix(), qc[:, 3:6]
+        T_o2_from_target = np.tile(np.eye(4), (n, 1, 1))
+        T_o2_from_target[:, :3, :3], T_o2_from_target[:, :3, 3] = rot_t.as_matrix(), qt[:, 3:6]
+        T_r1_from_o2 = invert_transform(T_o2_from_base @ self.T_base_from_r1)
+        T_r1_from_r2 = T_r1_from_o2 @ T_o2_from_target @ self.T_target_from_r2
+        T_r1_from_cap = T_r1_from_o2 @ T_o2_from_target @ self.T_target_from_cap
+        T_o2_from_ee = link6 @ self.T_link6_from_ee
+        T_r1_from_ee = T_r1_from_o2 @ T_o2_from_ee
 
         def quat(T: FloatArray) -> FloatArray:
             return quat_wxyz_from_rotation(Rotation.from_matrix(T[:, :3, :3]))
@@ -567,14 +602,14 @@ class Simulator:
             target_quat_wxyz=quat_wxyz_from_rotation(rot_t),
             target_velocity_xyz=dqt[:, 3:6],
             target_omega_xyz=dqt[:, :3],
-            r1_r2_position_xyz=T_r1_r2[:, :3, 3],
-            r1_r2_quat_wxyz=quat(T_r1_r2),
-            r1_cap_position_xyz=T_r1_cap[:, :3, 3],
-            r1_cap_quat_wxyz=quat(T_r1_cap),
-            ee_position_xyz=T_w_e[:, :3, 3],
-            ee_quat_wxyz=quat(T_w_e),
-            r1_ee_position_xyz=T_r1_e[:, :3, 3],
-            r1_ee_quat_wxyz=quat(T_r1_e),
+            r1_r2_position_xyz=T_r1_from_r2[:, :3, 3],
+            r1_r2_quat_wxyz=quat(T_r1_from_r2),
+            r1_cap_position_xyz=T_r1_from_cap[:, :3, 3],
+            r1_cap_quat_wxyz=quat(T_r1_from_cap),
+            ee_position_xyz=T_o2_from_ee[:, :3, 3],
+            ee_quat_wxyz=quat(T_o2_from_ee),
+            r1_ee_position_xyz=T_r1_from_ee[:, :3, 3],
+            r1_ee_quat_wxyz=quat(T_r1_from_ee),
             momentum_linear_xyz=h[:, 3:],
             momentum_angular_xyz=h[:, :3],
             base_force_xyz=cmd[:, :3],

@@ -25,7 +25,11 @@ from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory, transform_from_columns
-from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
+from capturekit.core.spatial.frames import (
+    FloatArray,
+    quat_wxyz_from_rotation,
+    rotation_from_quat_wxyz,
+)
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import record_stage
@@ -152,9 +156,9 @@ def _ee_in_cap(cols: dict[str, FloatArray], k: int, T_cap_from_grasp: FloatArray
     position and rotation vector in Σ_Cap axes, zero at the grasp; Fig. 19), in m and deg."""
     from capturekit.core.arm.capture import grasp_error
 
-    T_r1_cap = transform_from_columns(cols, "r1_cap", k)
-    T_r1_ee = transform_from_columns(cols, "r1_ee", k)
-    e = grasp_error(np.linalg.inv(T_r1_cap) @ T_r1_ee, T_cap_from_grasp)
+    T_r1_from_cap = transform_from_columns(cols, "r1_cap", k)
+    T_r1_from_ee = transform_from_columns(cols, "r1_ee", k)
+    e = grasp_error(np.linalg.inv(T_r1_from_cap) @ T_r1_from_ee, T_cap_from_grasp)
     return [*e[:3].tolist(), *np.degrees(e[3:]).tolist()]
 
 
@@ -423,7 +427,7 @@ def _events(
     T_true = np.tile(np.eye(4), (t.size, 1, 1))
     T_true[:, :3, 3] = np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"])
     q = np.column_stack([table[f"r1_r2_quat_{c}"] for c in "wxyz"])
-    T_true[:, :3, :3] = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    T_true[:, :3, :3] = rotation_from_quat_wxyz(q).as_matrix()
     statuses = [a.status for a in gnc.arrivals]
     reached_truth = next(
         (float(t[i]) for i in range(t.size) if gnc.within_thresholds(T_true[i])), None
