@@ -39,6 +39,7 @@ from capturekit.core.campaign.spec import (
 )
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import atomic_path
+from capturekit.io.resources import PackagedFolder, packaged_file
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -315,5 +316,6 @@ PAPER_CAMPAIGN = "paper2010-campaign"
 
 
 def default_campaign_path() -> Path:
-    """``pipelines/paper2010-campaign.toml`` in a checkout."""
-    return Path(__file__).resolve().parents[2] / "pipelines" / f"{PAPER_CAMPAIGN}.toml"
+    """The paper's campaign, ``pipelines/paper2010-campaign.toml`` (installed: the package's
+    copy, beside the scenario its ``scenario`` key names)."""
+    return packaged_file(PackagedFolder.PIPELINES, f"{PAPER_CAMPAIGN}.toml")

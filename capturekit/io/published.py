@@ -8,8 +8,9 @@ from typing import Any
 import tomllib
 
 from capturekit.errors import ArtifactError
+from capturekit.io.resources import PackagedFolder, packaged_file
 
-PUBLISHED = Path(__file__).resolve().parents[2] / "data" / "paper2010-published.toml"
+PUBLISHED = packaged_file(PackagedFolder.DATA, "paper2010-published.toml")
 
 
 def read_published(path: Path = PUBLISHED) -> dict[str, Any]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -13,17 +12,14 @@ import tomllib
 from capturekit.core.config.scenario import Scenario, apply_override, scenario_from_dict
 from capturekit.errors import ScenarioError
 from capturekit.io.atomic import atomic_write_bytes
+from capturekit.io.resources import PackagedFolder, packaged_file
 
 PAPER_SCENARIO = "paper2010"
 
 
 def default_scenario_path() -> Path:
-    """The paper's scenario: ``pipelines/paper2010.toml`` in a checkout, else the copy
-    installed with the package."""
-    repo = Path(__file__).resolve().parents[2] / "pipelines" / f"{PAPER_SCENARIO}.toml"
-    if repo.is_file():
-        return repo
-    return Path(str(resources.files("capturekit") / "pipelines" / f"{PAPER_SCENARIO}.toml"))
+    """The paper's scenario, ``pipelines/paper2010.toml`` (installed: the package's copy)."""
+    return packaged_file(PackagedFolder.PIPELINES, f"{PAPER_SCENARIO}.toml")
 
 
 def parse_override(text: str) -> tuple[str, Any]:
