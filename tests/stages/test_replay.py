@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -176,9 +175,81 @@ def test_unknown_algorithm_is_refused_before_work(tmp_path):
         replay(ReplayConfig(_short(1.0), tmp_path / "r", algorithm="nope", quiet=True))
 
 
-def test_docs_name_the_stage():
-    assert (REPO / "docs" / "closed-loop-schema.md").exists()
-    assert Path(REPO / "capturekit" / "stages" / "replay.py").exists()
+def _xyz(columns, prefix, mask=slice(None)):
+    return np.column_stack([columns[f"{prefix}_{c}"][mask] for c in "xyz"])
+
+
+def test_the_table_bag_and_events_read_back_and_agree(truth_run):
+    """closed_loop.parquet (schema, units, rows), closed_loop.bag (topics, stamps, values)
+    and events.json (counts and figures) of one run, read back, tell the same story."""
+    import pyarrow.parquet as pq
+    from rosbags.rosbag2 import Reader
+
+    from capturekit.io.parquet import read_table
+    from capturekit.io.rosbag import read_joint_states, read_pose_series
+    from capturekit.stages.replay import CLOSED_LOOP_SCHEMA, closed_loop_columns
+
+    run, _ = truth_run
+    columns, meta = read_table(run / "closed_loop.parquet", CLOSED_LOOP_SCHEMA)
+    events = json.loads((run / "events.json").read_text())
+    specs = closed_loop_columns(12)
+    assert list(columns) == [s.name for s in specs]
+    schema = pq.read_schema(run / "closed_loop.parquet")
+    for spec in specs:
+        assert schema.field(spec.name).metadata[b"unit"].decode() == spec.unit, spec.name
+    expected = ("truth", _short(6.0).seed)
+    assert (meta["sensing"], meta["seed"]) == (events["sensing"], events["seed"]) == expected
+    # 6 s at 10 Hz: GNC instants 0 … 5.9 s.
+    time = columns["time"]
+    np.testing.assert_allclose(time, np.arange(60) * 0.1, atol=1e-9)
+
+    bag = run / "closed_loop.bag"
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert set(counts) == {
+        "/truth/target_pose", "/nav/target_pose", "/vision/target_pose",
+        "/joint_states", "/tf", "/tf_static",
+    }  # fmt: skip
+    stamps_ns = np.round(time * 1e9).astype(np.int64)
+    truth = read_pose_series(bag, "/truth/target_pose")
+    assert truth.frame_id == "r1"
+    np.testing.assert_array_equal(truth.stamps_ns, stamps_ns)
+    np.testing.assert_array_equal(truth.positions_xyz, _xyz(columns, "r1_r2_position"))
+    estimated = np.isfinite(columns["est_r1_r2_position_x"])
+    assert 0 < estimated.sum() < time.size  # no estimate before the first pose
+    nav = read_pose_series(bag, "/nav/target_pose")
+    np.testing.assert_array_equal(nav.stamps_ns, stamps_ns[estimated])
+    np.testing.assert_array_equal(nav.positions_xyz, _xyz(columns, "est_r1_r2_position", estimated))
+    # Vision poses are stamped with their image time.
+    measured = np.isfinite(columns["meas_r1_r2_position_x"])
+    vision = read_pose_series(bag, "/vision/target_pose")
+    assert vision.stamps_ns.size == measured.sum() == events["measurements"]["ok"]
+    np.testing.assert_array_equal(
+        vision.stamps_ns, np.round(columns["meas_time"][measured] * 1e9).astype(np.int64)
+    )
+    np.testing.assert_array_equal(
+        vision.positions_xyz, _xyz(columns, "meas_r1_r2_position", measured)
+    )
+    assert columns["meas_accepted"].sum() == events["measurements"]["accepted"]
+    joint_stamps, joints = read_joint_states(bag, "/joint_states")
+    np.testing.assert_array_equal(joint_stamps, stamps_ns)
+    angles = np.column_stack([columns[f"joint_angle_{j}"] for j in range(1, 7)])
+    np.testing.assert_array_equal(joints, angles)
+
+    # events.json's figures are those of the table's approach rows.
+    phase = columns["phase"]
+    approach = np.isin(phase, ["approach", "station_keep"]) & estimated
+    assert events["approach_started_s"] == pytest.approx(time[approach][0])
+    overall = events["tracking"]["overall"]
+    assert overall["samples"] == approach.sum()
+    pos_err = np.linalg.norm(_xyz(columns, "err_position", approach), axis=1)
+    att_err = np.linalg.norm(_xyz(columns, "err_attitude", approach), axis=1)
+    assert overall["position_max_m"] == pytest.approx(pos_err.max(), rel=1e-12)
+    assert overall["attitude_max_deg"] == pytest.approx(att_err.max(), rel=1e-12)
+    nees = events["nees"]
+    assert nees["dof"] == 6 and nees["samples"] == approach.sum()
+    assert nees["mean"] == pytest.approx(columns["nees"][approach].mean(), rel=1e-12)
+    assert nees["lower"] < 6.0 < nees["upper"]
 
 
 def test_the_paper_mission_is_captured_on_ideal_measurements(tmp_path):
