@@ -9,6 +9,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from capturekit.errors import ScenarioError
@@ -83,10 +84,29 @@ def test_force_and_a_subset_of_stages(mission_copy):
         run_mission(replace(mission_copy, stages=("nope",)))
 
 
-def test_vision_frames_matches_the_render_stage(mission_run):
+def test_vision_frames_matches_the_render_stage(mission_run, tmp_path):
+    """The count run plans PNG frames with is what render wrote: rows, bag pairs, times."""
+    import pandas as pd
+    from rosbags.rosbag2 import Reader
+
+    from capturekit.io.rosbag import STEREO_TOPICS
+    from capturekit.stages.render import vision_rows
+    from capturekit.stages.simulate import SimulateConfig, simulate
+
     config, _ = mission_run
-    assert vision_frames(config.scenario) == 9
-    assert vision_frames(short(75.0)) == 301
+    frames = pd.read_parquet(config.run_dir / "frames.parquet")
+    n = vision_frames(config.scenario)
+    assert n == len(frames)
+    rate = config.scenario.vision.rate_hz
+    assert frames["time"].to_numpy() == pytest.approx(np.arange(n) / rate, abs=1e-9)
+    with Reader(config.run_dir / "images.bag") as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    for image_topic, _info in STEREO_TOPICS.values():
+        assert counts[image_topic] == n
+    # A duration off the vision grid: render's rows of that truth, without rendering.
+    sc = short(1.3)
+    truth = simulate(SimulateConfig(sc, tmp_path / "off_grid", quiet=True)).truth
+    assert vision_frames(sc) == vision_rows(sc, truth).size
 
 
 def test_same_scenario_and_seed_give_the_same_parquet_content(mission_run, tmp_path):
