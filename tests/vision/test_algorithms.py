@@ -40,9 +40,11 @@ def test_registry_and_user_algorithms(scene):
         REGISTRY.pop("test-only")
 
 
-@pytest.mark.parametrize(
-    ("name", "pos_tol", "att_tol"), [("paper", 0.06, 10.0), ("subpixel", 0.012, 1.5)]
-)
+# Largest pose error of each algorithm at the initial state: position (m), attitude (deg).
+ACCURACY = [("paper", 0.06, 10.0), ("subpixel", 0.012, 1.5)]
+
+
+@pytest.mark.parametrize(("name", "pos_tol", "att_tol"), ACCURACY)
 def test_pose_at_the_initial_state(scene, name, pos_tol, att_tol):
     T_true = truth_r1_r2(scene)
     for seed in range(3):
@@ -75,22 +77,44 @@ def test_hidden_support_is_never_a_pose(scene, name):
     assert m.status is not MeasurementStatus.OK
 
 
-@pytest.mark.parametrize("name", ["paper", "subpixel"])
-def test_drowned_in_noise_is_never_a_wrong_pose(scene, name):
+def _pair_with_noise(scene, sigma, seed):
+    """The initial state's clean pair with image noise of standard deviation ``sigma``."""
     from dataclasses import replace
 
     from capturekit.core.camera.noise import add_noise, frame_rng
 
-    sc = scene["scenario"]
-    loud = replace(sc.noise, variance=140.0**2)
-    pair = [
-        add_noise(scene["clean"][cam], loud, frame_rng(1, 0, i))
+    loud = replace(scene["scenario"].noise, variance=sigma**2)
+    return [
+        add_noise(scene["clean"][cam], loud, frame_rng(seed, 0, i))
         for i, cam in enumerate(("base_left", "base_right"))
     ]
-    m = get_algorithm(name)(scene["ctx"]).measure(*pair)
-    if m.ok:
-        dp, da = pose_error(m.T_r1_from_r2, truth_r1_r2(scene))
-        assert np.abs(dp).max() < 0.1 and np.abs(da).max() < 10.0
+
+
+@pytest.mark.parametrize("name", ["paper", "subpixel"])
+def test_drowned_in_noise_is_no_pose(scene, name):
+    for seed in range(3):
+        m = get_algorithm(name)(scene["ctx"]).measure(*_pair_with_noise(scene, 140.0, seed))
+        assert m.status is not MeasurementStatus.OK, seed
+        assert np.isnan(m.T_r1_from_r2).all(), seed  # no pose to use by mistake
+
+
+@pytest.mark.parametrize(("name", "pos_tol", "att_tol"), ACCURACY)
+def test_at_the_edge_of_the_noise_a_pose_is_right_or_refused(scene, name, pos_tol, att_tol):
+    """At σ = 28 grey levels (the paper's 20 is 400 of variance) some of these pairs are
+    recognised and some are not: every recognised one is as accurate as at the paper's
+    noise, none is a wrong pose."""
+    T_true = truth_r1_r2(scene)
+    recognised = 0
+    seeds = range(10)
+    for seed in seeds:
+        m = get_algorithm(name)(scene["ctx"]).measure(*_pair_with_noise(scene, 28.0, seed))
+        if not m.ok:
+            continue
+        recognised += 1
+        dp, da = pose_error(m.T_r1_from_r2, T_true)
+        assert np.abs(dp).max() < pos_tol, (seed, dp)
+        assert np.abs(da).max() < att_tol, (seed, da)
+    assert 0 < recognised < len(seeds)
 
 
 def test_side_wall_correction_removes_the_thickness_bias(scene):
