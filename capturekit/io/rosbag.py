@@ -24,6 +24,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from capturekit.core.mission.tf_tree import StaticFrame
 from capturekit.core.mission.truth import TruthTrajectory
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_path
@@ -86,16 +87,6 @@ def transform_stamped(ns: int, parent: str, child: str, p: np.ndarray, q_wxyz: n
             ),
         ),
     )
-
-
-@dataclass(frozen=True)
-class StaticFrame:
-    """A fixed transform for /tf_static: ``child`` in ``parent``."""
-
-    parent: str
-    child: str
-    position_xyz: np.ndarray
-    quat_wxyz: np.ndarray
 
 
 class BagWriter:

@@ -24,6 +24,7 @@ from scipy.stats import chi2
 from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
+from capturekit.core.mission.tf_tree import tf_tree
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory, transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
 from capturekit.errors import ArtifactError, ScenarioError
@@ -270,7 +271,6 @@ def replay(config: ReplayConfig) -> ReplayResult:
     from tqdm import tqdm
 
     from capturekit.sim.engine import Simulator
-    from capturekit.stages.simulate import tf_tree
     from capturekit.vision.algorithms import get_algorithm
 
     sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)

@@ -8,23 +8,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from scipy.spatial.transform import Rotation
-
-from capturekit.core.arm.kinematics import ArmGeometry
-from capturekit.core.camera.pinhole import T_parent_from_camera
-from capturekit.core.config.scenario import MountFrame, Scenario
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.tf_tree import tf_tree
 from capturekit.core.mission.truth import TruthTrajectory
-from capturekit.core.spatial.frames import (
-    FloatArray,
-    invert_transform,
-    quat_wxyz_from_rotation,
-)
-from capturekit.core.spatial.geometry import target_support_frames
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import write_truth
-from capturekit.io.rosbag import StaticFrame, write_truth_bag
+from capturekit.io.rosbag import write_truth_bag
 from capturekit.io.scenario_file import write_scenario
 
 log = logging.getLogger(__name__)
@@ -58,51 +48,6 @@ class SimulateResult:
     @property
     def bag_path(self) -> Path:
         return self.run_dir / TRUTH_BAG
-
-
-def _pose_series(T: FloatArray) -> tuple[FloatArray, FloatArray]:
-    return T[..., :3, 3], quat_wxyz_from_rotation(Rotation.from_matrix(T[..., :3, :3]))
-
-
-def tf_tree(
-    scenario: Scenario, truth: TruthTrajectory
-) -> tuple[dict[str, tuple[str, FloatArray, FloatArray]], list[StaticFrame]]:
-    """The TF tree of a run: o2 → base → link1 … link6 → ee, o2 → target → r2 / cap,
-    base → r1 → cameras."""
-    arm = ArmGeometry.from_config(scenario.chaser)
-    T_base_links = arm.link_transforms_batch(truth.joint_angles_rad)
-    dynamic: dict[str, tuple[str, FloatArray, FloatArray]] = {
-        "base": ("o2", truth.base_position_xyz, truth.base_quat_wxyz),
-        "target": ("o2", truth.target_position_xyz, truth.target_quat_wxyz),
-    }
-    parent = "base"
-    T_prev = np.broadcast_to(np.eye(4), T_base_links[:, 0].shape)
-    for i in range(6):
-        T_rel = invert_transform(T_prev) @ T_base_links[:, i]
-        dynamic[f"link{i + 1}"] = (parent, *_pose_series(T_rel))
-        parent, T_prev = f"link{i + 1}", T_base_links[:, i]
-
-    def static(parent: str, child: str, T: FloatArray) -> StaticFrame:
-        p, q = _pose_series(T)
-        return StaticFrame(parent, child, p, q)
-
-    frames = target_support_frames(scenario.target)
-    statics = [
-        static("base", "r1", arm.T_base_from_r1),
-        static("link6", "ee", arm.T_link6_from_ee),
-        static("target", "r2", frames.T_w_from_r2),
-        static("target", "cap", frames.T_w_from_cap),
-    ]
-    cams = scenario.cameras
-    for name, mount in (
-        ("base_left", cams.base_left),
-        ("base_right", cams.base_right),
-        ("ee_left", cams.ee_left),
-        ("ee_right", cams.ee_right),
-    ):
-        parent = "r1" if mount.parent is MountFrame.R1 else "ee"
-        statics.append(static(parent, f"camera_{name}", T_parent_from_camera(mount)))
-    return dynamic, statics
 
 
 def simulate(config: SimulateConfig) -> SimulateResult:

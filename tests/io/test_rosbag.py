@@ -2,12 +2,12 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
+from capturekit.core.mission.tf_tree import StaticFrame
 from capturekit.errors import ArtifactError
 from capturekit.io.rosbag import (
     TOPIC_CAPTURE_POSE,
     TOPIC_TARGET_POSE,
     TYPESTORE,
-    StaticFrame,
     read_joint_states,
     read_pose_series,
     write_truth_bag,
