@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
@@ -12,21 +11,7 @@ from pathlib import Path
 
 from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
-from capturekit.io.manifest import versions
-
-
-def machine() -> str:
-    """CPU model and core count, for quoting figures."""
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores"
+from capturekit.io.manifest import machine, versions
 
 
 @dataclass(frozen=True)
@@ -129,8 +114,9 @@ class BenchRenderResult:
 def bench_render(config: BenchRenderConfig) -> BenchRenderResult:
     """Stereo pairs per second: clean rendering (baseline), noise, and the whole stage."""
     from capturekit.core.camera.noise import add_noise, frame_rng
+    from capturekit.core.mission.vision_frames import scene_at, vision_rows
     from capturekit.render.renderer import Renderer
-    from capturekit.stages.render import RenderImagesConfig, render_images, scene_at, vision_rows
+    from capturekit.stages.render import RenderImagesConfig, render_images
     from capturekit.stages.simulate import SimulateConfig, simulate
 
     sc = config.scenario

@@ -26,7 +26,7 @@ import numpy as np
 from capturekit.core.campaign.spec import Executor, rss_slope_mb_per_run
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.campaign import default_campaign_path, read_summary
-from capturekit.stages.bench import machine
+from capturekit.io.manifest import machine
 from capturekit.stages.campaign import (
     CampaignConfig,
     CampaignResult,

@@ -19,8 +19,7 @@ from typing import Any
 
 from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
-from capturekit.io.manifest import versions
-from capturekit.stages.bench import machine
+from capturekit.io.manifest import machine, versions
 
 
 @dataclass(frozen=True)

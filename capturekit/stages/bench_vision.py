@@ -18,6 +18,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,15 +31,19 @@ from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.mission.truth import transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, pose_of_transform
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
-from capturekit.io.manifest import record_stage
+from capturekit.io.calibration import read_calibration
+from capturekit.io.manifest import machine, record_stage
+from capturekit.io.parquet import read_table
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
-from capturekit.stages.bench import machine
-from capturekit.stages.measure import frame_info, load_inputs, undistorter, vision_context
+
+if TYPE_CHECKING:
+    from capturekit.vision.algorithms import FrameInfo, VisionContext
 
 log = logging.getLogger(__name__)
 
 BENCH_DIR = "bench"
+FRAMES_SCHEMA = "capturekit.frames/1"
 TARGETS = (("r2", "r1_r2", "R1→R2"), ("cap", "r1_cap", "R1→Cap"))
 
 
@@ -106,9 +111,9 @@ def _score(
 
 def _run(
     factory_name: str,
-    ctx: object,
+    ctx: VisionContext,
     pairs: list[tuple[np.ndarray, np.ndarray]],
-    infos: list[object],
+    infos: list[FrameInfo],
     fresh_each: bool,
 ) -> tuple[list[SupportMeasurement], list[float]]:
     import cv2
@@ -116,16 +121,16 @@ def _run(
     from capturekit.vision.algorithms import get_algorithm
 
     factory = get_algorithm(factory_name)
-    alg = factory(ctx)  # type: ignore[arg-type]
+    alg = factory(ctx)
     results, ms = [], []
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # speed is quoted for one core
     try:
         for (left, right), info in zip(pairs, infos, strict=True):
             if fresh_each:
-                alg = factory(ctx)  # type: ignore[arg-type]
+                alg = factory(ctx)
             t0 = time.perf_counter()
-            results.append(alg.measure(left, right, info))  # type: ignore[arg-type]
+            results.append(alg.measure(left, right, info))
             ms.append((time.perf_counter() - t0) * 1e3)
     finally:
         cv2.setNumThreads(threads)
@@ -135,6 +140,7 @@ def _run(
 def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     """Run the studies and write ``bench/vision.{md,csv}`` (and ``initial.{md,csv}``)."""
     from capturekit.vision.algorithms import available, get_algorithm
+    from capturekit.vision.context import frame_info, undistorter, vision_context
 
     sc, run_dir = config.scenario, config.run_dir
     t_start = time.perf_counter()
@@ -144,14 +150,15 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
         get_algorithm(name)  # an unknown name is one clear error, before any work
     if "paper" not in names:
         names = ("paper", *names)  # the speed baseline
-    frames, calibration = load_inputs(sc, run_dir)
-    ctx = vision_context(sc, calibration, frames)
+    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
+    calibration = read_calibration(run_dir / "calibration.json")
+    ctx = vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0))
     # Decode (and undistort, as measure does) first, so that only the algorithms are timed.
     undistort = undistorter(sc, calibration)
     pairs = [undistort.pair(f.left, f.right) for f in read_stereo_frames(run_dir / "images.bag")]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
-    infos = [frame_info(sc, frames, k) for k in range(len(pairs))]
+    infos = [frame_info(sc, scene_state_from_columns(sc, frames, k)) for k in range(len(pairs))]
     recorded = []
     for name in names:
         results, ms = _run(name, ctx, pairs, infos, fresh_each=False)
@@ -191,6 +198,7 @@ def _initial_study(
 ) -> list[AlgorithmScore]:
     """Frame 0 rendered once, measured under independent noise draws (no tracking)."""
     from capturekit.render.renderer import Renderer
+    from capturekit.vision.context import frame_info, undistorter, vision_context
 
     state = scene_state_from_columns(sc, frames, 0)
     renderer = Renderer(sc)
@@ -205,11 +213,11 @@ def _initial_study(
             for c, img in enumerate(clean)
         )
         pairs.append(undistort.pair(left, right))
-    ctx = vision_context(sc, calibration, frames)
+    ctx = vision_context(sc, calibration, state)
     rows = np.zeros(seeds, int)
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
     scores = []
-    infos = [frame_info(sc, frames, 0)] * seeds
+    infos = [frame_info(sc, state)] * seeds
     for name in names:
         results, ms = _run(name, ctx, pairs, infos, fresh_each=True)
         scores.append(_score(name, results, ms, truth))

@@ -16,25 +16,17 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.measurement import SupportMeasurement
-from capturekit.core.camera.pinhole import PinholeCamera, project, projection_matrix
 from capturekit.core.config.scenario import Scenario
-from capturekit.core.mission.scene import T_r1_from_camera, scene_state_from_columns
+from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.mission.truth import ColumnSpec
-from capturekit.core.spatial.frames import (
-    FloatArray,
-    quat_wxyz_from_rotation,
-    rotation_from_quat_wxyz,
-)
-from capturekit.core.spatial.geometry import support_centre_triangle, target_corner_points
+from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration
 from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_table, write_table
 from capturekit.io.rosbag import POSE_STAMPED, open_bag, pose_stamped, read_stereo_frames
-from capturekit.vision.undistort import Undistorter
 
 log = logging.getLogger(__name__)
 
@@ -99,99 +91,19 @@ def _pose_columns(T: FloatArray) -> list[float]:
     return [*T[:3, 3].tolist(), *q.tolist()]
 
 
-def reference_points(
-    scenario: Scenario, frames: dict[str, np.ndarray]
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Pr1/Pr2 in the left and right images: from the scenario, else from the first frame's
-    truth (the centre triangle's centroid, and a point on the panel 0.15 m from its root
-    edge, projected), standing in for the operator's click."""
-    v = scenario.vision
-    given = (v.pr1_left, v.pr2_left, v.pr1_right, v.pr2_right)
-    if all(p is not None for p in given):
-        return tuple(np.asarray(p, float) for p in given)  # type: ignore[return-value]
-    state = scene_state_from_columns(scenario, frames, 0)
-    T_t = state.bodies["target"]
-    tgt = scenario.target
-    Q = support_centre_triangle(tgt)
-    root = max(Q[0, 1], Q[1, 1]) + 0.5 * tgt.support.bar_width + tgt.panel.gap
-    # Near the root: the panel's far parts leave the image at close range.
-    on_panel = np.array([0.0, root + min(0.15, 0.5 * tgt.panel.length), 0.0])
-    pts_body = np.vstack([Q.mean(axis=0), on_panel])
-    pts = pts_body @ T_t[:3, :3].T + T_t[:3, 3]
-    K = PinholeCamera.from_config(scenario.cameras).K
-    out = []
-    for cam in ("base_left", "base_right"):
-        uv = project(projection_matrix(K, state.cameras[cam]), pts)
-        out += [uv[0], uv[1]]
-    derived = tuple(out)
-    return tuple(  # type: ignore[return-value]
-        np.asarray(g, float) if g is not None else d for g, d in zip(given, derived, strict=True)
-    )
-
-
-def vision_context(
-    scenario: Scenario, calibration: StereoCalibration, frames: dict[str, np.ndarray]
-) -> object:
-    """The algorithms' context: calibration, reference points, support geometry, and the
-    lighting the chaser knows at the first frame."""
-    from capturekit.vision.algorithms import VisionContext
-    from capturekit.vision.walls import Illumination
-
-    cams, render = scenario.cameras, scenario.render
-    P = target_corner_points(scenario.target)
-    return VisionContext(
-        calibration,
-        cams.width_px,
-        cams.height_px,
-        *reference_points(scenario, frames),
-        scenario.target.support.bar_thickness,
-        support_centre_triangle(scenario.target),
-        np.linalg.norm(P[0::2] - P[1::2], axis=1),
-        Illumination(sun_direction_r1(scenario, frames, 0), render.ambient, render.sun_irradiance),
-    )
-
-
-def sun_direction_r1(scenario: Scenario, frames: dict[str, np.ndarray], row: int) -> FloatArray:
-    """The Sun's direction in Σ_R1 at a frame: the Sun in Σ_O2 seen from the base's attitude
-    (Σ_R1 is parallel to the base), as the chaser's attitude determination knows it."""
-    s = np.asarray(scenario.render.sun_direction, float)
-    R = rotation_from_quat_wxyz([frames[f"base_quat_{c}"][row] for c in "wxyz"]).as_matrix()
-    return np.asarray(R.T @ (s / np.linalg.norm(s)))
-
-
-def frame_info(scenario: Scenario, frames: dict[str, np.ndarray], row: int) -> object:
-    """The per-frame knowledge passed to the algorithms."""
-    from capturekit.vision.algorithms import FrameInfo
-
-    return FrameInfo(sun_direction_r1(scenario, frames, row))
-
-
-def load_inputs(
-    scenario: Scenario, run_dir: Path
-) -> tuple[dict[str, np.ndarray], StereoCalibration]:
-    """frames.parquet and calibration.json of a run."""
-    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
-    return frames, read_calibration(run_dir / "calibration.json")
-
-
-def undistorter(scenario: Scenario, calibration: StereoCalibration) -> Undistorter:
-    """The images' undistortion with the calibrated lens model (a pass-through when the
-    calibration has none); measure and bench vision both use it."""
-    cams = scenario.cameras
-    return Undistorter(calibration, cams.width_px, cams.height_px)
-
-
 def measure(config: MeasureConfig) -> MeasureResult:
     """Run one algorithm over the recorded stereo pairs of a run."""
     from tqdm import tqdm
 
     from capturekit.vision.algorithms import get_algorithm
+    from capturekit.vision.context import frame_info, undistorter, vision_context
 
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     factory = get_algorithm(config.algorithm)
-    frames, calibration = load_inputs(sc, run_dir)
+    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
+    calibration = read_calibration(run_dir / "calibration.json")
     undistort = undistorter(sc, calibration)
-    algorithm = factory(vision_context(sc, calibration, frames))  # type: ignore[arg-type]
+    algorithm = factory(vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0)))
     n = int(frames["frame"].size)
     latency_ns = round(sc.vision.latency_s * 1e9)
     rows: list[list[object]] = []
@@ -212,8 +124,9 @@ def measure(config: MeasureConfig) -> MeasureResult:
                     "does not match frames.parquet"
                 )
             left, right = undistort.pair(frame.left, frame.right)
+            info = frame_info(sc, scene_state_from_columns(sc, frames, frame.index))
             t_frame = time.perf_counter()
-            m = algorithm.measure(left, right, frame_info(sc, frames, frame.index))  # type: ignore[arg-type]
+            m = algorithm.measure(left, right, info)
             total_ms = (time.perf_counter() - t_frame) * 1e3
             results.append((frame.index, m))
             rows.append(
@@ -297,6 +210,3 @@ def _write_vision_bag(
                         ns,
                         pose_stamped(ns, "r1", np.array(pos_q[:3]), np.array(pos_q[3:])),
                     )
-
-
-__all__ = ["T_r1_from_camera"]

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any, Literal, cast
 import numpy as np
 
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ArtifactError, CaptureKitError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
@@ -43,7 +44,7 @@ from capturekit.io.images import write_png
 from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_table
 from capturekit.io.rosbag import StereoFrame, read_stereo_frames
-from capturekit.stages.measure import FRAMES_SCHEMA, vision_context
+from capturekit.stages.measure import FRAMES_SCHEMA
 
 if TYPE_CHECKING:
     from collections.abc import Generator
@@ -286,6 +287,7 @@ def step_pictures(config: StepPicturesConfig) -> StepPicturesResult:
     """Pictures of the paper's steps on one frame of a run, into ``run_dir/figures``."""
     from capturekit.vision import steps
     from capturekit.vision.algorithms import PaperAlgorithm
+    from capturekit.vision.context import vision_context
 
     t0 = time.perf_counter()
     sc, side, index = config.scenario, config.side, config.frame
@@ -297,7 +299,9 @@ def step_pictures(config: StepPicturesConfig) -> StepPicturesResult:
     if not 0 <= index < n:
         raise ScenarioError(f"--frame {index}: out of range (0..{n - 1})")
     calibration = read_calibration(run_dir / "calibration.json")
-    algorithm = PaperAlgorithm(vision_context(sc, calibration, frames))  # type: ignore[arg-type]
+    algorithm = PaperAlgorithm(
+        vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0))
+    )
     pair = _track_to(run_dir / "images.bag", np.asarray(frames["stamp_ns"]), index, algorithm)
     pr1, pr2 = (np.asarray(p, float) for p in algorithm.refs[side])
     noisy = pair.left if side == "left" else pair.right

@@ -17,9 +17,10 @@ import numpy as np
 
 from capturekit.core.camera.pinhole import PinholeCamera
 from capturekit.core.config.scenario import Scenario
-from capturekit.core.mission.scene import SceneState, T_r1_from_camera, scene_state
+from capturekit.core.mission.scene import SceneState, T_r1_from_camera
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
-from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.core.mission.vision_frames import scene_at, vision_rows
+from capturekit.errors import ScenarioError
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.images import write_png
 from capturekit.io.manifest import record_stage
@@ -82,32 +83,6 @@ def frame_columns() -> list[ColumnSpec]:
         ColumnSpec("time", "s", "image time from the start of the run"),
         *truth,
     ]
-
-
-def vision_rows(scenario: Scenario, truth: TruthTrajectory) -> np.ndarray:
-    """Truth row of each vision instant: multiples of 1 / vision rate from t = 0."""
-    rate, ctrl = scenario.vision.rate_hz, scenario.simulation.control_rate_hz
-    per = ctrl / rate
-    if abs(per - round(per)) > 1e-9:
-        raise ScenarioError(
-            f"vision.rate_hz: expected a divisor of simulation.control_rate_hz ({ctrl}), got {rate}"
-        )
-    rows = np.arange(0, truth.n_rows, round(per))
-    expected = np.arange(rows.size) / rate
-    if rows.size == 0 or np.abs(truth.time_s[rows] - expected).max() > 1e-9:
-        raise ArtifactError("truth.parquet: rows are not on the control-rate grid from t = 0")
-    return rows
-
-
-def scene_at(scenario: Scenario, truth: TruthTrajectory, row: int) -> SceneState:
-    return scene_state(
-        scenario,
-        truth.base_position_xyz[row],
-        truth.base_quat_wxyz[row],
-        truth.joint_angles_rad[row],
-        truth.target_position_xyz[row],
-        truth.target_quat_wxyz[row],
-    )
 
 
 def _pairs(

@@ -7,6 +7,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from capturekit.core.camera.noise import add_noise, frame_rng
+from capturekit.core.mission.vision_frames import scene_at
 from capturekit.errors import ArtifactError
 from capturekit.io.images import read_png
 from capturekit.io.parquet import read_table
@@ -22,7 +23,6 @@ from capturekit.stages.render import (
     FRAMES_SCHEMA,
     RenderImagesConfig,
     render_images,
-    scene_at,
 )
 from capturekit.stages.simulate import SimulateConfig, simulate
 from tests.conftest import short

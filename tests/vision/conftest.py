@@ -17,15 +17,14 @@ pytest.importorskip("cv2")
 def scene():
     """The paper's initial state, its clean stereo pair and the algorithms' context."""
     from capturekit.render.renderer import Renderer
-    from capturekit.stages.measure import vision_context
+    from capturekit.vision.context import vision_context
 
     sc = load_scenario()
     state = initial_state(sc)
     renderer = Renderer(sc)
     clean = {cam: renderer.render_state(state, cam) for cam in ("base_left", "base_right")}
     T_t = state.bodies["target"]
-    frames = _frames_of(state, sc)
-    ctx = vision_context(sc, true_calibration(sc), frames)
+    ctx = vision_context(sc, true_calibration(sc), state)
     return {
         "scenario": sc,
         "state": state,
@@ -34,22 +33,6 @@ def scene():
         "ctx": ctx,
         "T_target": T_t,
     }
-
-
-def _frames_of(state, sc):
-    from scipy.spatial.transform import Rotation
-
-    cols = {}
-    for name, prefix in (("base", "base"), ("target", "target")):
-        T = state.bodies[name]
-        q = Rotation.from_matrix(T[:3, :3]).as_quat(canonical=True)
-        for c, v in zip("xyz", T[:3, 3], strict=True):
-            cols[f"{prefix}_position_{c}"] = np.array([v])
-        for c, v in zip("wxyz", [q[3], q[0], q[1], q[2]], strict=True):
-            cols[f"{prefix}_quat_{c}"] = np.array([v])
-    for k, th in enumerate(np.radians(sc.chaser.arm.initial_joint_angles_deg), start=1):
-        cols[f"joint_angle_{k}"] = np.array([th])
-    return cols
 
 
 def noisy_pair(scene, seed):

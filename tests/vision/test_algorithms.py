@@ -130,8 +130,7 @@ def test_close_range_measured_from_the_inner_triangle():
     from capturekit.core.mission.scene import initial_state
     from capturekit.io.scenario_file import load_scenario
     from capturekit.render.renderer import Renderer
-    from capturekit.stages.measure import vision_context
-    from tests.vision.conftest import _frames_of
+    from capturekit.vision.context import vision_context
 
     def at(distance):
         # R1 `distance` in front of R2, attitudes aligned (Eq. 49 at 1.6 m).
@@ -156,9 +155,7 @@ def test_close_range_measured_from_the_inner_triangle():
             for i, cam in enumerate(("base_left", "base_right"))
         ]
         if alg is None:
-            alg = get_algorithm("subpixel")(
-                vision_context(sc, true_calibration(sc), _frames_of(state, sc))
-            )
+            alg = get_algorithm("subpixel")(vision_context(sc, true_calibration(sc), state))
         m = alg.measure(*pair)
         assert m.ok, (distance, m.detail)
     renderer.release()

@@ -1,0 +1,41 @@
+"""The vision instants of a run: which truth rows the cameras image, and the scene at one.
+
+The stage ``render`` images the scene at these rows; ``bench render`` times the same
+scenes, so both take them from here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import SceneState, scene_state
+from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.errors import ArtifactError, ScenarioError
+
+
+def vision_rows(scenario: Scenario, truth: TruthTrajectory) -> np.ndarray:
+    """Truth row of each vision instant: multiples of 1 / vision rate from t = 0."""
+    rate, ctrl = scenario.vision.rate_hz, scenario.simulation.control_rate_hz
+    per = ctrl / rate
+    if abs(per - round(per)) > 1e-9:
+        raise ScenarioError(
+            f"vision.rate_hz: expected a divisor of simulation.control_rate_hz ({ctrl}), got {rate}"
+        )
+    rows = np.arange(0, truth.n_rows, round(per))
+    expected = np.arange(rows.size) / rate
+    if rows.size == 0 or np.abs(truth.time_s[rows] - expected).max() > 1e-9:
+        raise ArtifactError("truth.parquet: rows are not on the control-rate grid from t = 0")
+    return rows
+
+
+def scene_at(scenario: Scenario, truth: TruthTrajectory, row: int) -> SceneState:
+    """The scene at one truth row."""
+    return scene_state(
+        scenario,
+        truth.base_position_xyz[row],
+        truth.base_quat_wxyz[row],
+        truth.joint_angles_rad[row],
+        truth.target_position_xyz[row],
+        truth.target_quat_wxyz[row],
+    )
