@@ -241,13 +241,14 @@ def _tracking(err: FloatArray, mask: np.ndarray) -> dict[str, float | int | None
 
 
 def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
+    from capturekit.sim.sensors import TruthSource
     from capturekit.stages import sensors
 
     args = (scenario, sim.T_base_from_r1, sim.T_target_from_r2, sim.T_target_from_cap)
     if config.sensing is Sensing.TRUTH:
-        return sensors.TruthSource(*args)
+        return TruthSource(*args)
     if config.sensing is Sensing.RECORDED:
-        return sensors.RecordedSource(*args, run_dir=config.recorded_run or config.run_dir)
+        return sensors.recorded_source(*args, run_dir=config.recorded_run or config.run_dir)
     from capturekit.io.calibration import read_calibration
 
     cal_path = config.run_dir / "calibration.json"
