@@ -13,7 +13,6 @@ from capturekit.errors import ArtifactError, CaptureKitError
 from capturekit.io.calibration import read_calibration
 from capturekit.io.manifest import read_manifest
 from capturekit.io.scenario_file import load_scenario
-from capturekit.stages import calibrate as stage
 from capturekit.stages.calibrate import CalibrateConfig, calibrate
 
 pytest.importorskip("moderngl")
@@ -120,7 +119,9 @@ def test_corrupt_calibration_is_an_artifact_error(run, tmp_path):
 
 def test_too_few_detections_is_a_clear_error(tmp_path, monkeypatch):
     scenario = load_scenario(None, ["calibration.views=6"])
-    monkeypatch.setattr(stage, "detect_markers", lambda *args: None)
+    from capturekit.vision import calibration as vcal
+
+    monkeypatch.setattr(vcal, "detect_markers", lambda *args: None)
     with pytest.raises(CaptureKitError, match="markers found by both cameras in only 0 of 6"):
         calibrate(CalibrateConfig(scenario, tmp_path, quiet=True))
     assert not (tmp_path / "calibration.json").exists()
