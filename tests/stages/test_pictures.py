@@ -71,20 +71,22 @@ def test_frame_0_pictures(run):
 
 @pytest.mark.parametrize("side", ["left", "right"])
 def test_frame_2_uses_the_tracked_reference_points(run, side):
+    from capturekit.core.mission.scene import scene_state_from_columns
     from capturekit.io.parquet import read_table
     from capturekit.stages.measure import (
         FRAMES_SCHEMA,
         MEASUREMENTS_SCHEMA,
         MeasureConfig,
         measure,
-        reference_points,
     )
+    from capturekit.vision.context import reference_points
 
     sc, run_dir = run
     res = step_pictures(StepPicturesConfig(sc, run_dir, 2, side))
     assert all(p.is_file() for p in res.paths)
     frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
-    pr1_first = reference_points(sc, frames)[0 if side == "left" else 2]
+    first = scene_state_from_columns(sc, frames, 0)
+    pr1_first = reference_points(sc, first)[0 if side == "left" else 2]
     assert not np.allclose(res.pr1, pr1_first)  # tracked, not the first frame's
     # The pictures show exactly what the paper algorithm measures on that frame.
     measure(MeasureConfig(sc, run_dir, "paper", quiet=True))
