@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ArtifactError, CaptureKitError, ScenarioError
 from capturekit.io.atomic import ensure_run_folder
@@ -37,7 +38,8 @@ from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_table
 from capturekit.io.rosbag import StereoFrame, read_stereo_frames
 from capturekit.report.step_figures import EXACT_PICTURES, picture_path, write_step_pictures
-from capturekit.stages.measure import FRAMES_SCHEMA, vision_context
+from capturekit.stages.measure import FRAMES_SCHEMA
+from capturekit.vision.context import vision_context
 
 if TYPE_CHECKING:
     from collections.abc import Generator
@@ -119,7 +121,9 @@ def _pair_and_refs(
     if not 0 <= index < n:
         raise ScenarioError(f"--frame {index}: out of range (0..{n - 1})")
     calibration = read_calibration(run_dir / "calibration.json")
-    algorithm = PaperAlgorithm(vision_context(sc, calibration, frames))  # type: ignore[arg-type]
+    algorithm = PaperAlgorithm(
+        vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0))
+    )
     pair = _track_to(run_dir / "images.bag", np.asarray(frames["stamp_ns"]), index, algorithm)
     pr1, pr2 = (np.asarray(p, float) for p in algorithm.refs[side])
     return pair, pr1, pr2

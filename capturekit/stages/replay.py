@@ -24,6 +24,7 @@ from scipy.stats import chi2
 from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
+from capturekit.core.mission.tf_tree import tf_tree
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory, transform_from_columns
 from capturekit.core.spatial.frames import (
     FloatArray,
@@ -244,13 +245,14 @@ def _tracking(err: FloatArray, mask: np.ndarray) -> dict[str, float | int | None
 
 
 def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
+    from capturekit.sim.sensors import TruthSource
     from capturekit.stages import sensors
 
     args = (scenario, sim.T_base_from_r1, sim.T_target_from_r2, sim.T_target_from_cap)
     if config.sensing is Sensing.TRUTH:
-        return sensors.TruthSource(*args)
+        return TruthSource(*args)
     if config.sensing is Sensing.RECORDED:
-        return sensors.RecordedSource(*args, run_dir=config.recorded_run or config.run_dir)
+        return sensors.recorded_source(*args, run_dir=config.recorded_run or config.run_dir)
     from capturekit.io.calibration import read_calibration
 
     cal_path = config.run_dir / "calibration.json"
@@ -274,7 +276,6 @@ def replay(config: ReplayConfig) -> ReplayResult:
     from tqdm import tqdm
 
     from capturekit.sim.engine import Simulator
-    from capturekit.stages.simulate import tf_tree
     from capturekit.vision.algorithms import get_algorithm
 
     sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
