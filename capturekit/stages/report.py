@@ -32,7 +32,7 @@ from capturekit.core.camera.viewpoint import external_viewpoint
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
-from capturekit.core.spatial.geometry import support_centre_triangle
+from capturekit.core.spatial.geometry import panel_root_y
 from capturekit.errors import ArtifactError
 from capturekit.io.manifest import record_stage
 from capturekit.io.published import read_published
@@ -95,8 +95,7 @@ def _scene_points(
     """Points every view must hold: body origins over the run and the panel's far corners."""
     n = len(states["time"])
     tgt = scenario.target
-    Q = support_centre_triangle(tgt)
-    root = max(Q[0, 1], Q[1, 1]) + 0.5 * tgt.support.bar_width + tgt.panel.gap
+    root = panel_root_y(tgt)
     tip = root + tgt.panel.length
     corners = np.array(
         [[0.0, tip, -0.5 * tgt.panel.height, 1.0], [0.0, tip, 0.5 * tgt.panel.height, 1.0]]

@@ -17,7 +17,11 @@ from capturekit.core.camera.pinhole import PinholeCamera, project, projection_ma
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState
 from capturekit.core.spatial.frames import FloatArray
-from capturekit.core.spatial.geometry import support_centre_triangle, target_corner_points
+from capturekit.core.spatial.geometry import (
+    panel_root_y,
+    support_centre_triangle,
+    target_corner_points,
+)
 from capturekit.vision.algorithms import FrameInfo, VisionContext
 from capturekit.vision.undistort import Undistorter
 from capturekit.vision.walls import Illumination
@@ -35,14 +39,14 @@ def reference_points(scenario: Scenario, first: SceneState) -> ReferencePoints:
     if all(p is not None for p in given):
         pr1_l, pr2_l, pr1_r, pr2_r = (np.asarray(p, float) for p in given)
         return pr1_l, pr2_l, pr1_r, pr2_r
-    T_o2_target = first.bodies["target"]
+    T_o2_from_target = first.bodies["target"]
     tgt = scenario.target
     Q = support_centre_triangle(tgt)
-    root = max(Q[0, 1], Q[1, 1]) + 0.5 * tgt.support.bar_width + tgt.panel.gap
+    root = panel_root_y(tgt)
     # Near the root: the panel's far parts leave the image at close range.
     on_panel = np.array([0.0, root + min(0.15, 0.5 * tgt.panel.length), 0.0])
     pts_body = np.vstack([Q.mean(axis=0), on_panel])
-    pts_o2 = pts_body @ T_o2_target[:3, :3].T + T_o2_target[:3, 3]
+    pts_o2 = pts_body @ T_o2_from_target[:3, :3].T + T_o2_from_target[:3, 3]
     K = PinholeCamera.from_config(scenario.cameras).K
     uv = {
         cam: project(projection_matrix(K, first.cameras[cam]), pts_o2)

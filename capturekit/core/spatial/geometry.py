@@ -48,6 +48,13 @@ def _frame_along(p0: FloatArray, p1: FloatArray) -> FloatArray:
     return transform(np.column_stack([x, y, z]), 0.5 * (p0 + p1))
 
 
+def panel_root_y(target: TargetConfig) -> float:
+    """y of the solar panel's root edge in the target body frame: beside the support's right
+    bar (its centre line at Q1–Q2, half a bar width) and the panel's clearance."""
+    Q = support_centre_triangle(target)
+    return float(max(Q[0, 1], Q[1, 1]) + 0.5 * target.support.bar_width + target.panel.gap)
+
+
 def support_centre_triangle(target: TargetConfig) -> FloatArray:
     """(3, 3) rows Q1, Q2, Q3 of the support's centre line, target body frame."""
     s = target.support
@@ -82,7 +89,7 @@ def target_solids(target: TargetConfig) -> list[Solid]:
         size = np.array([sup.bar_thickness, sup.bar_width, np.linalg.norm(b - a) + ext])
         solids.append(Solid(name, SolidKind.BOX, transform(R, 0.5 * (a + b)), size, "support"))
     panel = target.panel
-    root_y = max(Q1[1], Q2[1]) + 0.5 * sup.bar_width + panel.gap
+    root_y = panel_root_y(target)
     centre = np.array([0.0, root_y + 0.5 * panel.length, 0.5 * (Q1[2] + Q2[2])])
     solids.append(
         Solid(
