@@ -158,92 +158,114 @@ def _machine_cpu() -> tuple[float, float]:
     return busy, t.user + t.system + t.children_user + t.children_system
 
 
+_Timed = tuple[CampaignResult, Any]  # a campaign's result and its summary rows
+
+
+def _timed_campaign(
+    config: BenchCampaignConfig,
+    path: Path,
+    out: Path,
+    executor: Executor,
+    workers: int,
+    phases: list[dict[str, Any]],
+) -> _Timed:
+    """One campaign of the benchmark; its wall time and the others' CPU load go to phases."""
+    cpu0, t0 = _machine_cpu(), time.perf_counter()
+    res = campaign(
+        CampaignConfig(
+            path,
+            out,
+            config.runs,
+            executor,
+            workers,
+            None,
+            config.overrides,
+            report=False,
+            quiet=config.quiet,
+        )
+    )
+    wall = time.perf_counter() - t0
+    busy, ours = (b - a for a, b in zip(cpu0, _machine_cpu(), strict=True))
+    phases.append(
+        {
+            "name": out.name,
+            "workers": workers,
+            "runs_wall_s": round(res.runs_wall_s, 3),
+            "startup_s": round(res.executor.startup_s, 3),
+            # CPU time of other processes while it ran, as a share of the machine.
+            "foreign_load": round(max(0.0, busy - ours) / (wall * (os.cpu_count() or 1)), 3),
+        }
+    )
+    return res, read_summary(out)
+
+
+def _result(
+    config: BenchCampaignConfig,
+    path: Path,
+    local: _Timed,
+    ones: list[_Timed],
+    manys: list[_Timed],
+    phases: list[dict[str, Any]],
+) -> BenchCampaignResult:
+    """The figures: the fastest 1- and K-worker campaigns, identity of all, memory slope."""
+    i1 = min(range(len(ones)), key=lambda i: ones[i][0].runs_wall_s)
+    ik = min(range(len(manys)), key=lambda i: manys[i][0].runs_wall_s)
+    (one, rows_1), (many, _) = ones[i1], manys[ik]
+    differing = sorted(
+        {i for _, rows in (*ones, *manys) for i in _compare(rows_1, rows)}
+        | set(_compare(rows_1, local[1]))
+    )
+    mem = rows_1.sort_values("worker_run_number")
+    later = mem[mem["worker_run_number"] >= 2]
+    return BenchCampaignResult(
+        machine=machine(),
+        campaign=path.name + (f" with {' '.join(config.overrides)}" if config.overrides else ""),
+        runs=config.runs,
+        workers=config.workers,
+        dask_1_s=one.runs_wall_s,
+        dask_k_s=many.runs_wall_s,
+        dask_1_all_s=tuple(round(r.runs_wall_s, 2) for r, _ in ones),
+        dask_k_all_s=tuple(round(r.runs_wall_s, 2) for r, _ in manys),
+        local_s=local[0].runs_wall_s,
+        startup_1_s=one.executor.startup_s,
+        startup_k_s=many.executor.startup_s,
+        speedup=one.runs_wall_s / many.runs_wall_s,
+        speedup_with_startup=(one.runs_wall_s + one.executor.startup_s)
+        / (many.runs_wall_s + many.executor.startup_s),
+        mean_run_s=float(rows_1["run_wall_time_s"].mean()),
+        identical=not differing,
+        differing_runs=tuple(differing),
+        failed_runs=int((rows_1["status"] != "ok").sum()),
+        rss_first_mb=float(mem["worker_rss_mb"].iloc[0]),
+        rss_last_mb=float(mem["worker_rss_mb"].iloc[-1]),
+        rss_slope_mb_per_run=rss_slope_mb_per_run(
+            later["worker_run_number"], later["worker_rss_mb"]
+        ),
+        probes=many.executor.probes,
+        phases=tuple(phases),
+        foreign_load_1=phases[1 + 2 * i1]["foreign_load"],
+        foreign_load_k=phases[2 + 2 * ik]["foreign_load"],
+    )
+
+
 def bench_campaign(config: BenchCampaignConfig) -> BenchCampaignResult:
+    """The same campaign in-process, on 1 Dask worker and on K; ``config.out`` as JSON."""
     path = config.campaign_path or default_campaign_path()
     with tempfile.TemporaryDirectory(prefix="capturekit-bench-campaign-") as tmp:
         phases: list[dict[str, Any]] = []
 
-        def run(name: str, executor: Executor, workers: int) -> tuple[CampaignResult, Any]:
-            out = Path(tmp) / name
-            cpu0, t0 = _machine_cpu(), time.perf_counter()
-            res = campaign(
-                CampaignConfig(
-                    path,
-                    out,
-                    config.runs,
-                    executor,
-                    workers,
-                    None,
-                    config.overrides,
-                    report=False,
-                    quiet=config.quiet,
-                )
-            )
-            wall = time.perf_counter() - t0
-            busy, ours = (b - a for a, b in zip(cpu0, _machine_cpu(), strict=True))
-            phases.append(
-                {
-                    "name": name,
-                    "workers": workers,
-                    "runs_wall_s": round(res.runs_wall_s, 3),
-                    "startup_s": round(res.executor.startup_s, 3),
-                    # CPU time of other processes while it ran, as a share of the machine.
-                    "foreign_load": round(
-                        max(0.0, busy - ours) / (wall * (os.cpu_count() or 1)), 3
-                    ),
-                }
-            )
-            return res, read_summary(out)
+        def run(name: str, executor: Executor, workers: int) -> _Timed:
+            return _timed_campaign(config, path, Path(tmp) / name, executor, workers, phases)
 
         # 1 and K workers alternate, `repeats` times each; the fastest of each counts (the
         # machine is shared: other jobs only ever slow a campaign down).
         # The local campaign first: it warms the file cache for the others.
-        local, rows_l = run("local", Executor.LOCAL, 1)
+        local = run("local", Executor.LOCAL, 1)
         ones, manys = [], []
         for r in range(config.repeats):
             ones.append(run(f"dask-1-{r}", Executor.DASK, 1))
             manys.append(run(f"dask-{config.workers}-{r}", Executor.DASK, config.workers))
-        i1 = min(range(len(ones)), key=lambda i: ones[i][0].runs_wall_s)
-        ik = min(range(len(manys)), key=lambda i: manys[i][0].runs_wall_s)
-        (one, rows_1), (many, _) = ones[i1], manys[ik]
-        load_1 = phases[1 + 2 * i1]["foreign_load"]
-        load_k = phases[2 + 2 * ik]["foreign_load"]
-        differing = sorted(
-            {i for _, rows in (*ones, *manys) for i in _compare(rows_1, rows)}
-            | set(_compare(rows_1, rows_l))
-        )
-        mem = rows_1.sort_values("worker_run_number")
-        later = mem[mem["worker_run_number"] >= 2]
-        result = BenchCampaignResult(
-            machine=machine(),
-            campaign=path.name
-            + (f" with {' '.join(config.overrides)}" if config.overrides else ""),
-            runs=config.runs,
-            workers=config.workers,
-            dask_1_s=one.runs_wall_s,
-            dask_k_s=many.runs_wall_s,
-            dask_1_all_s=tuple(round(r.runs_wall_s, 2) for r, _ in ones),
-            dask_k_all_s=tuple(round(r.runs_wall_s, 2) for r, _ in manys),
-            local_s=local.runs_wall_s,
-            startup_1_s=one.executor.startup_s,
-            startup_k_s=many.executor.startup_s,
-            speedup=one.runs_wall_s / many.runs_wall_s,
-            speedup_with_startup=(one.runs_wall_s + one.executor.startup_s)
-            / (many.runs_wall_s + many.executor.startup_s),
-            mean_run_s=float(rows_1["run_wall_time_s"].mean()),
-            identical=not differing,
-            differing_runs=tuple(differing),
-            failed_runs=int((rows_1["status"] != "ok").sum()),
-            rss_first_mb=float(mem["worker_rss_mb"].iloc[0]),
-            rss_last_mb=float(mem["worker_rss_mb"].iloc[-1]),
-            rss_slope_mb_per_run=rss_slope_mb_per_run(
-                later["worker_run_number"], later["worker_rss_mb"]
-            ),
-            probes=many.executor.probes,
-            phases=tuple(phases),
-            foreign_load_1=load_1,
-            foreign_load_k=load_k,
-        )
+        result = _result(config, path, local, ones, manys, phases)
     ensure_run_folder(config.out.parent)
     payload = {"benchmark": "campaign", **asdict(result), "versions": campaign_versions()}
     atomic_write_bytes(config.out, (json.dumps(payload, indent=2, default=str) + "\n").encode())
