@@ -29,16 +29,17 @@ from capturekit.core.mission.metrics import AXES, ErrorSummary, pose_errors, spe
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.mission.truth import transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, pose_of_transform
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
-from capturekit.io.manifest import record_stage
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
+from capturekit.stages._common import record_stage
 from capturekit.stages.bench import machine
 from capturekit.stages.measure import frame_info, load_inputs, undistorter, vision_context
 
 log = logging.getLogger(__name__)
 
-BENCH_DIR = "bench"
+BENCH_DIR = Path(catalog.BENCH_VISION_MD.path).parent.as_posix()
 TARGETS = (("r2", "r1_r2", "R1→R2"), ("cap", "r1_cap", "R1→Cap"))
 
 
@@ -148,7 +149,10 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     ctx = vision_context(sc, calibration, frames)
     # Decode (and undistort, as measure does) first, so that only the algorithms are timed.
     undistort = undistorter(sc, calibration)
-    pairs = [undistort.pair(f.left, f.right) for f in read_stereo_frames(run_dir / "images.bag")]
+    pairs = [
+        undistort.pair(f.left, f.right)
+        for f in read_stereo_frames(catalog.IMAGES_BAG.under(run_dir))
+    ]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
     infos = [frame_info(sc, frames, k) for k in range(len(pairs))]
@@ -172,9 +176,7 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     record_stage(
         run_dir,
         "bench_vision",
-        scenario_name=sc.scenario.name,
-        scenario_sha256=sc.digest(),
-        seed=sc.seed,
+        sc,
         wall_time_s=time.perf_counter() - t_start,
         artifacts=[p.relative_to(run_dir).as_posix() for p in paths],
         extra={"algorithms": list(names), "initial_seeds": config.initial_seeds},

@@ -11,7 +11,6 @@ docs/calibration.md has the method and the figures.
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,13 +36,14 @@ from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.spatial.frames import FloatArray, invert_transform, transform
 from capturekit.errors import CaptureKitError
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import write_calibration
-from capturekit.io.manifest import record_stage
+from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
 
-CALIBRATION_JSON = "calibration.json"
+CALIBRATION_JSON = catalog.CALIBRATION_JSON.path
 POSE_STREAM = 0xCA1B
 """Entropy word of the board-pose random stream: SeedSequence([seed, POSE_STREAM])."""
 FRAME_BASE = 1 << 30
@@ -315,7 +315,6 @@ def calibration_errors(
 def calibrate(config: CalibrateConfig) -> CalibrateResult:
     """Calibrate the base stereo pair from rendered marker images; write calibration.json."""
     import cv2  # heavy: imported only here
-    from tqdm import tqdm
 
     from capturekit.render.renderer import Renderer, RenderItem
 
@@ -342,14 +341,7 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
     renderer = Renderer(scenario, camera)
     try:
         renderer.add_calibration_board(cal.rows, cal.cols, cal.spacing, cal.diameter, cal.margin)
-        with tqdm(
-            total=len(poses),
-            desc="calibrate",
-            unit="view",
-            file=sys.stderr,
-            disable=config.quiet,
-            leave=False,
-        ) as bar:
+        with progress(len(poses), "calibrate", "view", config.quiet) as bar:
             for k, T_r1_from_board in enumerate(poses):
                 found = []
                 for index, T_r1_from_cam in enumerate(
@@ -452,9 +444,7 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
     record_stage(
         run_dir,
         "calibrate",
-        scenario_name=scenario.scenario.name,
-        scenario_sha256=scenario.digest(),
-        seed=seed,
+        scenario,
         wall_time_s=wall,
         artifacts=[CALIBRATION_JSON],
         extra={

@@ -31,7 +31,6 @@ import os
 import shlex
 import shutil
 import socket
-import sys
 import time
 import traceback
 import uuid
@@ -58,6 +57,7 @@ from capturekit.core.campaign.spec import (
 )
 from capturekit.core.config.scenario import Scenario
 from capturekit.errors import CaptureKitError, ScenarioError
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.campaign import (
     SUMMARY_DIR,
@@ -74,17 +74,18 @@ from capturekit.io.campaign import (
 )
 from capturekit.io.manifest import sha256_file, versions
 from capturekit.io.scenario_file import load_scenario
+from capturekit.stages._common import progress
 
 log = logging.getLogger(__name__)
 
-CAMPAIGN_JSON = "campaign.json"
-CAMPAIGN_TOML = "campaign.toml"
-BASE_SCENARIO = "base_scenario.toml"
-PLAN_PARQUET = "plan.parquet"
-RUNS_DIR = "runs"
-RERUNS_DIR = "reruns"
-EVENTS_JSON = "events.json"
-CLOSED_LOOP = "closed_loop.parquet"
+CAMPAIGN_JSON = catalog.CAMPAIGN_JSON.path
+CAMPAIGN_TOML = catalog.CAMPAIGN_TOML.path
+BASE_SCENARIO = catalog.BASE_SCENARIO_TOML.path
+PLAN_PARQUET = catalog.PLAN_PARQUET.path
+RUNS_DIR = catalog.RUNS_DIR.path
+RERUNS_DIR = catalog.RERUNS_DIR.path
+EVENTS_JSON = catalog.EVENTS_JSON.path
+CLOSED_LOOP = catalog.CLOSED_LOOP_PARQUET.path
 MAX_ATTEMPTS = 3
 """Local pool: tries of a run whose worker process died before it is recorded as an error."""
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
@@ -249,7 +250,7 @@ def _write_chaser_calibration(chaser: Scenario, run_dir: Path, source: Calibrati
     from capturekit.io.calibration import write_calibration
 
     extra = {"source": "nominal: the exact model of the undrifted cameras (campaign)"}
-    write_calibration(run_dir / "calibration.json", true_calibration(chaser), extra)
+    write_calibration(catalog.CALIBRATION_JSON.under(run_dir), true_calibration(chaser), extra)
 
 
 def _drop(run_dir: Path, patterns: Sequence[str]) -> None:
@@ -641,7 +642,6 @@ def run_folder(out_dir: Path, index: int) -> Path:
 
 def campaign(config: CampaignConfig) -> CampaignResult:
     """Plan, run what is not finished, and write the report."""
-    from tqdm import tqdm
 
     if config.workers < 1:
         raise CaptureKitError(f"campaign: --workers: expected >= 1, got {config.workers}")
@@ -670,14 +670,7 @@ def campaign(config: CampaignConfig) -> CampaignResult:
     )
     counts = {"ok": 0, "error": 0}
     t0 = time.perf_counter()
-    with tqdm(
-        total=len(tasks),
-        desc="campaign",
-        unit="run",
-        file=sys.stderr,
-        disable=config.quiet,
-        leave=False,
-    ) as bar:
+    with progress(len(tasks), "campaign", "run", config.quiet) as bar:
 
         def on_row(row: dict[str, Any]) -> None:
             status = "ok" if row.get("status") == "ok" else "error"

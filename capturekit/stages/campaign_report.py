@@ -24,12 +24,13 @@ from capturekit.core.campaign.spec import (
     wilson_interval,
 )
 from capturekit.errors import ArtifactError
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_write_bytes
 from capturekit.io.campaign import read_summary
 from capturekit.stages.campaign import CAMPAIGN_JSON, RERUNS_DIR, replay_command, rerun_command
 
-REPORT_MD = "report.md"
-FIGURES = "figures"
+REPORT_MD = catalog.CAMPAIGN_REPORT_MD.path
+FIGURES = catalog.CAMPAIGN_FIGURES_DIR.path
 CONFIDENCE = 0.95
 MAX_FAILED_DETAIL = 50
 """Failed runs listed one by one (all are in the table); the rest are counted."""

@@ -8,7 +8,6 @@ poses at the image stamps, for evo and Foxglove).
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,19 +28,20 @@ from capturekit.core.spatial.frames import (
 )
 from capturekit.core.spatial.geometry import support_centre_triangle, target_corner_points
 from capturekit.errors import ArtifactError
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration
-from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_table, write_table
 from capturekit.io.rosbag import POSE_STAMPED, open_bag, pose_stamped, read_stereo_frames
+from capturekit.stages._common import progress, record_stage
 from capturekit.vision.undistort import Undistorter
 
 log = logging.getLogger(__name__)
 
-MEASUREMENTS_PARQUET = "measurements.parquet"
-MEASUREMENTS_SCHEMA = "capturekit.measurements/1"
-VISION_BAG = "vision.bag"
-FRAMES_SCHEMA = "capturekit.frames/1"
+MEASUREMENTS_PARQUET = catalog.MEASUREMENTS_PARQUET.path
+MEASUREMENTS_SCHEMA = catalog.MEASUREMENTS_PARQUET.schema_id
+VISION_BAG = catalog.VISION_BAG.path
+FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
 STEPS = ("median", "canny", "hough", "recognise", "refine", "triangulate", "frames")
 _CORNERS = tuple(f"p{k}" for k in range(1, 7))
 
@@ -170,8 +170,8 @@ def load_inputs(
     scenario: Scenario, run_dir: Path
 ) -> tuple[dict[str, np.ndarray], StereoCalibration]:
     """frames.parquet and calibration.json of a run."""
-    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
-    return frames, read_calibration(run_dir / "calibration.json")
+    frames, _ = read_table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
+    return frames, read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
 
 
 def undistorter(scenario: Scenario, calibration: StereoCalibration) -> Undistorter:
@@ -183,7 +183,6 @@ def undistorter(scenario: Scenario, calibration: StereoCalibration) -> Undistort
 
 def measure(config: MeasureConfig) -> MeasureResult:
     """Run one algorithm over the recorded stereo pairs of a run."""
-    from tqdm import tqdm
 
     from capturekit.vision.algorithms import get_algorithm
 
@@ -197,18 +196,12 @@ def measure(config: MeasureConfig) -> MeasureResult:
     rows: list[list[object]] = []
     results: list[tuple[int, SupportMeasurement]] = []
     t0 = time.perf_counter()
-    with tqdm(
-        total=n,
-        desc=f"measure {config.algorithm}",
-        unit="pair",
-        file=sys.stderr,
-        disable=config.quiet,
-        leave=False,
-    ) as bar:
-        for frame in read_stereo_frames(run_dir / "images.bag"):
+    with progress(n, f"measure {config.algorithm}", "pair", config.quiet) as bar:
+        for frame in read_stereo_frames(catalog.IMAGES_BAG.under(run_dir)):
             if frame.index >= n or int(frames["stamp_ns"][frame.index]) != frame.stamp_ns:
                 raise ArtifactError(
-                    f"{run_dir / 'images.bag'}: frame {frame.index} (stamp {frame.stamp_ns} ns) "
+                    f"{catalog.IMAGES_BAG.under(run_dir)}: frame {frame.index} "
+                    f"(stamp {frame.stamp_ns} ns) "
                     "does not match frames.parquet"
                 )
             left, right = undistort.pair(frame.left, frame.right)
@@ -237,7 +230,8 @@ def measure(config: MeasureConfig) -> MeasureResult:
     wall = time.perf_counter() - t0
     if len(rows) != n:
         raise ArtifactError(
-            f"{run_dir / 'images.bag'}: {len(rows)} stereo pairs, frames.parquet lists {n}"
+            f"{catalog.IMAGES_BAG.under(run_dir)}: {len(rows)} stereo pairs, "
+            f"frames.parquet lists {n}"
         )
     specs = measurement_columns()
     columns = {
@@ -258,9 +252,7 @@ def measure(config: MeasureConfig) -> MeasureResult:
     record_stage(
         run_dir,
         "measure",
-        scenario_name=sc.scenario.name,
-        scenario_sha256=sc.digest(),
-        seed=sc.seed,
+        sc,
         wall_time_s=wall,
         artifacts=[MEASUREMENTS_PARQUET, VISION_BAG],
         extra={"algorithm": config.algorithm, "frames": n, "ok": ok, "ms_per_frame": round(ms, 3)},

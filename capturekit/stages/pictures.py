@@ -37,12 +37,13 @@ import numpy as np
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ArtifactError, CaptureKitError, ScenarioError
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.calibration import read_calibration
 from capturekit.io.images import write_png
-from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_table
 from capturekit.io.rosbag import StereoFrame, read_stereo_frames
+from capturekit.stages._common import record_stage
 from capturekit.stages.measure import FRAMES_SCHEMA, vision_context
 
 if TYPE_CHECKING:
@@ -55,7 +56,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FIGURES_DIR = "figures"
+FIGURES_DIR = catalog.FIGURES_DIR.path
 PICTURES = ("noisy", "filtered", "edges", "lines", "support", "features", "overview")
 SIDES = ("left", "right")
 # Six colours told apart on a dark image, one per support line (LINE_NAMES order).
@@ -292,13 +293,15 @@ def step_pictures(config: StepPicturesConfig) -> StepPicturesResult:
     if side not in SIDES:
         raise ScenarioError(f"--side {side}: expected left or right")
     run_dir = ensure_run_folder(config.run_dir)
-    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
+    frames, _ = read_table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
     n = int(frames["frame"].size)
     if not 0 <= index < n:
         raise ScenarioError(f"--frame {index}: out of range (0..{n - 1})")
-    calibration = read_calibration(run_dir / "calibration.json")
+    calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
     algorithm = PaperAlgorithm(vision_context(sc, calibration, frames))  # type: ignore[arg-type]
-    pair = _track_to(run_dir / "images.bag", np.asarray(frames["stamp_ns"]), index, algorithm)
+    pair = _track_to(
+        catalog.IMAGES_BAG.under(run_dir), np.asarray(frames["stamp_ns"]), index, algorithm
+    )
     pr1, pr2 = (np.asarray(p, float) for p in algorithm.refs[side])
     noisy = pair.left if side == "left" else pair.right
 
@@ -389,9 +392,7 @@ def step_pictures(config: StepPicturesConfig) -> StepPicturesResult:
     record_stage(
         run_dir,
         "pictures",
-        scenario_name=sc.scenario.name,
-        scenario_sha256=sc.digest(),
-        seed=sc.seed,
+        sc,
         wall_time_s=wall,
         artifacts=[p.relative_to(run_dir).as_posix() for p in written],
         extra={

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -20,9 +19,9 @@ from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, T_r1_from_camera, scene_state
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.images import write_png
-from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_truth, write_table
 from capturekit.io.rosbag import (
     STEREO_TOPICS,
@@ -32,13 +31,14 @@ from capturekit.io.rosbag import (
     open_bag,
 )
 from capturekit.render.worker import PairResult, init_worker, render_pair
+from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
 
-IMAGES_BAG = "images.bag"
-FRAMES_PARQUET = "frames.parquet"
-FRAMES_SCHEMA = "capturekit.frames/1"
-PNG_DIR = "png"
+IMAGES_BAG = catalog.IMAGES_BAG.path
+FRAMES_PARQUET = catalog.FRAMES_PARQUET.path
+FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
+PNG_DIR = catalog.PNG_DIR.path
 # Truth columns repeated in frames.parquet: the poses at each image's stamp.
 _FRAME_TRUTH_PREFIXES = (
     "r1_r2_",
@@ -137,10 +137,9 @@ def _pairs(
 
 def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     """Render the base stereo pair at the vision rate: images.bag, frames.parquet, PNGs."""
-    from tqdm import tqdm
 
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
-    truth, meta = read_truth(run_dir / "truth.parquet")
+    truth, meta = read_truth(catalog.TRUTH_PARQUET.under(run_dir))
     if meta.get("scenario_sha256") not in (None, sc.digest()):
         log.warning(
             "truth.parquet was simulated from another scenario than the one given; "
@@ -168,14 +167,7 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     t0 = time.perf_counter()
     with (
         open_bag(run_dir / IMAGES_BAG) as bag,
-        tqdm(
-            total=len(states),
-            desc="render",
-            unit="pair",
-            file=sys.stderr,
-            disable=config.quiet,
-            leave=False,
-        ) as bar,
+        progress(len(states), "render", "pair", config.quiet) as bar,
     ):
         add_stereo_topics(bag)
         for index, noisy, clean in _pairs(sc, states, keep, workers):
@@ -219,9 +211,7 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     record_stage(
         run_dir,
         "render",
-        scenario_name=sc.scenario.name,
-        scenario_sha256=sc.digest(),
-        seed=sc.seed,
+        sc,
         wall_time_s=wall,
         artifacts=artifacts,
         extra={"frames": int(rows.size), "workers": workers},

@@ -11,7 +11,6 @@ from __future__ import annotations
 import enum
 import json
 import logging
-import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -27,20 +26,21 @@ from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory, transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
 from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
-from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import write_table
 from capturekit.io.rosbag import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
+from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
 
-SCENARIO_TOML = "scenario.toml"
-CLOSED_LOOP_PARQUET = "closed_loop.parquet"
-CLOSED_LOOP_SCHEMA = "capturekit.closed_loop/1"
-CLOSED_LOOP_BAG = "closed_loop.bag"
-EVENTS_JSON = "events.json"
-EVENTS_SCHEMA = "capturekit.events/1"
+SCENARIO_TOML = catalog.CLOSED_LOOP_SCENARIO_TOML.path
+CLOSED_LOOP_PARQUET = catalog.CLOSED_LOOP_PARQUET.path
+CLOSED_LOOP_SCHEMA = catalog.CLOSED_LOOP_PARQUET.schema_id
+CLOSED_LOOP_BAG = catalog.CLOSED_LOOP_BAG.path
+EVENTS_JSON = catalog.EVENTS_JSON.path
+EVENTS_SCHEMA = catalog.EVENTS_JSON.schema_id
 WITHIN_RANGE_M = 2.0  # the paper's "closer than 2 m" error bounds
 _GYRO_STREAM = 0x6779  # "gy": the gyro's random stream, apart from the images'
 
@@ -249,7 +249,7 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
         return sensors.RecordedSource(*args, run_dir=config.recorded_run or config.run_dir)
     from capturekit.io.calibration import read_calibration
 
-    cal_path = config.run_dir / "calibration.json"
+    cal_path = catalog.CALIBRATION_JSON.under(config.run_dir)
     if not cal_path.exists():
         raise ArtifactError(
             f"{cal_path}: not found (--sensing vision needs the stereo calibration: "
@@ -267,7 +267,6 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
 
 def replay(config: ReplayConfig) -> ReplayResult:
     """Fly the closed loop and write closed_loop.parquet, closed_loop.bag, events.json."""
-    from tqdm import tqdm
 
     from capturekit.sim.engine import Simulator
     from capturekit.stages.simulate import tf_tree
@@ -320,14 +319,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
     sim.samplers = [source]
     n_steps = round(duration * sc.simulation.control_rate_hz)
     try:
-        with tqdm(
-            total=n_steps,
-            desc=f"replay {config.sensing.value}",
-            unit="step",
-            file=sys.stderr,
-            disable=config.quiet,
-            leave=False,
-        ) as bar:
+        with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
             result = sim.run(progress=lambda k, n: bar.update(k - bar.n))
     finally:
         source.close()
@@ -376,9 +368,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
     record_stage(
         run_dir,
         "replay",
-        scenario_name=sc.scenario.name,
-        scenario_sha256=sc0.digest(),
-        seed=sc.seed,
+        sc0,
         wall_time_s=wall,
         artifacts=[CLOSED_LOOP_PARQUET, CLOSED_LOOP_BAG, EVENTS_JSON],
         extra={

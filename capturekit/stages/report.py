@@ -37,8 +37,9 @@ from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.core.spatial.geometry import support_centre_triangle
 from capturekit.errors import ArtifactError
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_path
-from capturekit.io.manifest import MANIFEST, read_manifest, record_stage
+from capturekit.io.manifest import MANIFEST, read_manifest
 from capturekit.io.parquet import TRUTH_SCHEMA, read_table
 from capturekit.io.published import read_published
 from capturekit.io.scenario_file import load_scenario
@@ -64,18 +65,19 @@ from capturekit.report.tables import (
     measurement_error_table,
     tracking_error_table,
 )
+from capturekit.stages._common import record_stage
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 log = logging.getLogger(__name__)
 
-REPORT_DIR = "report"
-CLOSED_LOOP_PARQUET = "closed_loop.parquet"
-CLOSED_LOOP_SCHEMA = "capturekit.closed_loop/1"
-EVENTS_JSON = "events.json"
-FRAMES_SCHEMA = "capturekit.frames/1"
-MEASUREMENTS_SCHEMA = "capturekit.measurements/1"
+REPORT_DIR = catalog.REPORT_DIR.path
+CLOSED_LOOP_PARQUET = catalog.CLOSED_LOOP_PARQUET.path
+CLOSED_LOOP_SCHEMA = catalog.CLOSED_LOOP_PARQUET.schema_id
+EVENTS_JSON = catalog.EVENTS_JSON.path
+FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
+MEASUREMENTS_SCHEMA = catalog.MEASUREMENTS_PARQUET.schema_id
 # The pictures stage's images of the paper's steps (Figs. 8–12), in the paper's order.
 STEP_PICTURES = (
     ("noisy", "Fig. 8: the noisy image of the left camera"),
@@ -156,7 +158,7 @@ class RunData:
         if self.closed_loop is not None:
             return self.closed_loop
         if self.truth is None:
-            raise ArtifactError(f"{self.run_dir / 'truth.parquet'}: not found")
+            raise ArtifactError(f"{catalog.TRUTH_PARQUET.under(self.run_dir)}: not found")
         return self.truth
 
 
@@ -165,7 +167,7 @@ def _check_run_folder(run_dir: Path) -> None:
         raise ArtifactError(f"{run_dir}: run folder not found")
     if not run_dir.is_dir():
         raise ArtifactError(f"{run_dir}: not a folder")
-    if not (run_dir / MANIFEST).exists() and not (run_dir / "truth.parquet").exists():
+    if not (run_dir / MANIFEST).exists() and not catalog.TRUTH_PARQUET.under(run_dir).exists():
         raise ArtifactError(
             f"{run_dir}: not a run folder (no {MANIFEST}, no truth.parquet); "
             "make one with `capturekit run --run DIR`"
@@ -203,9 +205,9 @@ def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None 
     _check_run_folder(run_dir)
     if scenario is None and (run_dir / "scenario.toml").exists():
         scenario = load_scenario(run_dir / "scenario.toml")
-    truth = _table(run_dir / "truth.parquet", TRUTH_SCHEMA)
-    frames = _table(run_dir / "frames.parquet", FRAMES_SCHEMA)
-    meas = _table(run_dir / "measurements.parquet", MEASUREMENTS_SCHEMA)
+    truth = _table(catalog.TRUTH_PARQUET.under(run_dir), TRUTH_SCHEMA)
+    frames = _table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
+    meas = _table(catalog.MEASUREMENTS_PARQUET.under(run_dir), MEASUREMENTS_SCHEMA)
     cl = _table(run_dir / CLOSED_LOOP_PARQUET, CLOSED_LOOP_SCHEMA)
     return RunData(
         run_dir,
@@ -218,8 +220,8 @@ def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None 
         meas[1] if meas else {},
         cl[0] if cl else None,
         _json(run_dir / EVENTS_JSON),
-        _csv_rows(run_dir / "bench" / "vision.csv"),
-        _csv_rows(run_dir / "bench" / "initial.csv"),
+        _csv_rows(catalog.BENCH_VISION_CSV.under(run_dir)),
+        _csv_rows(catalog.BENCH_INITIAL_CSV.under(run_dir)),
     )
 
 
@@ -285,7 +287,7 @@ def _draws(rows: list[dict[str, str]] | None) -> dict[str, tuple[int, dict[str, 
 
 
 def _figure_pictures(out: _Out, run: RunData, section: Section) -> None:
-    figures = run.run_dir / "figures"
+    figures = catalog.FIGURES_DIR.under(run.run_dir)
     found = [(n, c) for n, c in STEP_PICTURES if (figures / f"steps_{n}.png").exists()]
     entry = run.manifest.get("stages", {}).get("pictures", {})
     if not found:
@@ -377,7 +379,9 @@ def _render_views(
 
     sc = run.scenario
     if sc is None:
-        raise ArtifactError(f"{run.run_dir / 'scenario.toml'}: not found (needed to render)")
+        raise ArtifactError(
+            f"{catalog.SCENARIO_TOML.under(run.run_dir)}: not found (needed to render)"
+        )
     states = run.states()
     times = np.asarray(states["time"], float)
     pts = _scene_points(sc, states)
@@ -664,7 +668,7 @@ def report(config: ReportConfig) -> ReportResult:
     run = load_run(config.run_dir, config.scenario)
     if run.truth is None and run.closed_loop is None:
         raise ArtifactError(
-            f"{config.run_dir / 'truth.parquet'}: not found; "
+            f"{catalog.TRUTH_PARQUET.under(config.run_dir)}: not found; "
             "run `capturekit run` (or `capturekit simulate`) first"
         )
     published = read_published()
@@ -676,9 +680,7 @@ def report(config: ReportConfig) -> ReportResult:
         record_stage(
             config.run_dir,
             "report",
-            scenario_name=sc.scenario.name,
-            scenario_sha256=sc.digest(),
-            seed=sc.seed,
+            sc,
             wall_time_s=wall,
             artifacts=[f"{out_dir.name}/{f}" for f in files],
             extra={"closed_loop": run.closed_loop is not None},

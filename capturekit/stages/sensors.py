@@ -36,6 +36,7 @@ from capturekit.core.mission.scene import SceneState, scene_state
 from capturekit.core.mission.truth import transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation, transform
 from capturekit.errors import ArtifactError
+from capturekit.io import catalog
 from capturekit.io.parquet import read_table
 
 log = logging.getLogger(__name__)
@@ -128,7 +129,10 @@ class RecordedSource(_DelayedSource):
 
     def __init__(self, *args: Any, run_dir: Path):
         super().__init__(*args)
-        m_path, f_path = run_dir / "measurements.parquet", run_dir / "frames.parquet"
+        m_path, f_path = (
+            catalog.MEASUREMENTS_PARQUET.under(run_dir),
+            catalog.FRAMES_PARQUET.under(run_dir),
+        )
         for p in (m_path, f_path):
             if not p.exists():
                 raise ArtifactError(f"{p}: not found (--sensing recorded needs measure's output)")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,17 +20,18 @@ from capturekit.core.spatial.frames import (
     quat_wxyz_from_rotation,
 )
 from capturekit.core.spatial.geometry import target_support_frames
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
-from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import write_truth
 from capturekit.io.rosbag import StaticFrame, write_truth_bag
 from capturekit.io.scenario_file import write_scenario
+from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
 
-TRUTH_PARQUET = "truth.parquet"
-TRUTH_BAG = "truth.bag"
-SCENARIO_TOML = "scenario.toml"
+TRUTH_PARQUET = catalog.TRUTH_PARQUET.path
+TRUTH_BAG = catalog.TRUTH_BAG.path
+SCENARIO_TOML = catalog.SCENARIO_TOML.path
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,6 @@ def tf_tree(
 
 def simulate(config: SimulateConfig) -> SimulateResult:
     """Run the ground-truth approach and write truth.parquet, truth.bag and the manifest."""
-    from tqdm import tqdm
 
     from capturekit.sim.engine import Simulator  # dartpy: heavy, imported only here
 
@@ -116,14 +115,7 @@ def simulate(config: SimulateConfig) -> SimulateResult:
     write_scenario(run_dir / SCENARIO_TOML, scenario)
     sim = Simulator(scenario)
     n_steps = round(scenario.simulation.duration_s * scenario.simulation.control_rate_hz)
-    with tqdm(
-        total=n_steps,
-        desc="simulate",
-        unit="step",
-        file=sys.stderr,
-        disable=config.quiet,
-        leave=False,
-    ) as bar:
+    with progress(n_steps, "simulate", "step", config.quiet) as bar:
         result = sim.run(progress=lambda k, n: bar.update(k - bar.n))
     log.info(
         "simulated %.1f s in %.2f s of wall time (%.1f× real time)",
@@ -144,9 +136,7 @@ def simulate(config: SimulateConfig) -> SimulateResult:
     record_stage(
         run_dir,
         "simulate",
-        scenario_name=scenario.scenario.name,
-        scenario_sha256=scenario.digest(),
-        seed=scenario.seed,
+        scenario,
         wall_time_s=wall,
         artifacts=[SCENARIO_TOML, TRUTH_PARQUET, TRUTH_BAG],
         extra={"steps": result.steps, "loop_realtime_factor": round(result.realtime_factor, 2)},
