@@ -35,7 +35,7 @@ from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
 
-SCENARIO_TOML = catalog.CLOSED_LOOP_SCENARIO_TOML.path
+CLOSED_LOOP_SCENARIO_TOML = catalog.CLOSED_LOOP_SCENARIO_TOML.path
 CLOSED_LOOP_PARQUET = catalog.CLOSED_LOOP_PARQUET.path
 CLOSED_LOOP_SCHEMA = catalog.CLOSED_LOOP_PARQUET.schema_id
 CLOSED_LOOP_BAG = catalog.CLOSED_LOOP_BAG.path
@@ -276,8 +276,9 @@ def replay(config: ReplayConfig) -> ReplayResult:
     if config.sensing is Sensing.VISION:
         get_algorithm(config.algorithm)  # an unknown name fails before any work
     duration = sc0.closed_loop.duration_s
-    # The resolved scenario beside the outputs (the same file simulate writes).
-    write_scenario(run_dir / SCENARIO_TOML, sc0)
+    # The resolved scenario beside the outputs, in replay's own file: scenario.toml is
+    # simulate's and must keep matching truth.parquet after a replay with --set.
+    write_scenario(run_dir / CLOSED_LOOP_SCENARIO_TOML, sc0)
     sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
     t_start = time.perf_counter()
     planner = config.planner or sc.capture.planner
@@ -370,7 +371,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
         "replay",
         sc0,
         wall_time_s=wall,
-        artifacts=[CLOSED_LOOP_PARQUET, CLOSED_LOOP_BAG, EVENTS_JSON],
+        artifacts=[CLOSED_LOOP_SCENARIO_TOML, CLOSED_LOOP_PARQUET, CLOSED_LOOP_BAG, EVENTS_JSON],
         extra={
             "sensing": config.sensing.value,
             "algorithm": meta["algorithm"],

@@ -203,8 +203,13 @@ def _json(path: Path) -> dict[str, Any] | None:
 def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None = None) -> RunData:
     """Read a run folder's artifacts (the missing ones as None)."""
     _check_run_folder(run_dir)
-    if scenario is None and (run_dir / "scenario.toml").exists():
-        scenario = load_scenario(run_dir / "scenario.toml")
+    if scenario is None:
+        # simulate's scenario (it matches truth.parquet); a folder replay alone wrote into
+        # (a campaign run) has only the closed loop's
+        for art in (catalog.SCENARIO_TOML, catalog.CLOSED_LOOP_SCENARIO_TOML):
+            if art.under(run_dir).exists():
+                scenario = load_scenario(art.under(run_dir))
+                break
     truth = _table(catalog.TRUTH_PARQUET.under(run_dir), TRUTH_SCHEMA)
     frames = _table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
     meas = _table(catalog.MEASUREMENTS_PARQUET.under(run_dir), MEASUREMENTS_SCHEMA)
@@ -675,7 +680,7 @@ def report(config: ReportConfig) -> ReportResult:
     out_dir = config.out_dir or config.run_dir / REPORT_DIR
     files = _write_folder(out_dir, lambda out: _build_report(config, run, published, out))
     wall = time.perf_counter() - t0
-    if out_dir.resolve().parent == config.run_dir.resolve() and run.scenario is not None:
+    if out_dir.resolve() == (config.run_dir / REPORT_DIR).resolve() and run.scenario is not None:
         sc = run.scenario
         record_stage(
             config.run_dir,

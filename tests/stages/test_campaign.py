@@ -170,7 +170,7 @@ def test_a_run_is_the_base_scenario_plus_its_overrides_and_drift_misses_the_cali
     campaign(CampaignConfig(path, out, quiet=True, report=False))
     row = rows(out)[1]
     world = load_scenario(out / "base_scenario.toml", row["overrides"] + row["drift_overrides"])
-    recorded = load_scenario(out / "runs" / "run-00001" / "scenario.toml")
+    recorded = load_scenario(out / "runs" / "run-00001" / "closed_loop.scenario.toml")
     assert recorded == world
     assert world.seed == row["seed"]
     assert list(world.chaser.initial.position) == [
