@@ -27,6 +27,7 @@ from typing import Any
 from capturekit import __version__
 from capturekit.core.config.scenario import Scenario
 from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder, recover_interrupted
 from capturekit.io.manifest import read_manifest, sha256_file, update_stage
 
@@ -55,9 +56,11 @@ class Stage:
     """One step of the mission: what it reads and writes, its options, how to run it.
 
     ``inputs`` and ``outputs`` are paths relative to the run folder (a folder stands for
-    every file in it); ``optional_inputs`` are summed up when present. ``options`` gives the
-    settings that change the stage's outputs; ``run`` runs it (and records it in the
-    manifest, as every stage function does).
+    every file in it) of artifacts of the catalog (``io.catalog``), ``outputs`` those the
+    stage writes on every run, ``optional_outputs`` those it writes with some options
+    only; ``optional_inputs`` are summed up when present. ``options`` gives the settings
+    that change the stage's outputs; ``run`` runs it (and records it in the manifest, as
+    every stage function does).
     """
 
     name: str
@@ -66,6 +69,7 @@ class Stage:
     options: Callable[[MissionConfig], Mapping[str, Any]]
     run: Callable[[MissionConfig], object]
     optional_inputs: tuple[str, ...] = ()
+    optional_outputs: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -84,7 +88,7 @@ class MissionResult:
 
     @property
     def report_path(self) -> Path:
-        return self.run_dir / "report" / "index.html"
+        return catalog.REPORT_DIR.under(self.run_dir) / "index.html"
 
 
 # ---- the stages -------------------------------------------------------------------------
@@ -161,61 +165,72 @@ def _report(c: MissionConfig) -> object:
     return report(ReportConfig(c.run_dir, c.scenario, animation_hz=c.animation_hz, quiet=c.quiet))
 
 
-_IMAGES = ("images.bag", "frames.parquet", "calibration.json")
+def _stage(
+    name: str,
+    inputs: tuple[catalog.Artifact, ...],
+    options: Callable[[MissionConfig], Mapping[str, Any]],
+    run: Callable[[MissionConfig], object],
+    optional_inputs: tuple[catalog.Artifact, ...] = (),
+) -> Stage:
+    """A stage whose outputs are the catalog's artifacts written by ``name``."""
+    outputs = catalog.written_by(name)
+    return Stage(
+        name,
+        tuple(a.path for a in inputs),
+        tuple(a.path for a in outputs if a.required),
+        options,
+        run,
+        tuple(a.path for a in optional_inputs),
+        tuple(a.path for a in outputs if not a.required),
+    )
+
+
+_IMAGES = (catalog.IMAGES_BAG, catalog.FRAMES_PARQUET, catalog.CALIBRATION_JSON)
 
 STAGES: tuple[Stage, ...] = (
-    Stage("simulate", (), ("scenario.toml", "truth.parquet", "truth.bag"), lambda c: {}, _simulate),
-    Stage("calibrate", (), ("calibration.json",), lambda c: {}, _calibrate),
-    Stage(
+    _stage("simulate", (), lambda c: {}, _simulate),
+    _stage("calibrate", (), lambda c: {}, _calibrate),
+    _stage(
         "render",
-        ("truth.parquet",),
-        ("images.bag", "frames.parquet"),
+        (catalog.TRUTH_PARQUET,),
         lambda c: {"png_frames": list(_png_frames(c))},
         _render,
     ),
-    Stage(
-        "measure",
-        _IMAGES,
-        ("measurements.parquet", "vision.bag"),
-        lambda c: {"algorithm": c.algorithm},
-        _measure,
-    ),
-    Stage(
+    _stage("measure", _IMAGES, lambda c: {"algorithm": c.algorithm}, _measure),
+    _stage(
         "replay",
-        ("calibration.json",),
-        ("closed_loop.parquet", "closed_loop.bag", "events.json"),
+        (catalog.CALIBRATION_JSON,),
         lambda c: {"algorithm": c.algorithm, "sensing": "vision"},
         _replay,
     ),
-    Stage(
+    _stage(
         "pictures",
         _IMAGES,
-        ("figures",),
         lambda c: {"frame": min(c.pictures_frame, vision_frames(c.scenario) - 1), "side": "left"},
         _pictures,
     ),
-    Stage(
+    _stage(
         "bench_vision",
         _IMAGES,
-        ("bench/vision.md", "bench/vision.csv"),
         lambda c: {"algorithms": "all registered", "initial_seeds": c.initial_seeds},
         _bench_vision,
     ),
-    Stage(
+    _stage(
         "report",
         (),
-        ("report",),
         lambda c: {"animation_hz": c.animation_hz},
         _report,
         optional_inputs=(
-            "scenario.toml",
-            "truth.parquet",
-            "frames.parquet",
-            "measurements.parquet",
-            "closed_loop.parquet",
-            "events.json",
-            "figures",
-            "bench",
+            catalog.SCENARIO_TOML,
+            catalog.TRUTH_PARQUET,
+            catalog.FRAMES_PARQUET,
+            catalog.MEASUREMENTS_PARQUET,
+            catalog.CLOSED_LOOP_SCENARIO_TOML,
+            catalog.CLOSED_LOOP_PARQUET,
+            catalog.EVENTS_JSON,
+            catalog.FIGURES_DIR,
+            catalog.BENCH_VISION_CSV,
+            catalog.BENCH_INITIAL_CSV,
         ),
     ),
 )
