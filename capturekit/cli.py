@@ -6,16 +6,21 @@ instant. Every ``CaptureKitError`` becomes one line on stderr and exit code 2.
 
 from __future__ import annotations
 
+import functools
 import logging
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
 from capturekit import __version__
 from capturekit.errors import CaptureKitError
+from capturekit.io import catalog
+
+if TYPE_CHECKING:
+    from capturekit.core.config.scenario import Scenario
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -73,45 +78,70 @@ def run_option(func: F) -> F:
     )(func)
 
 
+def stage_command(
+    group: click.Group,
+    name: str | None = None,
+    *,
+    run_folder: bool = True,
+    extra_overrides: Callable[[Mapping[str, Any]], tuple[str, ...]] | None = None,
+) -> Callable[[Callable[..., None]], click.Command]:
+    """A stage's command: --run (with ``run_folder``), --scenario, --set and --quiet.
+
+    The function gets the loaded ``scenario`` (the file, the --set overrides, then
+    ``extra_overrides`` of the command's own options) in place of --scenario and --set,
+    ``quiet``, and its own options; logging is set up before the scenario is read.
+    """
+
+    def decorate(func: Callable[..., None]) -> click.Command:
+        @functools.wraps(func)
+        def command(
+            scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool, **options: Any
+        ) -> None:
+            from capturekit.io.scenario_file import load_scenario
+
+            _logging(quiet)
+            extra = extra_overrides(options) if extra_overrides else ()
+            func(load_scenario(scenario_path, (*overrides, *extra)), quiet=quiet, **options)
+
+        wrapped = scenario_options(command)
+        return group.command(name)(run_option(wrapped) if run_folder else wrapped)
+
+    return decorate
+
+
+def _paper_closed_loop(key: str) -> float:
+    """A time the paper publishes for the closed loop (``io.published``)."""
+    from capturekit.io.published import read_published
+
+    return float(read_published()["closed_loop"][key])
+
+
 @click.group(cls=_Group)
 @click.version_option(__version__, prog_name="capturekit")
 def main() -> None:
     """Rendezvous with and robotic capture of a non-cooperative satellite (Xu et al. 2010)."""
 
 
-@main.command()
-@run_option
-@scenario_options
-def simulate(
-    run_dir: Path, scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool
-) -> None:
+@stage_command(main)
+def simulate(scenario: Scenario, quiet: bool, run_dir: Path) -> None:
     """DART ground truth of the approach: truth.parquet, truth.bag, manifest.json."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.simulate import SimulateConfig
     from capturekit.stages.simulate import simulate as run_simulate
 
-    _logging(quiet)
-    config = SimulateConfig(load_scenario(scenario_path, overrides), run_dir, quiet)
-    result = run_simulate(config)
+    result = run_simulate(SimulateConfig(scenario, run_dir, quiet))
     click.echo(
         f"simulate: {result.steps} steps, {result.truth.time_s[-1]:.2f} s simulated in "
         f"{result.wall_time_s:.1f} s -> {result.truth_path}, {result.bag_path}"
     )
 
 
-@main.command()
-@run_option
-@scenario_options
-def calibrate(
-    run_dir: Path, scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool
-) -> None:
+@stage_command(main)
+def calibrate(scenario: Scenario, quiet: bool, run_dir: Path) -> None:
     """Calibrate the base stereo pair on rendered 7×7 marker arrays: calibration.json."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.calibrate import CalibrateConfig
     from capturekit.stages.calibrate import calibrate as run_calibrate
 
-    _logging(quiet)
-    result = run_calibrate(CalibrateConfig(load_scenario(scenario_path, overrides), run_dir, quiet))
+    result = run_calibrate(CalibrateConfig(scenario, run_dir, quiet))
     cal = result.calibration
     click.echo(
         f"calibrate: {result.views_used} views, reprojection RMS {cal.left_rms_px:.3f} / "
@@ -119,40 +149,27 @@ def calibrate(
     )
 
 
-@main.command()
-@run_option
-@scenario_options
+@stage_command(main)
 @click.option(
     "--algorithm",
     default="subpixel",
     show_default=True,
     help="Registered algorithm (paper, subpixel) or package.module:Class.",
 )
-def measure(
-    run_dir: Path,
-    scenario_path: Path | None,
-    overrides: tuple[str, ...],
-    quiet: bool,
-    algorithm: str,
-) -> None:
+def measure(scenario: Scenario, quiet: bool, run_dir: Path, algorithm: str) -> None:
     """Pose extraction on images.bag: measurements.parquet, vision.bag."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.measure import MeasureConfig
     from capturekit.stages.measure import measure as run_measure
 
-    _logging(quiet)
-    result = run_measure(
-        MeasureConfig(load_scenario(scenario_path, overrides), run_dir, algorithm, quiet)
-    )
+    result = run_measure(MeasureConfig(scenario, run_dir, algorithm, quiet))
     click.echo(
         f"measure: {result.algorithm}, {result.ok}/{result.frames} frames ok, "
-        f"{result.ms_per_frame:.2f} ms per stereo pair -> {run_dir / 'measurements.parquet'}"
+        f"{result.ms_per_frame:.2f} ms per stereo pair "
+        f"-> {catalog.MEASUREMENTS_PARQUET.under(run_dir)}"
     )
 
 
-@main.command()
-@run_option
-@scenario_options
+@stage_command(main)
 @click.option(
     "--sensing",
     type=click.Choice(["vision", "truth", "recorded"]),
@@ -188,10 +205,9 @@ def measure(
     "--capture/--no-capture", default=True, help="Go on to the capture once at the desired pose."
 )
 def replay(
-    run_dir: Path,
-    scenario_path: Path | None,
-    overrides: tuple[str, ...],
+    scenario: Scenario,
     quiet: bool,
+    run_dir: Path,
     sensing: str,
     algorithm: str,
     latency_compensation: bool | None,
@@ -201,13 +217,11 @@ def replay(
 ) -> None:
     """Closed-loop GNC on the chaser's own measurements: closed_loop.parquet, .bag, events.json."""
     from capturekit.core.config.scenario import PlannerKind
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.replay import ReplayConfig, parse_sensing
     from capturekit.stages.replay import replay as run_replay
 
-    _logging(quiet)
     config = ReplayConfig(
-        load_scenario(scenario_path, overrides),
+        scenario,
         run_dir,
         sensing=parse_sensing(sensing),
         algorithm=algorithm,
@@ -220,45 +234,38 @@ def replay(
     ev = run_replay(config).events
     reached = ev["reached_desired_pose_s"]
     overall = ev["tracking"]["overall"]
+    paper_reached = _paper_closed_loop("reached_desired_pose_s")
+    paper_captured = _paper_closed_loop("captured_s")
     click.echo(
         f"replay: {sensing}, desired pose "
-        + (f"reached at {reached:.2f} s (paper: 68.25 s)" if reached is not None else "not reached")
         + (
-            f", captured at {ev['captured_s']:.2f} s (paper: 116.5 s)"
+            f"reached at {reached:.2f} s (paper: {paper_reached:g} s)"
+            if reached is not None
+            else "not reached"
+        )
+        + (
+            f", captured at {ev['captured_s']:.2f} s (paper: {paper_captured:g} s)"
             if ev.get("captured_s") is not None
             else (f", not captured ({ev['failure_reason']})" if capture else "")
         )
         + f", tracking max {1e3 * (overall['position_max_m'] or float('nan')):.1f} mm / "
         f"{overall['attitude_max_deg'] or float('nan'):.2f} deg, "
         f"propellant {ev['propellant_kg']:.3f} kg, {ev['realtime_factor']:.1f}x real time "
-        f"-> {run_dir / 'events.json'}"
+        f"-> {catalog.EVENTS_JSON.under(run_dir)}"
     )
 
 
-@main.command()
-@run_option
-@scenario_options
+@stage_command(main)
 @click.option(
     "--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Frame of images.bag."
 )
 @click.option("--side", type=click.Choice(["left", "right"]), default="left", show_default=True)
-def pictures(
-    run_dir: Path,
-    scenario_path: Path | None,
-    overrides: tuple[str, ...],
-    quiet: bool,
-    frame: int,
-    side: str,
-) -> None:
+def pictures(scenario: Scenario, quiet: bool, run_dir: Path, frame: int, side: str) -> None:
     """Pictures of the paper's vision steps for one frame (Figs. 8–12): DIR/figures/."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.pictures import StepPicturesConfig, step_pictures
 
-    _logging(quiet)
-    result = step_pictures(
-        StepPicturesConfig(load_scenario(scenario_path, overrides), run_dir, frame, side)
-    )
-    click.echo(f"pictures: {len(result.paths)} files -> {run_dir / 'figures'}")
+    result = step_pictures(StepPicturesConfig(scenario, run_dir, frame, side))
+    click.echo(f"pictures: {len(result.paths)} files -> {catalog.FIGURES_DIR.under(run_dir)}")
 
 
 def _frame_list(text: str | None) -> tuple[int, ...]:
@@ -270,9 +277,7 @@ def _frame_list(text: str | None) -> tuple[int, ...]:
         raise click.BadParameter(f"expected comma-separated frame indices, got {text!r}") from None
 
 
-@main.command()
-@run_option
-@scenario_options
+@stage_command(main)
 @click.option(
     "--png",
     "png",
@@ -287,27 +292,15 @@ def _frame_list(text: str | None) -> tuple[int, ...]:
     show_default=True,
     help="Rendering processes (0: one per CPU core).",
 )
-def render(
-    run_dir: Path,
-    scenario_path: Path | None,
-    overrides: tuple[str, ...],
-    quiet: bool,
-    png: str | None,
-    workers: int,
-) -> None:
+def render(scenario: Scenario, quiet: bool, run_dir: Path, png: str | None, workers: int) -> None:
     """Noisy base stereo images at the vision rate: images.bag, frames.parquet."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.render import RenderImagesConfig, render_images
 
-    _logging(quiet)
-    frames = _frame_list(png)
-    config = RenderImagesConfig(
-        load_scenario(scenario_path, overrides), run_dir, quiet, frames, workers
-    )
+    config = RenderImagesConfig(scenario, run_dir, quiet, _frame_list(png), workers)
     result = render_images(config)
     click.echo(
         f"render: {result.frames} stereo pairs in {result.wall_time_s:.1f} s "
-        f"({result.pairs_per_s:.1f} pairs/s) -> {run_dir / 'images.bag'}"
+        f"({result.pairs_per_s:.1f} pairs/s) -> {catalog.IMAGES_BAG.under(run_dir)}"
     )
 
 
@@ -316,8 +309,12 @@ def bench() -> None:
     """Benchmarks, measured as ratios against a baseline in the same run."""
 
 
-@bench.command("sim")
-@scenario_options
+@stage_command(
+    bench,
+    "sim",
+    run_folder=False,
+    extra_overrides=lambda o: (f"simulation.duration_s={o['duration']}",) if o["duration"] else (),
+)
 @click.option(
     "--duration",
     type=click.FloatRange(min=0.1),
@@ -327,57 +324,36 @@ def bench() -> None:
 @click.option(
     "--out",
     type=click.Path(path_type=Path, dir_okay=False),
-    default=Path("data/bench/sim.json"),
+    default=catalog.BENCH_DIR / catalog.BENCH_SIM_JSON.path,
     show_default=True,
     help="JSON result file.",
 )
-def bench_sim(
-    scenario_path: Path | None,
-    overrides: tuple[str, ...],
-    quiet: bool,
-    duration: float | None,
-    out: Path,
-) -> None:
+def bench_sim(scenario: Scenario, quiet: bool, duration: float | None, out: Path) -> None:
     """Simulation speed of the 200 Hz ground-truth run (simulated s per wall s)."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.bench import BenchSimConfig
     from capturekit.stages.bench import bench_sim as run_bench
 
-    _logging(quiet)
-    extra = (f"simulation.duration_s={duration}",) if duration else ()
-    result = run_bench(BenchSimConfig(load_scenario(scenario_path, (*overrides, *extra)), out))
-    click.echo(result.markdown())
+    click.echo(run_bench(BenchSimConfig(scenario, out)).markdown())
 
 
-@bench.command("replay")
-@scenario_options
+@stage_command(bench, "replay", run_folder=False)
 @click.option("--algorithm", default="subpixel", show_default=True, help="Vision algorithm.")
 @click.option(
     "--out",
     type=click.Path(path_type=Path, dir_okay=False),
-    default=Path("data/bench/replay.json"),
+    default=catalog.BENCH_DIR / catalog.BENCH_REPLAY_JSON.path,
     show_default=True,
     help="JSON result file (the Markdown table is written beside it).",
 )
-def bench_replay(
-    scenario_path: Path | None,
-    overrides: tuple[str, ...],
-    quiet: bool,
-    algorithm: str,
-    out: Path,
-) -> None:
+def bench_replay(scenario: Scenario, quiet: bool, algorithm: str, out: Path) -> None:
     """Closed-loop speed against the ground-truth loop; latency compensation on and off."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.bench_replay import BenchReplayConfig
     from capturekit.stages.bench_replay import bench_replay as run_bench
 
-    _logging(quiet)
-    config = BenchReplayConfig(load_scenario(scenario_path, overrides), out, algorithm, quiet)
-    click.echo(run_bench(config).markdown())
+    click.echo(run_bench(BenchReplayConfig(scenario, out, algorithm, quiet)).markdown())
 
 
-@bench.command("render")
-@scenario_options
+@stage_command(bench, "render", run_folder=False)
 @click.option(
     "--frames",
     type=click.IntRange(min=2),
@@ -388,48 +364,35 @@ def bench_replay(
 @click.option(
     "--out",
     type=click.Path(path_type=Path, dir_okay=False),
-    default=Path("data/bench/render.json"),
+    default=catalog.BENCH_DIR / catalog.BENCH_RENDER_JSON.path,
     show_default=True,
     help="JSON result file.",
 )
-def bench_render(
-    scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool, frames: int, out: Path
-) -> None:
+def bench_render(scenario: Scenario, quiet: bool, frames: int, out: Path) -> None:
     """Rendering speed: stereo pairs per second, noise included."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.bench import BenchRenderConfig
     from capturekit.stages.bench import bench_render as run_bench
 
-    _logging(quiet)
-    result = run_bench(BenchRenderConfig(load_scenario(scenario_path, overrides), out, frames))
-    click.echo(result.markdown())
+    click.echo(run_bench(BenchRenderConfig(scenario, out, frames)).markdown())
 
 
-@bench.command("capture")
-@scenario_options
+@stage_command(bench, "capture", run_folder=False)
 @click.option(
     "--out",
     type=click.Path(path_type=Path, dir_okay=False),
-    default=Path("data/bench/capture.json"),
+    default=catalog.BENCH_DIR / catalog.BENCH_CAPTURE_JSON.path,
     show_default=True,
     help="JSON result file.",
 )
-def bench_capture(
-    scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool, out: Path
-) -> None:
+def bench_capture(scenario: Scenario, quiet: bool, out: Path) -> None:
     """Capture study: CP&C against separated, spinning and tumbling targets (ideal
     navigation, from the desired rendezvous pose)."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.capture_study import CaptureStudyConfig, capture_study
 
-    _logging(quiet)
-    result = capture_study(CaptureStudyConfig(load_scenario(scenario_path, overrides), out))
-    click.echo(result.markdown())
+    click.echo(capture_study(CaptureStudyConfig(scenario, out)).markdown())
 
 
-@bench.command("vision")
-@run_option
-@scenario_options
+@stage_command(bench, "vision")
 @click.option(
     "--algorithm",
     "algorithms",
@@ -445,23 +408,17 @@ def bench_capture(
     help="Noise draws of the initial-state study (Eqs. 32–37); 0 skips it.",
 )
 def bench_vision(
-    run_dir: Path,
-    scenario_path: Path | None,
-    overrides: tuple[str, ...],
+    scenario: Scenario,
     quiet: bool,
+    run_dir: Path,
     algorithms: tuple[str, ...],
     initial_seeds: int,
 ) -> None:
     """Every algorithm on the run's recorded images: accuracy and speed, side by side."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.bench_vision import BenchVisionConfig
     from capturekit.stages.bench_vision import bench_vision as run_bench
 
-    _logging(quiet)
-    config = BenchVisionConfig(
-        load_scenario(scenario_path, overrides), run_dir, algorithms, initial_seeds, quiet
-    )
-    result = run_bench(config)
+    result = run_bench(BenchVisionConfig(scenario, run_dir, algorithms, initial_seeds, quiet))
     for path in result.paths:
         if path.suffix == ".md":
             click.echo(path.read_text())
@@ -470,21 +427,14 @@ def bench_vision(
 # ---- the mission and its report (capturekit run, capturekit report) ----------------------
 
 
-@main.command("run")
-@run_option
-@scenario_options
+@stage_command(main, "run")
 @click.option("--force", is_flag=True, help="Run every stage, even those up to date.")
-def run_command(
-    run_dir: Path, scenario_path: Path | None, overrides: tuple[str, ...], quiet: bool, force: bool
-) -> None:
+def run_command(scenario: Scenario, quiet: bool, run_dir: Path, force: bool) -> None:
     """Every stage of the mission, then the report; stages whose inputs are unchanged are
     skipped (checksums in manifest.json)."""
-    from capturekit.io.scenario_file import load_scenario
     from capturekit.stages.run import MissionConfig, run_mission
 
-    _logging(quiet)
-    config = MissionConfig(load_scenario(scenario_path, overrides), run_dir, force, quiet)
-    result = run_mission(config)
+    result = run_mission(MissionConfig(scenario, run_dir, force, quiet))
     for o in result.outcomes:
         if o.ran:
             click.echo(f"{o.name}: ran in {o.wall_time_s:.1f} s ({o.reason})")
@@ -546,7 +496,7 @@ def _campaign_summary(result: Any) -> str:
         f"campaign: {result.planned} runs planned, {result.skipped} finished before, "
         f"{result.ran} run ({result.ok} ok, {result.errors} with an error) on {info.kind} "
         f"with {info.workers} worker(s) in {result.runs_wall_s:.1f} s "
-        f"(+{info.startup_s:.1f} s start-up) -> {result.out_dir / 'summary'}"
+        f"(+{info.startup_s:.1f} s start-up) -> {catalog.SUMMARY_DIR.under(result.out_dir)}"
     )
 
 
@@ -701,7 +651,7 @@ def campaign_report_command(out_dir: Path, quiet: bool) -> None:
 @click.option(
     "--out",
     type=click.Path(path_type=Path, dir_okay=False),
-    default=Path("data/bench/campaign.json"),
+    default=catalog.BENCH_DIR / catalog.BENCH_CAMPAIGN_JSON.path,
     show_default=True,
     help="JSON result file.",
 )

@@ -61,7 +61,7 @@ def resolve(ref: str) -> Callable[..., Any]:
         raise ArtifactError(f"{ref!r}: {module_name} has no {attr!r}") from None
     if not callable(func):
         raise ArtifactError(f"{ref!r}: not callable")
-    return func  # type: ignore[no-any-return]
+    return func
 
 
 @dataclass(frozen=True)
