@@ -20,6 +20,7 @@ from typing import Any
 from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import versions
+from capturekit.io.published import read_published
 from capturekit.stages.bench import machine
 
 
@@ -86,7 +87,8 @@ def latency_table(on: dict[str, Any], off: dict[str, Any]) -> list[str]:
         )
         row(f"{label}: attitude max (°)", lambda e, s=span: e["tracking"][s]["attitude_max_deg"])
         row(f"{label}: attitude RMS (°)", lambda e, s=span: e["tracking"][s]["attitude_rms_deg"])
-    row("desired pose reached (s; paper 68.25)", lambda e: e["reached_desired_pose_s"])
+    paper_reached = read_published()["closed_loop"]["reached_desired_pose_s"]
+    row(f"desired pose reached (s; paper {paper_reached:g})", lambda e: e["reached_desired_pose_s"])
     row("mean NEES (6 dof)", lambda e: e["nees"]["mean"])
     row("propellant (kg)", lambda e: e["propellant_kg"], digits=3)
     return lines

@@ -25,9 +25,14 @@ from typing import Any
 from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import versions
+from capturekit.io.published import read_published
 
-PAPER_CAPTURE_S = 116.5 - 68.25
-"""The paper's arm motion: commanded at 68.25 s, the target grasped at 116.5 s."""
+
+def paper_capture_s() -> float:
+    """The paper's arm motion (s): from its command, when the desired pose is reached, to
+    the grasp (``data/paper2010-published.toml``, read by ``io.published``)."""
+    closed_loop = read_published()["closed_loop"]
+    return float(closed_loop["captured_s"]) - float(closed_loop["reached_desired_pose_s"])
 
 
 @dataclass(frozen=True)
@@ -94,7 +99,7 @@ class CaptureStudyResult:
                 f"{r['failure_reason'] or ''} |"
             )
         lines.append("")
-        lines.append(f"The paper's arm: {PAPER_CAPTURE_S:.2f} s from command to grasp.")
+        lines.append(f"The paper's arm: {paper_capture_s():.2f} s from command to grasp.")
         return "\n".join(lines)
 
 
