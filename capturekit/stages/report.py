@@ -95,7 +95,7 @@ class ReportConfig:
 
     run_dir: Path
     scenario: Scenario | None = None  # default: the run's scenario.toml
-    out_dir: Path | None = None  # default: run_dir / "report"
+    out_dir: Path | None = None  # default: the run folder's report folder (REPORT_DIR)
     animation_hz: float = 2.0  # rendered frames per simulated second
     animation_speedup: float = 10.0  # the GIF plays this many times faster than real time
     snapshot_size_px: tuple[int, int] = (800, 600)
