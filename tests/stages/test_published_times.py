@@ -38,10 +38,10 @@ def test_latency_table_names_the_published_time():
 
 @pytest.mark.parametrize(
     "path",
-    ["capturekit/cli.py", "capturekit/stages/capture_study.py", "capturekit/stages/bench_replay.py"],
+    ["cli.py", "stages/capture_study.py", "stages/bench_replay.py"],
 )
 def test_no_published_time_literal_left(path):
-    text = (REPO / path).read_text()
+    text = (REPO / "capturekit" / path).read_text()
     for key in ("reached_desired_pose_s", "captured_s"):
         literal = f"{PAPER[key]:g}"
         assert not re.search(rf"(?<![\d.]){re.escape(literal)}(?![\d])", text), (path, literal)

@@ -49,6 +49,19 @@ def test_the_mission_runs_every_stage_and_records_its_inputs(mission_run):
     assert result.report_path.exists()
 
 
+def test_every_recorded_artifact_is_a_declared_output(mission_run):
+    config, _ = mission_run
+    manifest = read_manifest(config.run_dir)
+    for stage in STAGES:
+        declared = (*stage.outputs, *stage.optional_outputs)
+        for name in manifest["stages"][stage.name]["artifacts"]:
+            assert any(name == d or name.startswith(f"{d}/") for d in declared), name
+    assert (
+        not (config.run_dir / "bench" / "initial.md").exists()
+        or "bench/initial.md" in (manifest["stages"]["bench_vision"]["artifacts"])
+    )
+
+
 def test_a_second_run_is_up_to_date_and_touches_nothing(mission_copy):
     before = {p: p.stat().st_mtime_ns for p in mission_copy.run_dir.rglob("*") if p.is_file()}
     result = run_mission(mission_copy)
