@@ -15,6 +15,7 @@ import numpy as np
 
 from capturekit import __version__
 from capturekit.core.spatial.frames import FloatArray
+from capturekit.io import catalog
 from capturekit.report import figures as figs
 from capturekit.report.folder import ReportFiles
 from capturekit.report.metrics import (
@@ -112,7 +113,7 @@ def _draws(rows: list[dict[str, str]] | None) -> dict[str, tuple[int, dict[str, 
 
 
 def _figure_pictures(out: ReportFiles, run: RunData, section: Section) -> None:
-    figures = run.run_dir / "figures"
+    figures = catalog.FIGURES_DIR.under(run.run_dir)
     found = [(n, c) for n, c in STEP_PICTURES if (figures / f"steps_{n}.png").exists()]
     entry = run.manifest.get("stages", {}).get("pictures", {})
     if not found:

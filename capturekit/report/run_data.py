@@ -17,15 +17,16 @@ import numpy as np
 
 from capturekit.core.config.scenario import Scenario
 from capturekit.errors import ArtifactError
+from capturekit.io import catalog
 from capturekit.io.manifest import MANIFEST, read_manifest
 from capturekit.io.parquet import TRUTH_SCHEMA, read_table
 from capturekit.io.scenario_file import load_scenario
 
-CLOSED_LOOP_PARQUET = "closed_loop.parquet"
-CLOSED_LOOP_SCHEMA = "capturekit.closed_loop/1"
-EVENTS_JSON = "events.json"
-FRAMES_SCHEMA = "capturekit.frames/1"
-MEASUREMENTS_SCHEMA = "capturekit.measurements/1"
+CLOSED_LOOP_PARQUET = catalog.CLOSED_LOOP_PARQUET.path
+CLOSED_LOOP_SCHEMA = catalog.CLOSED_LOOP_PARQUET.schema_id
+EVENTS_JSON = catalog.EVENTS_JSON.path
+FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
+MEASUREMENTS_SCHEMA = catalog.MEASUREMENTS_PARQUET.schema_id
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class RunData:
         if self.closed_loop is not None:
             return self.closed_loop
         if self.truth is None:
-            raise ArtifactError(f"{self.run_dir / 'truth.parquet'}: not found")
+            raise ArtifactError(f"{catalog.TRUTH_PARQUET.under(self.run_dir)}: not found")
         return self.truth
 
 
@@ -63,7 +64,7 @@ def _check_run_folder(run_dir: Path) -> None:
         raise ArtifactError(f"{run_dir}: run folder not found")
     if not run_dir.is_dir():
         raise ArtifactError(f"{run_dir}: not a folder")
-    if not (run_dir / MANIFEST).exists() and not (run_dir / "truth.parquet").exists():
+    if not (run_dir / MANIFEST).exists() and not catalog.TRUTH_PARQUET.under(run_dir).exists():
         raise ArtifactError(
             f"{run_dir}: not a run folder (no {MANIFEST}, no truth.parquet); "
             "make one with `capturekit run --run DIR`"
@@ -99,11 +100,16 @@ def _json(path: Path) -> dict[str, Any] | None:
 def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None = None) -> RunData:
     """Read a run folder's artifacts (the missing ones as None)."""
     _check_run_folder(run_dir)
-    if scenario is None and (run_dir / "scenario.toml").exists():
-        scenario = load_scenario(run_dir / "scenario.toml")
-    truth = _table(run_dir / "truth.parquet", TRUTH_SCHEMA)
-    frames = _table(run_dir / "frames.parquet", FRAMES_SCHEMA)
-    meas = _table(run_dir / "measurements.parquet", MEASUREMENTS_SCHEMA)
+    if scenario is None:
+        # simulate's scenario (it matches truth.parquet); a folder replay alone wrote into
+        # (a campaign run) has only the closed loop's
+        for art in (catalog.SCENARIO_TOML, catalog.CLOSED_LOOP_SCENARIO_TOML):
+            if art.under(run_dir).exists():
+                scenario = load_scenario(art.under(run_dir))
+                break
+    truth = _table(catalog.TRUTH_PARQUET.under(run_dir), TRUTH_SCHEMA)
+    frames = _table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
+    meas = _table(catalog.MEASUREMENTS_PARQUET.under(run_dir), MEASUREMENTS_SCHEMA)
     cl = _table(run_dir / CLOSED_LOOP_PARQUET, CLOSED_LOOP_SCHEMA)
     return RunData(
         run_dir,
@@ -116,8 +122,8 @@ def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None 
         meas[1] if meas else {},
         cl[0] if cl else None,
         _json(run_dir / EVENTS_JSON),
-        _csv_rows(run_dir / "bench" / "vision.csv"),
-        _csv_rows(run_dir / "bench" / "initial.csv"),
+        _csv_rows(catalog.BENCH_VISION_CSV.under(run_dir)),
+        _csv_rows(catalog.BENCH_INITIAL_CSV.under(run_dir)),
     )
 
 

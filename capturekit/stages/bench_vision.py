@@ -30,20 +30,22 @@ from capturekit.core.mission.metrics import AXES, ErrorSummary, pose_errors, spe
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.mission.truth import transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, pose_of_transform
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.calibration import read_calibration
-from capturekit.io.manifest import machine, record_stage
+from capturekit.io.manifest import machine
 from capturekit.io.parquet import read_table
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
+from capturekit.stages._common import record_stage
 
 if TYPE_CHECKING:
     from capturekit.vision.algorithms import FrameInfo, VisionContext
 
 log = logging.getLogger(__name__)
 
-BENCH_DIR = "bench"
-FRAMES_SCHEMA = "capturekit.frames/1"
+BENCH_DIR = Path(catalog.BENCH_VISION_MD.path).parent.as_posix()
+FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
 TARGETS = (("r2", "r1_r2", "R1→R2"), ("cap", "r1_cap", "R1→Cap"))
 
 
@@ -150,12 +152,15 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
         get_algorithm(name)  # an unknown name is one clear error, before any work
     if "paper" not in names:
         names = ("paper", *names)  # the speed baseline
-    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
-    calibration = read_calibration(run_dir / "calibration.json")
+    frames, _ = read_table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
+    calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
     ctx = vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0))
     # Decode (and undistort, as measure does) first, so that only the algorithms are timed.
     undistort = undistorter(sc, calibration)
-    pairs = [undistort.pair(f.left, f.right) for f in read_stereo_frames(run_dir / "images.bag")]
+    pairs = [
+        undistort.pair(f.left, f.right)
+        for f in read_stereo_frames(catalog.IMAGES_BAG.under(run_dir))
+    ]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
     infos = [frame_info(sc, scene_state_from_columns(sc, frames, k)) for k in range(len(pairs))]
@@ -179,9 +184,7 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     record_stage(
         run_dir,
         "bench_vision",
-        scenario_name=sc.scenario.name,
-        scenario_sha256=sc.digest(),
-        seed=sc.seed,
+        sc,
         wall_time_s=time.perf_counter() - t_start,
         artifacts=[p.relative_to(run_dir).as_posix() for p in paths],
         extra={"algorithms": list(names), "initial_seeds": config.initial_seeds},

@@ -10,7 +10,6 @@ docs/calibration.md has the method and the figures.
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,16 +28,17 @@ from capturekit.core.camera.pinhole import PinholeCamera
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import CaptureKitError
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import write_calibration
-from capturekit.io.manifest import record_stage
+from capturekit.stages._common import progress, record_stage
 
 if TYPE_CHECKING:
     from capturekit.render.renderer import Renderer
 
 log = logging.getLogger(__name__)
 
-CALIBRATION_JSON = "calibration.json"
+CALIBRATION_JSON = catalog.CALIBRATION_JSON.path
 POSE_STREAM = 0xCA1B
 """Entropy word of the board-pose random stream: SeedSequence([seed, POSE_STREAM])."""
 FRAME_BASE = 1 << 30
@@ -93,8 +93,6 @@ def _detect_views(
 ) -> tuple[list[int], tuple[list[FloatArray], list[FloatArray]]]:
     """Render each board pose for both cameras (where the model mounts them), add the
     images' noise and find the markers: the views found in both images, and their pixels."""
-    from tqdm import tqdm
-
     from capturekit.render.renderer import Renderer
     from capturekit.vision import calibration as vcal
 
@@ -110,10 +108,8 @@ def _detect_views(
     renderer = Renderer(scenario, PinholeCamera.from_config(scenario.cameras))
     try:
         renderer.add_calibration_board(cal.rows, cal.cols, cal.spacing, cal.diameter, cal.margin)
-        with tqdm(
-            poses, desc="calibrate", unit="view", file=sys.stderr, disable=quiet, leave=False
-        ) as bar:
-            for k, T_r1_from_board in enumerate(bar):
+        with progress(len(poses), "calibrate", "view", quiet) as bar:
+            for k, T_r1_from_board in enumerate(poses):
                 found = [
                     vcal.detect_markers(
                         _noisy_view(renderer, scenario, k, index, T_r1_from_cam, T_r1_from_board),
@@ -133,6 +129,7 @@ def _detect_views(
                     views.append(k)
                     pixels[0].append(left)
                     pixels[1].append(right)
+                bar.update(1)
     finally:
         renderer.release()
     return views, pixels
@@ -203,9 +200,7 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
     record_stage(
         run_dir,
         "calibrate",
-        scenario_name=scenario.scenario.name,
-        scenario_sha256=scenario.digest(),
-        seed=seed,
+        scenario,
         wall_time_s=wall,
         artifacts=[CALIBRATION_JSON],
         extra={

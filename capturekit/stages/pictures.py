@@ -31,14 +31,14 @@ from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ArtifactError, CaptureKitError, ScenarioError
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration
 from capturekit.io.images import write_png
-from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import read_table
 from capturekit.io.rosbag import StereoFrame, read_stereo_frames
 from capturekit.report.step_figures import EXACT_PICTURES, picture_path, write_step_pictures
-from capturekit.stages.measure import FRAMES_SCHEMA
+from capturekit.stages._common import record_stage
 from capturekit.vision.context import vision_context
 
 if TYPE_CHECKING:
@@ -48,7 +48,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FIGURES_DIR = "figures"
+FIGURES_DIR = catalog.FIGURES_DIR.path
+FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
 SIDES = ("left", "right")
 
 
@@ -116,15 +117,17 @@ def _pair_and_refs(
     tracked them to it over the earlier frames."""
     from capturekit.vision.algorithms import PaperAlgorithm
 
-    frames, _ = read_table(run_dir / "frames.parquet", FRAMES_SCHEMA)
+    frames, _ = read_table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
     n = int(frames["frame"].size)
     if not 0 <= index < n:
         raise ScenarioError(f"--frame {index}: out of range (0..{n - 1})")
-    calibration = read_calibration(run_dir / "calibration.json")
+    calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
     algorithm = PaperAlgorithm(
         vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0))
     )
-    pair = _track_to(run_dir / "images.bag", np.asarray(frames["stamp_ns"]), index, algorithm)
+    pair = _track_to(
+        catalog.IMAGES_BAG.under(run_dir), np.asarray(frames["stamp_ns"]), index, algorithm
+    )
     pr1, pr2 = (np.asarray(p, float) for p in algorithm.refs[side])
     return pair, pr1, pr2
 
@@ -158,9 +161,7 @@ def step_pictures(config: StepPicturesConfig) -> StepPicturesResult:
     record_stage(
         run_dir,
         "pictures",
-        scenario_name=sc.scenario.name,
-        scenario_sha256=sc.digest(),
-        seed=sc.seed,
+        sc,
         wall_time_s=wall,
         artifacts=[p.relative_to(run_dir).as_posix() for p in written],
         extra={

@@ -34,16 +34,17 @@ from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.core.spatial.geometry import panel_root_y
 from capturekit.errors import ArtifactError
-from capturekit.io.manifest import record_stage
+from capturekit.io import catalog
 from capturekit.io.published import read_published
 from capturekit.report.build import ExternalViews, Snapshot, build_report, snapshot_times
 from capturekit.report.compare import build_compare, run_labels
 from capturekit.report.folder import write_report_folder
 from capturekit.report.run_data import RunData, load_run
+from capturekit.stages._common import record_stage
 
 log = logging.getLogger(__name__)
 
-REPORT_DIR = "report"
+REPORT_DIR = catalog.REPORT_DIR.path
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class ReportConfig:
 
     run_dir: Path
     scenario: Scenario | None = None  # default: the run's scenario.toml
-    out_dir: Path | None = None  # default: run_dir / "report"
+    out_dir: Path | None = None  # default: the run folder's report folder (REPORT_DIR)
     animation_hz: float = 2.0  # rendered frames per simulated second
     animation_speedup: float = 10.0  # the GIF plays this many times faster than real time
     snapshot_size_px: tuple[int, int] = (800, 600)
@@ -120,7 +121,9 @@ def _render_views(config: ReportConfig, run: RunData, snaps: list[Snapshot]) -> 
 
     sc = run.scenario
     if sc is None:
-        raise ArtifactError(f"{run.run_dir / 'scenario.toml'}: not found (needed to render)")
+        raise ArtifactError(
+            f"{catalog.SCENARIO_TOML.under(run.run_dir)}: not found (needed to render)"
+        )
     states = run.states()
     times = np.asarray(states["time"], float)
     pts = _scene_points(sc, states)
@@ -172,7 +175,7 @@ def report(config: ReportConfig) -> ReportResult:
     run = load_run(config.run_dir, config.scenario)
     if run.truth is None and run.closed_loop is None:
         raise ArtifactError(
-            f"{config.run_dir / 'truth.parquet'}: not found; "
+            f"{catalog.TRUTH_PARQUET.under(config.run_dir)}: not found; "
             "run `capturekit run` (or `capturekit simulate`) first"
         )
     published = read_published()
@@ -181,14 +184,12 @@ def report(config: ReportConfig) -> ReportResult:
     views = _render_views(config, run, snapshot_times(run, published))
     files = write_report_folder(out_dir, lambda out: build_report(run, published, views, out))
     wall = time.perf_counter() - t0
-    if out_dir.resolve().parent == config.run_dir.resolve() and run.scenario is not None:
+    if out_dir.resolve() == (config.run_dir / REPORT_DIR).resolve() and run.scenario is not None:
         sc = run.scenario
         record_stage(
             config.run_dir,
             "report",
-            scenario_name=sc.scenario.name,
-            scenario_sha256=sc.digest(),
-            seed=sc.seed,
+            sc,
             wall_time_s=wall,
             artifacts=[f"{out_dir.name}/{f}" for f in files],
             extra={"closed_loop": run.closed_loop is not None},

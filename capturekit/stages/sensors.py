@@ -28,6 +28,7 @@ from capturekit.core.gnc.closed_loop import Arrival
 from capturekit.core.mission.scene import SceneState, scene_state
 from capturekit.core.spatial.frames import quat_wxyz_from_rotation
 from capturekit.errors import ArtifactError
+from capturekit.io import catalog
 from capturekit.io.parquet import read_table
 from capturekit.sim.sensors import DelayedSource, RecordedSource, VisionSample, recorded_errors
 
@@ -42,12 +43,15 @@ _AWAY_XYZ = np.array([1.0e4, 1.0e4, 1.0e4])
 
 def recorded_source(*args: Any, run_dir: Path) -> RecordedSource:
     """A ``RecordedSource`` on the measurement errors of the run in ``run_dir``."""
-    m_path, f_path = run_dir / "measurements.parquet", run_dir / "frames.parquet"
+    m_path, f_path = (
+        catalog.MEASUREMENTS_PARQUET.under(run_dir),
+        catalog.FRAMES_PARQUET.under(run_dir),
+    )
     for p in (m_path, f_path):
         if not p.exists():
             raise ArtifactError(f"{p}: not found (--sensing recorded needs measure's output)")
-    meas, _ = read_table(m_path, "capturekit.measurements/1")
-    truth, _ = read_table(f_path, "capturekit.frames/1")
+    meas, _ = read_table(m_path, catalog.MEASUREMENTS_PARQUET.schema_id)
+    truth, _ = read_table(f_path, catalog.FRAMES_PARQUET.schema_id)
     return RecordedSource(*args, errors=recorded_errors(meas, truth))
 
 

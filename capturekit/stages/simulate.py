@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,17 +10,18 @@ from pathlib import Path
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.tf_tree import tf_tree
 from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
-from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import write_truth
 from capturekit.io.rosbag import write_truth_bag
 from capturekit.io.scenario_file import write_scenario
+from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
 
-TRUTH_PARQUET = "truth.parquet"
-TRUTH_BAG = "truth.bag"
-SCENARIO_TOML = "scenario.toml"
+TRUTH_PARQUET = catalog.TRUTH_PARQUET.path
+TRUTH_BAG = catalog.TRUTH_BAG.path
+SCENARIO_TOML = catalog.SCENARIO_TOML.path
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,6 @@ class SimulateResult:
 
 def simulate(config: SimulateConfig) -> SimulateResult:
     """Run the ground-truth approach and write truth.parquet, truth.bag and the manifest."""
-    from tqdm import tqdm
-
     from capturekit.sim.engine import Simulator  # dartpy: heavy, imported only here
 
     scenario, run_dir = config.scenario, ensure_run_folder(config.run_dir)
@@ -61,14 +59,7 @@ def simulate(config: SimulateConfig) -> SimulateResult:
     write_scenario(run_dir / SCENARIO_TOML, scenario)
     sim = Simulator(scenario)
     n_steps = round(scenario.simulation.duration_s * scenario.simulation.control_rate_hz)
-    with tqdm(
-        total=n_steps,
-        desc="simulate",
-        unit="step",
-        file=sys.stderr,
-        disable=config.quiet,
-        leave=False,
-    ) as bar:
+    with progress(n_steps, "simulate", "step", config.quiet) as bar:
         result = sim.run(progress=lambda k, n: bar.update(k - bar.n))
     log.info(
         "simulated %.1f s in %.2f s of wall time (%.1f× real time)",
@@ -89,9 +80,7 @@ def simulate(config: SimulateConfig) -> SimulateResult:
     record_stage(
         run_dir,
         "simulate",
-        scenario_name=scenario.scenario.name,
-        scenario_sha256=scenario.digest(),
-        seed=scenario.seed,
+        scenario,
         wall_time_s=wall,
         artifacts=[SCENARIO_TOML, TRUTH_PARQUET, TRUTH_BAG],
         extra={"steps": result.steps, "loop_realtime_factor": round(result.realtime_factor, 2)},
