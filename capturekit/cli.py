@@ -217,20 +217,27 @@ def replay(
         capture=capture,
         quiet=quiet,
     )
+    from capturekit.io.published import read_published
+
+    paper = read_published()["closed_loop"]
     ev = run_replay(config).events
-    reached = ev["reached_desired_pose_s"]
-    overall = ev["tracking"]["overall"]
+    reached, captured, overall = ev.reached_desired_pose_s, ev.captured_s, ev.tracking.overall
     click.echo(
         f"replay: {sensing}, desired pose "
-        + (f"reached at {reached:.2f} s (paper: 68.25 s)" if reached is not None else "not reached")
         + (
-            f", captured at {ev['captured_s']:.2f} s (paper: 116.5 s)"
-            if ev.get("captured_s") is not None
-            else (f", not captured ({ev['failure_reason']})" if capture else "")
+            f"reached at {reached:.2f} s (paper: {paper['reached_desired_pose_s']} s)"
+            if reached is not None
+            else "not reached"
         )
-        + f", tracking max {1e3 * (overall['position_max_m'] or float('nan')):.1f} mm / "
-        f"{overall['attitude_max_deg'] or float('nan'):.2f} deg, "
-        f"propellant {ev['propellant_kg']:.3f} kg, {ev['realtime_factor']:.1f}x real time "
+        + (
+            f", captured at {captured:.2f} s (paper: {paper['captured_s']} s)"
+            if captured is not None
+            else (f", not captured ({ev.failure_reason})" if capture else "")
+        )
+        + f", tracking max {1e3 * (overall.position_max_m or float('nan')):.1f} mm / "
+        f"{overall.attitude_max_deg or float('nan'):.2f} deg, "
+        f"propellant {ev.propellant_kg:.3f} kg, {ev.realtime_factor or float('nan'):.1f}x "
+        "real time "
         f"-> {run_dir / 'events.json'}"
     )
 

@@ -19,6 +19,10 @@ class ArtifactError(CaptureKitError):
     """An input artifact is missing, unreadable or inconsistent."""
 
 
+class EventsError(ArtifactError):
+    """events.json (or a mission-events record) is missing a key or holds a bad value."""
+
+
 class RunFolderError(CaptureKitError):
     """The run folder cannot be created or written."""
 

@@ -7,7 +7,7 @@ A campaign folder ``DIR`` holds
 - ``plan.parquet`` — one row per planned run: index, seed, its scenario overrides
   (``--set`` strings) and its sampled values (schema ``capturekit.campaign_plan/1``);
 - ``summary/part-NNNNN.summary.parquet`` — one row per finished run (schema
-  ``capturekit.campaign_summary/1``), written atomically: a run is finished when its part
+  ``capturekit.campaign_summary/2``), written atomically: a run is finished when its part
   exists. ``pandas.read_parquet(DIR / "summary")`` or ``pyarrow.dataset`` read them as one
   table; every part of a campaign has the same schema.
 
@@ -27,16 +27,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import tomllib
 
-from capturekit.core.campaign.spec import (
-    EVENT_COLUMNS,
-    CampaignSpec,
-    Distribution,
-    RunPlan,
-    campaign_from_dict,
-    flatten_values,
-    toml_value,
-    value_columns,
-)
+from capturekit.core.campaign.columns import EVENT_COLUMNS, flatten_values, value_columns
+from capturekit.core.campaign.dispersion import Distribution
+from capturekit.core.campaign.plan import toml_value
+from capturekit.core.campaign.spec import CampaignSpec, RunPlan, campaign_from_dict
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.atomic import atomic_path
 
@@ -44,8 +38,12 @@ if TYPE_CHECKING:
     import pandas as pd
 
 PLAN_SCHEMA = "capturekit.campaign_plan/1"
-SUMMARY_SCHEMA = "capturekit.campaign_summary/1"
+SUMMARY_SCHEMA = "capturekit.campaign_summary/2"  # /2: event columns of events/2
 SUMMARY_DIR = "summary"
+CAMPAIGN_JSON = "campaign.json"
+CAMPAIGN_TOML = "campaign.toml"
+BASE_SCENARIO = "base_scenario.toml"
+RERUNS_DIR = "reruns"
 PART_RE = re.compile(r"^part-(\d+)\.summary\.parquet$")
 
 _TYPES = {
@@ -128,7 +126,7 @@ def summary_columns(spec: CampaignSpec) -> list[tuple[str, str, str, str]]:
     """(name, dtype, unit, description) of every summary column, in order."""
     params = [(c, t, "", "sampled value (see plan.parquet)") for c, t in value_dtypes(spec).items()]
     events = [(c.name, c.dtype, c.unit, c.description) for c in EVENT_COLUMNS]
-    extra = [("events_json", "str", "", "the run's whole events dict (JSON)")]
+    extra = [("events_json", "str", "", "the run's whole events.json (JSON)")]
     return [*RUN_COLUMNS, *params, *events, *extra]
 
 

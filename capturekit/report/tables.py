@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from capturekit.core.mission.events import MissionEvents
 from capturekit.report.metrics import (
     AXIS_LABELS,
     TARGETS,
@@ -275,8 +276,12 @@ def tracking_error_table(
             "Navigation estimate − truth of R1→R2 over the approach (from its start, the "
             "filter converged, to the capture's start; the figure shows the whole run): norms "
             "of the position error and of the attitude error's rotation vector, and the "
-            "largest single component. The paper states its errors stay below 0.045 m and 3° "
-            f"(below 0.02 m and 1.5° when the distance is smaller than {within:g} m): bounds "
+            "largest single component. The paper states its errors stay below "
+            f"{cl['tracking_error_position_max']:g} m and "
+            f"{cl['tracking_error_attitude_max_deg']:g}° (below "
+            f"{cl['tracking_error_position_max_within_2m']:g} m and "
+            f"{cl['tracking_error_attitude_max_within_2m_deg']:g}° when the distance is "
+            f"smaller than {within:g} m): bounds "
             "on the components in its Fig. 17."
         ),
     )
@@ -322,13 +327,14 @@ def _lookup(events: Mapping[str, Any], dotted: str) -> Any:
 
 
 def events_table(
-    runs: Sequence[tuple[str, Mapping[str, Any] | None]], published: Mapping[str, Any]
+    runs: Sequence[tuple[str, MissionEvents | None]], published: Mapping[str, Any]
 ) -> Table:
     """events.json of each run beside the paper's times."""
     cl = published["closed_loop"]
+    plain = [ev.to_dict() if ev is not None else None for _, ev in runs]
     rows = []
     for key, label, paper_key in EVENT_ROWS:
-        values = [_lookup(ev, key) if ev else None for _, ev in runs]
+        values = [_lookup(ev, key) if ev else None for ev in plain]
         paper = cl.get(paper_key) if paper_key else None
         if all(v is None for v in values) and paper is None:
             continue
@@ -340,7 +346,8 @@ def events_table(
         tuple(rows),
         note=(
             "From events.json (docs/closed-loop-schema.md). The paper reaches the desired "
-            "rendezvous pose at 68.25 s and grasps the target at 116.5 s (Section 6.2.2)."
+            f"rendezvous pose at {cl['reached_desired_pose_s']:g} s and grasps the target at "
+            f"{cl['captured_s']:g} s (Section 6.2.2)."
         ),
         digits=3,
     )

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.campaign.spec import Executor, rss_slope_mb_per_run
+from capturekit.core.campaign.spec import Executor
+from capturekit.core.campaign.statistics import rss_slope_mb_per_run
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.campaign import default_campaign_path, read_summary
 from capturekit.stages.bench import machine

@@ -106,7 +106,7 @@ def bench_replay(config: BenchReplayConfig) -> BenchReplayResult:
 
     def timed(run: Path, **kw: Any) -> tuple[float, dict[str, Any]]:
         t0 = time.perf_counter()
-        events = replay(ReplayConfig(sc, run, quiet=config.quiet, **kw)).events
+        events = replay(ReplayConfig(sc, run, quiet=config.quiet, **kw)).events.to_dict()
         # The whole stage: set-up (DART models, rendering processes) and the loop.
         return duration / (time.perf_counter() - t0), events
 

@@ -28,43 +28,40 @@ import gc
 import json
 import logging
 import os
-import shlex
 import shutil
 import socket
 import sys
 import time
 import traceback
-import uuid
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from capturekit.campaign.commands import replay_command, rerun_command
+from capturekit.campaign.executors import ExecutorInfo, Runner, run_dask, run_local
+from capturekit.core.campaign.columns import flatten_values
+from capturekit.core.campaign.plan import check_against, plan_run
 from capturekit.core.campaign.spec import (
     CalibrationSource,
     CampaignSpec,
     Executor,
     MissionOptions,
     RunPlan,
-    check_against,
-    comparable_events,
-    error_summary,
-    flatten_events,
-    flatten_values,
-    measurement_errors,
-    plan_run,
 )
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.events import MissionEvents, comparable_events, flatten_events
 from capturekit.errors import CaptureKitError, ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.campaign import (
+    BASE_SCENARIO,
+    CAMPAIGN_JSON,
+    CAMPAIGN_TOML,
+    RERUNS_DIR,
     SUMMARY_DIR,
     finished_runs,
     part_path,
     read_campaign,
-    read_columns,
     read_plan,
     read_summary_row,
     series_digest,
@@ -77,29 +74,10 @@ from capturekit.io.scenario_file import load_scenario
 
 log = logging.getLogger(__name__)
 
-CAMPAIGN_JSON = "campaign.json"
-CAMPAIGN_TOML = "campaign.toml"
-BASE_SCENARIO = "base_scenario.toml"
 PLAN_PARQUET = "plan.parquet"
 RUNS_DIR = "runs"
-RERUNS_DIR = "reruns"
-EVENTS_JSON = "events.json"
-CLOSED_LOOP = "closed_loop.parquet"
-MAX_ATTEMPTS = 3
-"""Local pool: tries of a run whose worker process died before it is recorded as an error."""
-THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-"""One thread per worker process: the runs are the parallelism."""
-
-LOCAL_CLUSTER_CONFIG = {
-    # Spawned nanny processes, one thread each: DART is not fork-safe, and the runs are the
-    # parallelism (the nanny also sets OMP_NUM_THREADS=1 and the other BLAS thread counts).
-    "distributed.worker.multiprocessing-method": "spawn",
-    # Dask's statistical profiler samples the task thread's stack every 10 ms and keeps an
-    # hour of history: on these deep pure-Python loops it cost ~0.1 MB of worker memory per
-    # run and several per cent of the run time (measured; docs/campaign.md).
-    "distributed.worker.profile.enabled": False,
-}
-"""dask.config of the LocalCluster (a cluster by address has its own: see docs/campaign.md)."""
+_WARM = ("capturekit.stages.simulate",)
+"""Modules a worker imports before its first run (the mission's imports, warmed up)."""
 
 Columns = tuple[tuple[str, str, str, str], ...]
 
@@ -121,14 +99,6 @@ class CampaignConfig:
     retry_errors: bool = False  # run again the runs recorded with an error
     report: bool = True
     quiet: bool = False
-
-
-@dataclass(frozen=True)
-class ExecutorInfo:
-    kind: str
-    workers: int
-    startup_s: float  # cluster or pool start and worker warm-up, before the first task
-    probes: tuple[dict[str, Any], ...] = ()  # per worker: pid, threads, start method, …
 
 
 @dataclass(frozen=True)
@@ -166,7 +136,7 @@ class RunTask:
 # ---- the mission adapter ----------------------------------------------------------
 
 
-def _mission(scenario: Scenario, run_dir: Path, options: MissionOptions) -> dict[str, Any]:
+def _mission(scenario: Scenario, run_dir: Path, options: MissionOptions) -> MissionEvents:
     """Fly one mission into ``run_dir`` (the closed loop, ``stages.replay``, with the
     calibration the campaign wrote there) and return its events (docs/closed-loop-schema.md).
 
@@ -188,37 +158,6 @@ def _mission(scenario: Scenario, run_dir: Path, options: MissionOptions) -> dict
         quiet=True,
     )
     return replay(config).events
-
-
-def _measurement_error(run_dir: Path) -> dict[str, float] | None:
-    """``measurement_error`` figures from the run's closed_loop.parquet (None without
-    one): each fused or rejected vision pose against the truth at its image time."""
-    path = run_dir / CLOSED_LOOP
-    if not path.is_file():
-        return None
-    xyz, wxyz = ("x", "y", "z"), ("w", "x", "y", "z")
-    names = [
-        "time",
-        *(f"r1_r2_position_{c}" for c in xyz),
-        *(f"r1_r2_quat_{c}" for c in wxyz),
-        "meas_time",
-        *(f"meas_r1_r2_position_{c}" for c in xyz),
-        *(f"meas_r1_r2_quat_{c}" for c in wxyz),
-    ]
-    cols = read_columns(path, names)
-
-    def stack(prefix: str, comps: Sequence[str]) -> np.ndarray:
-        return np.column_stack([np.asarray(cols[f"{prefix}_{c}"], float) for c in comps])
-
-    dp, da = measurement_errors(
-        np.asarray(cols["time"], float),
-        stack("r1_r2_position", xyz),
-        stack("r1_r2_quat", wxyz),
-        np.asarray(cols["meas_time"], float),
-        stack("meas_r1_r2_position", xyz),
-        stack("meas_r1_r2_quat", wxyz),
-    )
-    return error_summary(dp, da)
 
 
 # ---- one run, in a worker -------------------------------------------------------------
@@ -320,11 +259,9 @@ def run_task(task: RunTask) -> dict[str, Any]:
         with _quiet_stages():
             _write_chaser_calibration(chaser, run_dir, task.mission.chaser_calibration)
             events = _mission(world, run_dir, task.mission)
-        if "measurement_error" not in events:
-            events = {**events, "measurement_error": _measurement_error(run_dir)}
         _drop(run_dir, task.drop)
         row.update(flatten_events(events))
-        row["events_json"] = json.dumps(events, sort_keys=True, default=str)
+        row["events_json"] = json.dumps(events.to_dict(), sort_keys=True)
         row["series_sha256"] = series_digest(run_dir)
         row["status"] = "ok"
     except Exception as exc:
@@ -345,155 +282,6 @@ def _lost_run(task: RunTask, exc: BaseException) -> dict[str, Any]:
     row = {**_base_row(task), **_error_fields(exc)}
     write_summary_row(Path(task.part), row, task.columns, task.digest)
     return row
-
-
-# ---- executors ----------------------------------------------------------------------
-
-
-def _probe(dask_worker: Any = None) -> dict[str, Any]:
-    """What a worker process is: pid, threads, start method, thread env, DART's version."""
-    import multiprocessing
-    import threading
-
-    import dartpy
-
-    import capturekit.stages.simulate  # noqa: F401  (the mission's imports, warmed up)
-
-    info = {
-        "pid": os.getpid(),
-        "host": socket.gethostname(),
-        "python_threads": threading.active_count(),
-        "start_method": multiprocessing.get_start_method(allow_none=True),
-        "main_process": multiprocessing.parent_process() is None,
-        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-        "dartpy": getattr(dartpy, "__version__", "unknown"),
-    }
-    if dask_worker is not None:
-        import dask
-
-        info["nthreads"] = dask_worker.state.nthreads
-        info["nanny"] = dask_worker.nanny is not None
-        info["profiler"] = bool(dask.config.get("distributed.worker.profile.enabled"))
-    return info
-
-
-@contextlib.contextmanager
-def _thread_env() -> Iterator[None]:
-    """One BLAS/OpenMP thread in the processes started inside (they inherit it)."""
-    saved = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update(THREAD_ENV)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-OnRow = Callable[[dict[str, Any]], None]
-
-
-def _run_local(tasks: Sequence[RunTask], workers: int, on_row: OnRow) -> ExecutorInfo:
-    if workers <= 1:
-        t0 = time.perf_counter()
-        probe = _probe()
-        info = ExecutorInfo("local", 1, time.perf_counter() - t0, (probe,))
-        for task in tasks:
-            on_row(run_task(task))
-        return info
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
-
-    ctx = multiprocessing.get_context("spawn")
-    attempts: dict[int, int] = {}
-    pending = list(tasks)
-    probes: tuple[dict[str, Any], ...] = ()
-    startup = 0.0
-    with _thread_env():
-        while pending:
-            t0 = time.perf_counter()
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                if not probes:
-                    probes = tuple(
-                        f.result() for f in [pool.submit(_probe) for _ in range(workers)]
-                    )
-                    startup = time.perf_counter() - t0
-                futures = {pool.submit(run_task, t): t for t in pending}
-                pending = []
-                for fut in as_completed(futures):
-                    task = futures[fut]
-                    try:
-                        on_row(fut.result())
-                    except BrokenProcessPool as exc:
-                        if Path(task.part).exists():  # finished before the pool broke
-                            on_row(read_summary_row(Path(task.part)))
-                            continue
-                        attempts[task.index] = attempts.get(task.index, 0) + 1
-                        if attempts[task.index] >= MAX_ATTEMPTS:
-                            on_row(_lost_run(task, exc))
-                        else:
-                            pending.append(task)
-            if pending:
-                log.warning("a worker process died: %d runs to try again", len(pending))
-    return ExecutorInfo("local", workers, startup, probes)
-
-
-def _run_dask(
-    tasks: Sequence[RunTask], workers: int, scheduler: str | None, on_row: OnRow
-) -> ExecutorInfo:
-    import dask
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    t0 = time.perf_counter()
-    with contextlib.ExitStack() as stack:
-        # The scheduler and client run in this process: their info lines (workers coming
-        # and going) are not the campaign's; warnings (a worker died) still show.
-        dist_log = logging.getLogger("distributed")
-        stack.callback(dist_log.setLevel, dist_log.level)
-        dist_log.setLevel(max(logging.WARNING, dist_log.getEffectiveLevel()))
-        if scheduler:
-            try:
-                client = stack.enter_context(Client(scheduler, timeout="30s"))
-            except OSError as exc:
-                raise CaptureKitError(
-                    f"campaign: no Dask scheduler at {scheduler} ({exc})"
-                ) from None
-            kind = f"dask scheduler {scheduler}"
-        else:
-            stack.enter_context(dask.config.set(LOCAL_CLUSTER_CONFIG))
-            cluster = stack.enter_context(
-                LocalCluster(
-                    n_workers=workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    silence_logs=logging.ERROR,
-                )
-            )
-            client = stack.enter_context(Client(cluster))
-            client.wait_for_workers(workers)
-            kind = "dask LocalCluster"
-        probes = tuple(client.run(_probe).values())
-        info = ExecutorInfo(kind, len(probes), time.perf_counter() - t0, probes)
-        token = uuid.uuid4().hex[:8]
-        futures = {
-            client.submit(run_task, t, key=f"capturekit-run-{t.index:05d}-{token}", pure=False): t
-            for t in tasks
-        }
-        for fut in as_completed(futures):
-            task = futures[fut]
-            try:
-                row = fut.result()
-            except Exception as exc:  # KilledWorker: its worker died allowed-failures times
-                row = read_summary_row(Path(task.part)) if Path(task.part).exists() else None
-                if row is None:
-                    row = _lost_run(task, exc)
-            on_row(row)
-            fut.release()
-    return info
 
 
 # ---- planning -----------------------------------------------------------------------
@@ -685,12 +473,13 @@ def campaign(config: CampaignConfig) -> CampaignResult:
             bar.update(1)
             bar.set_postfix(ok=counts["ok"], error=counts["error"], refresh=False)
 
+        runner = Runner(run_task, _lost_run, _WARM)
         if not tasks:
             info = ExecutorInfo(config.executor.value, 0, 0.0)
         elif config.executor is Executor.DASK:
-            info = _run_dask(tasks, config.workers, config.scheduler, on_row)
+            info = run_dask(tasks, config.workers, config.scheduler, runner, on_row)
         else:
-            info = _run_local(tasks, config.workers, on_row)
+            info = run_local(tasks, config.workers, runner, on_row)
     wall = time.perf_counter() - t0 - info.startup_s
     report = None
     if config.report and finished_runs(prep.out_dir):
@@ -773,31 +562,6 @@ def differences(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[str, ...]:
     return tuple(k for k in keys if not _same(ca.get(k), cb.get(k)))
 
 
-def replay_command(out_dir: Path, overrides: Sequence[str], run_dir: Path) -> str:
-    """The capturekit replay command line that flies a run with these (world) overrides
-    (see docs/campaign.md on drift: drifted cameras also need the undrifted calibration
-    in the run folder, which the campaign writes there)."""
-    parts = [
-        "capturekit",
-        "replay",
-        "--run",
-        str(run_dir),
-        "--scenario",
-        str(out_dir / BASE_SCENARIO),
-    ]
-    for o in overrides:
-        parts += ["--set", o]
-    return " ".join(shlex.quote(p) for p in parts)
-
-
-def rerun_command(out_dir: Path, index: int, campaign_file: str | None = None) -> str:
-    file = campaign_file or str(out_dir / CAMPAIGN_TOML)
-    return " ".join(
-        shlex.quote(p)
-        for p in ("capturekit", "campaign", file, "--out", str(out_dir), "--rerun", str(index))
-    )
-
-
 def rerun(config: RerunConfig) -> RerunResult:
     """Run one planned run again, into ``DIR/reruns/run-NNNNN``, and compare it with the
     campaign's row of it."""
@@ -810,8 +574,6 @@ def rerun(config: RerunConfig) -> RerunResult:
     if config.index < len(prep.plans):
         plan = prep.plans[config.index]
     else:
-        from capturekit.core.campaign.spec import plan_run
-
         base = load_scenario(prep.scenario_path, prep.spec.meta.overrides).to_dict()
         plan = plan_run(prep.spec, base, config.index)
     run_dir = prep.out_dir / RERUNS_DIR / f"run-{config.index:05d}"
@@ -839,6 +601,8 @@ __all__ = [
     "RerunConfig",
     "RerunResult",
     "campaign",
+    "replay_command",
     "rerun",
+    "rerun_command",
     "run_task",
 ]

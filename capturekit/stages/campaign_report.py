@@ -8,7 +8,6 @@ memory over their runs.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from dataclasses import dataclass
@@ -17,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.campaign.spec import (
+from capturekit.campaign.commands import replay_command, rerun_command
+from capturekit.core.campaign.statistics import (
     Proportion,
     clopper_pearson_interval,
     rss_slope_mb_per_run,
@@ -25,34 +25,14 @@ from capturekit.core.campaign.spec import (
 )
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_write_bytes
-from capturekit.io.campaign import read_summary
-from capturekit.stages.campaign import CAMPAIGN_JSON, RERUNS_DIR, replay_command, rerun_command
+from capturekit.io.campaign import CAMPAIGN_JSON, RERUNS_DIR, read_summary
+from capturekit.report.campaign_figures import METRICS, histograms, memory_figure
 
 REPORT_MD = "report.md"
 FIGURES = "figures"
 CONFIDENCE = 0.95
 MAX_FAILED_DETAIL = 50
 """Failed runs listed one by one (all are in the table); the rest are counted."""
-
-METRICS: tuple[tuple[str, str, str, str], ...] = (
-    # (figure, column, label, unit)
-    ("capture_time", "reached_desired_pose_truth_s", "desired pose reached (truth)", "s"),
-    ("capture_time", "reached_desired_pose_s", "desired pose reached (estimate)", "s"),
-    ("capture_time", "captured_s", "target grasped", "s"),
-    ("tracking_error", "tracking.overall.position_max_m", "tracking error, max", "m"),
-    ("tracking_error", "tracking.overall.attitude_max_deg", "tracking error, max", "deg"),
-    ("tracking_error", "tracking.within_2m.position_max_m", "tracking error within 2 m, max", "m"),
-    (
-        "tracking_error",
-        "tracking.within_2m.attitude_max_deg",
-        "tracking error within 2 m, max",
-        "deg",
-    ),
-    ("measurement_error", "measurement_error.position_rms_m", "measurement error, RMS", "m"),
-    ("measurement_error", "measurement_error.attitude_rms_deg", "measurement error, RMS", "deg"),
-    ("measurement_error", "measurement_error.position_max_m", "measurement error, max", "m"),
-    ("measurement_error", "measurement_error.attitude_max_deg", "measurement error, max", "deg"),
-)
 
 
 @dataclass(frozen=True)
@@ -81,54 +61,6 @@ def _fmt(x: Any, digits: int = 4) -> str:
 
 def _cell(text: Any) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
-
-
-def _save(fig: Any, path: Path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _histograms(frame: Any, group: str, path: Path, title: str) -> str:
-    """One figure of histograms of a metric group; a line for the report."""
-    from matplotlib.figure import Figure
-
-    metrics = [m for m in METRICS if m[0] == group]
-    fig = Figure(figsize=(4.2 * len(metrics), 3.4), dpi=100, layout="constrained")
-    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
-    finite_any = False
-    for ax, (_, column, label, unit) in zip(axes, metrics, strict=True):
-        values = np.asarray(frame[column], float) if column in frame else np.zeros(0)
-        values = values[np.isfinite(values)]
-        ax.set_title(f"{label}", fontsize=9)
-        ax.set_xlabel(unit)
-        if values.size:
-            finite_any = True
-            ax.hist(values, bins=min(30, max(5, int(np.sqrt(values.size)) * 2)), color="#4c72b0")
-            ax.set_ylabel("runs")
-        else:
-            ax.text(0.5, 0.5, "no values", ha="center", va="center", transform=ax.transAxes)
-            ax.set_yticks([])
-    fig.suptitle(title, fontsize=10)
-    _save(fig, path)
-    note = "" if finite_any else " (no run has these figures)"
-    return f"![{title}]({FIGURES}/{path.name}){note}"
-
-
-def _memory_figure(frame: Any, path: Path) -> None:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.0, 3.6), dpi=100, layout="constrained")
-    ax = fig.subplots()
-    for worker, rows in frame.groupby("worker"):
-        rows = rows.sort_values("worker_run_number")
-        ax.plot(rows["worker_run_number"], rows["worker_rss_mb"], ".-", label=str(worker))
-    ax.set_xlabel("runs done by the worker process")
-    ax.set_ylabel("RSS after the run (MB)")
-    ax.set_title("worker memory", fontsize=10)
-    if frame["worker"].nunique() <= 8:
-        ax.legend(fontsize=7)
-    _save(fig, path)
 
 
 def _metric_table(frame: Any) -> list[str]:
@@ -191,15 +123,6 @@ def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
         f"- seed: {record.get('spec', {}).get('campaign', {}).get('seed')}; "
         f"extra overrides: {record.get('extra_overrides') or 'none'}",
     ]
-    missions = sorted(
-        {str(json.loads(e).get("mission", "closed loop")) for e in frame["events_json"].dropna()}
-    )
-    if "ground_truth" in missions:
-        lines.append(
-            "- mission: **ground truth** (the campaign's stand-in for the closed loop: ideal "
-            "navigation, no cameras; success = the desired pose reached within the capture "
-            "thresholds; tracking and measurement figures do not exist)"
-        )
     lines += [
         "",
         "## Success",
@@ -228,7 +151,8 @@ def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
         ("measurement_error", "vision measurement errors"),
     ):
         path = figures_dir / f"campaign_{group}.png"
-        lines += [_histograms(frame, group, path, title), ""]
+        note = "" if histograms(frame, group, path, title) else " (no run has these figures)"
+        lines += [f"![{title}]({FIGURES}/{path.name}){note}", ""]
         figs.append(path)
 
     failed = frame[~success]
@@ -283,7 +207,7 @@ def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
         )
     if not have.empty:
         path = figures_dir / "campaign_memory.png"
-        _memory_figure(have, path)
+        memory_figure(have, path)
         figs.append(path)
         lines += ["", f"![worker memory]({FIGURES}/{path.name})", ""]
     report = out / REPORT_MD

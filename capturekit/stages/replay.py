@@ -8,8 +8,6 @@ and thrusters (``core.gnc.closed_loop``). Writes ``closed_loop.parquet``, ``clos
 
 from __future__ import annotations
 
-import enum
-import json
 import logging
 import sys
 import time
@@ -19,15 +17,28 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
 
 from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
+from capturekit.core.mission.events import (
+    EVENTS_SCHEMA,
+    CaptureRecord,
+    Collision,
+    Contacts,
+    MeasurementCounts,
+    MeasurementError,
+    MissionEvents,
+    Sensing,
+    Tracking,
+    record_from_dict,
+)
+from capturekit.core.mission.metrics import measurement_error, nees_summary, tracking_error
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory, transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
 from capturekit.errors import ArtifactError, ScenarioError
-from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.atomic import ensure_run_folder
+from capturekit.io.events import write_events
 from capturekit.io.manifest import record_stage
 from capturekit.io.parquet import write_table
 from capturekit.io.rosbag import write_closed_loop_bag
@@ -40,17 +51,8 @@ CLOSED_LOOP_PARQUET = "closed_loop.parquet"
 CLOSED_LOOP_SCHEMA = "capturekit.closed_loop/1"
 CLOSED_LOOP_BAG = "closed_loop.bag"
 EVENTS_JSON = "events.json"
-EVENTS_SCHEMA = "capturekit.events/1"
 WITHIN_RANGE_M = 2.0  # the paper's "closer than 2 m" error bounds
 _GYRO_STREAM = 0x6779  # "gy": the gyro's random stream, apart from the images'
-
-
-class Sensing(enum.Enum):
-    """Where the navigation's pose measurements come from."""
-
-    VISION = "vision"  # rendered and measured in the loop
-    TRUTH = "truth"  # ideal measurements
-    RECORDED = "recorded"  # a recorded run's measurement errors (measurements.parquet)
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,7 @@ class ReplayConfig:
 @dataclass(frozen=True)
 class ReplayResult:
     run_dir: Path
-    events: dict[str, Any]
+    events: MissionEvents
     wall_time_s: float
 
     @property
@@ -223,22 +225,6 @@ def _row(
     return row, err, np.array([nees])
 
 
-def _tracking(err: FloatArray, mask: np.ndarray) -> dict[str, float | int | None]:
-    e = err[mask]
-    if e.shape[0] == 0:
-        return {"samples": 0, "position_max_m": None, "attitude_max_deg": None,
-                "position_rms_m": None, "attitude_rms_deg": None}  # fmt: skip
-    pos = np.linalg.norm(e[:, :3], axis=1)
-    att = np.degrees(np.linalg.norm(e[:, 3:], axis=1))
-    return {
-        "samples": int(e.shape[0]),
-        "position_max_m": float(pos.max()),
-        "attitude_max_deg": float(att.max()),
-        "position_rms_m": float(np.sqrt(np.mean(pos**2))),
-        "attitude_rms_deg": float(np.sqrt(np.mean(att**2))),
-    }
-
-
 def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
     from capturekit.stages import sensors
 
@@ -353,25 +339,22 @@ def replay(config: ReplayConfig) -> ReplayResult:
         s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)
         for i, s in enumerate(specs)
     }
-    err_arr, nees_arr = np.array(errs), np.array(nees)
-    events = _events(config, sc, gnc, table, err_arr, nees_arr, loop_wall, duration)
-    _capture_events(events, holder, planner, config.capture)
-    events["capture_attempts"] = gnc.capture_attempts
+    errors = (np.array(errs), np.array(nees))
+    times = (loop_wall, duration)
+    events = _mission_events(config, sc, gnc, table, errors, holder, planner, times)
     meta = {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc0.digest(),
         "seed": sc.seed,
         "sensing": config.sensing.value,
         "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
-        "latency_compensation": events["latency_compensation"],
+        "latency_compensation": events.latency_compensation,
     }
     write_table(run_dir / CLOSED_LOOP_PARQUET, table, specs, CLOSED_LOOP_SCHEMA, meta)
     sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
     dynamic, statics = tf_tree(sc, sub)
     write_closed_loop_bag(run_dir / CLOSED_LOOP_BAG, sub, table, dynamic, statics)
-    atomic_write_bytes(
-        run_dir / EVENTS_JSON, (json.dumps(events, indent=2, allow_nan=False) + "\n").encode()
-    )
+    write_events(run_dir / EVENTS_JSON, events)
     wall = time.perf_counter() - t_start
     record_stage(
         run_dir,
@@ -384,24 +367,39 @@ def replay(config: ReplayConfig) -> ReplayResult:
         extra={
             "sensing": config.sensing.value,
             "algorithm": meta["algorithm"],
-            "latency_compensation": events["latency_compensation"],
-            "realtime_factor": events["realtime_factor"],
+            "latency_compensation": events.latency_compensation,
+            "realtime_factor": events.realtime_factor,
         },
     )
-    reached = events["reached_desired_pose_s"]
+    reached = events.reached_desired_pose_s
     log.info(
         "closed loop (%s): desired pose %s, tracking %.1f mm / %.2f° max, %.1f× real time",
         config.sensing.value,
         f"reached at {reached:.2f} s" if reached is not None else "not reached",
-        1e3 * (events["tracking"]["overall"]["position_max_m"] or np.nan),
-        events["tracking"]["overall"]["attitude_max_deg"] or np.nan,
-        events["realtime_factor"],
+        1e3 * (events.tracking.overall.position_max_m or np.nan),
+        events.tracking.overall.attitude_max_deg or np.nan,
+        events.realtime_factor or np.nan,
     )
     return ReplayResult(run_dir, events, wall)
 
 
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
+def _mission_events(
+    config: ReplayConfig,
+    sc: Scenario,
+    gnc: ClosedLoopGNC,
+    table: dict[str, np.ndarray],
+    errors: tuple[FloatArray, FloatArray],
+    holder: dict[str, Any],
+    planner: PlannerKind,
+    times_s: tuple[float, float],
+) -> MissionEvents:
+    """events.json's record: the loop's events, then the capture's (when it ran)."""
+    err, nees = errors
+    loop_wall_s, duration_s = times_s
+    events = _events(config, sc, gnc, table, err, nees, loop_wall_s, duration_s)
+    if config.capture:
+        events = _capture_events(events, holder, planner)
+    return replace(events, capture_attempts=gnc.capture_attempts)
 
 
 def _events(
@@ -413,7 +411,7 @@ def _events(
     nees: FloatArray,
     loop_wall_s: float,
     duration_s: float,
-) -> dict[str, Any]:
+) -> MissionEvents:
     t = table["time"]
     valid = np.isfinite(err[:, 0])
     phase = table["phase"]
@@ -429,49 +427,56 @@ def _events(
         (float(t[i]) for i in range(t.size) if gnc.within_thresholds(T_true[i])), None
     )
     dof = 6
-    latency_comp = gnc.filter.config.latency_compensation
-    return {
-        "schema": EVENTS_SCHEMA,
-        "scenario": sc.scenario.name,
-        "seed": sc.seed,
-        "sensing": config.sensing.value,
-        "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
-        "latency_compensation": latency_comp,
-        "planner": None,
-        "duration_s": duration_s,
-        "reached_desired_pose_s": gnc.reached_s,
-        "reached_desired_pose_truth_s": reached_truth,
-        "paper_reached_desired_pose_s": 68.25,
-        "capture_started_s": None,
-        "captured_s": None,
-        "success": gnc.reached_s is not None,
-        "failure_reason": _approach_failure(gnc, approach, statuses),
-        "min_clearance_m": None,
-        "collisions": [],
-        "propellant_kg": gnc.propellant_kg,
-        "approach_started_s": float(t[approach][0]) if approach.any() else None,
-        "tracking": {
+    return MissionEvents(
+        schema=EVENTS_SCHEMA,
+        scenario=sc.scenario.name,
+        seed=sc.seed,
+        sensing=config.sensing,
+        algorithm=config.algorithm if config.sensing is Sensing.VISION else None,
+        latency_compensation=gnc.filter.config.latency_compensation,
+        planner=None,
+        duration_s=duration_s,
+        reached_desired_pose_s=gnc.reached_s,
+        reached_desired_pose_truth_s=reached_truth,
+        paper_reached_desired_pose_s=float(_paper()["reached_desired_pose_s"]),
+        capture_started_s=None,
+        captured_s=None,
+        success=gnc.reached_s is not None,
+        failure_reason=_approach_failure(gnc, approach, statuses),
+        min_clearance_m=None,
+        collisions=(),
+        propellant_kg=gnc.propellant_kg,
+        approach_started_s=float(t[approach][0]) if approach.any() else None,
+        tracking=Tracking(
             # The approach: from its start (the filter converged) to the capture's start,
             # Fig. 17's span; the bounds of the paper and the issue apply to it.
-            "overall": _tracking(err, approach),
-            "within_2m": _tracking(err, approach & (rng_m < WITHIN_RANGE_M)),
+            overall=tracking_error(err, approach),
+            within_2m=tracking_error(err, approach & (rng_m < WITHIN_RANGE_M)),
             # The filter's convergence before it, and the capture after it (the arm in
             # front of the cameras), for the record.
-            "acquisition": _tracking(err, valid & ~approach & ~capture),
-            "capture": _tracking(err, capture),
-        },
-        "measurement_error": _measurement_errors(gnc),
-        "nees": _nees(nees, approach, dof),
-        "nees_capture": _nees(nees, capture, dof),
-        "measurements": {
-            "frames": len(statuses),
-            "ok": int(sum(s == "ok" for s in statuses)),
-            "accepted": int(sum(r.accepted for _, r in gnc.fusions)),
-            "rejected": int(sum(not r.accepted for _, r in gnc.fusions)),
-        },
-        "wall_time_s": loop_wall_s,
-        "realtime_factor": duration_s / loop_wall_s if loop_wall_s > 0 else None,
-    }
+            acquisition=tracking_error(err, valid & ~approach & ~capture),
+            capture=tracking_error(err, capture),
+        ),
+        measurement_error=_measurement_error(gnc),
+        nees=nees_summary(nees, approach, dof),
+        nees_capture=nees_summary(nees, capture, dof),
+        measurements=MeasurementCounts(
+            frames=len(statuses),
+            ok=int(sum(s == "ok" for s in statuses)),
+            accepted=int(sum(r.accepted for _, r in gnc.fusions)),
+            rejected=int(sum(not r.accepted for _, r in gnc.fusions)),
+        ),
+        wall_time_s=loop_wall_s,
+        realtime_factor=duration_s / loop_wall_s if loop_wall_s > 0 else None,
+    )
+
+
+def _paper() -> dict[str, Any]:
+    """The paper's closed-loop times (data/paper2010-published.toml)."""
+    from capturekit.io.published import read_published
+
+    closed_loop: dict[str, Any] = read_published()["closed_loop"]
+    return closed_loop
 
 
 def _approach_failure(gnc: ClosedLoopGNC, approach: np.ndarray, statuses: list[str]) -> str | None:
@@ -487,78 +492,48 @@ def _approach_failure(gnc: ClosedLoopGNC, approach: np.ndarray, statuses: list[s
     return f"desired pose not reached by the end of the run ({ok} of {len(statuses)} results ok)"
 
 
-def _nees(nees: FloatArray, mask: np.ndarray, dof: int) -> dict[str, Any]:
-    """Mean NEES over the masked rows, the two-sided 95 % bounds of its χ²(dof·n)/n, and
-    the fraction of samples within the per-sample 95 % bound."""
-    x = nees[mask & np.isfinite(nees)]
-    n = x.size
-    if n == 0:
-        return {"mean": None, "lower": None, "upper": None, "dof": dof, "samples": 0,
-                "fraction_within_95": None}  # fmt: skip
-    return {
-        "mean": _finite(float(x.mean())),
-        "lower": float(chi2.ppf(0.025, dof * n) / n),
-        "upper": float(chi2.ppf(0.975, dof * n) / n),
-        "dof": dof,
-        "samples": n,
-        "fraction_within_95": float(np.mean(x <= chi2.ppf(0.95, dof))),
-    }
-
-
 def _capture_events(
-    events: dict[str, Any], holder: dict[str, Any], planner: PlannerKind, capture: bool
-) -> None:
+    events: MissionEvents, holder: dict[str, Any], planner: PlannerKind
+) -> MissionEvents:
     """The capture's part of events.json: the arm's events and the contact monitor's."""
-    if not capture:
-        return
-    arm_events = holder["arm"].events.to_dict()
-    contacts = holder["monitor"].summary()
-    events["planner"] = planner.value
-    events["capture"] = arm_events
-    events["capture_started_s"] = arm_events["capture_started_s"]
-    events["captured_s"] = arm_events["captured_s"]
-    events["paper_captured_s"] = 116.5
-    events["success"] = bool(arm_events["success"])
-    if not events["success"]:
-        events["failure_reason"] = (
-            events["failure_reason"] if events["reached_desired_pose_s"] is None
-            else arm_events["failure_reason"]
-        )  # fmt: skip
+    arm = record_from_dict(CaptureRecord, holder["arm"].events.to_dict(), "capture")
+    contacts = dict(holder["monitor"].summary())
+    collisions = contacts.pop("collisions")
+    if arm.success:
+        failure = None
+    elif events.reached_desired_pose_s is None:
+        failure = events.failure_reason
     else:
-        events["failure_reason"] = None
-    events["min_clearance_m"] = contacts["min_clearance_m"]
-    events["collisions"] = contacts["collisions"]
-    events["contacts"] = {k: v for k, v in contacts.items() if k != "collisions"}
+        failure = arm.failure_reason
+    return replace(
+        events,
+        planner=planner,
+        capture=arm,
+        capture_started_s=arm.capture_started_s,
+        captured_s=arm.captured_s,
+        paper_captured_s=float(_paper()["captured_s"]),
+        success=arm.success,
+        failure_reason=failure,
+        min_clearance_m=contacts["min_clearance_m"],
+        collisions=tuple(
+            record_from_dict(Collision, c, f"collisions[{i}]") for i, c in enumerate(collisions)
+        ),
+        contacts=record_from_dict(Contacts, contacts, "contacts"),
+    )
 
 
-def _measurement_errors(gnc: ClosedLoopGNC) -> dict[str, Any]:
-    """RMS per axis and max of the ok measurements' errors against the truth at the image
-    time: position in Σ_R1 (m), attitude as the rotation vector of R_trueᵀ R_meas (deg)."""
+def _measurement_error(gnc: ClosedLoopGNC) -> MeasurementError:
+    """The measured poses against the truth at their image time (``core.mission.metrics``):
+    the sources that know the truth (vision, recorded) pair each frame with it."""
     truth = {frame: T2 for frame, _, T2, _ in getattr(gnc.source, "truth", [])}
-    e = []
-    for a in gnc.arrivals:
-        if a.T_r1_from_r2 is None or a.frame not in truth:
-            continue
-        T_true = truth[a.frame]
-        dp = a.T_r1_from_r2[:3, 3] - T_true[:3, 3]
-        da = Rotation.from_matrix(T_true[:3, :3].T @ a.T_r1_from_r2[:3, :3]).as_rotvec()
-        e.append([*dp, *np.degrees(da), float(np.linalg.norm(T_true[:3, 3]))])
-    if not e:
-        return {"samples": 0}
-    arr = np.array(e)
-
-    def summary(rows: np.ndarray) -> dict[str, Any]:
-        if rows.shape[0] == 0:
-            return {"samples": 0}
-        return {
-            "samples": int(rows.shape[0]),
-            "position_rms_m": np.sqrt(np.mean(rows[:, :3] ** 2, axis=0)).tolist(),
-            "attitude_rms_deg": np.sqrt(np.mean(rows[:, 3:6] ** 2, axis=0)).tolist(),
-            "position_max_m": float(np.linalg.norm(rows[:, :3], axis=1).max()),
-            "attitude_max_deg": float(np.linalg.norm(rows[:, 3:6], axis=1).max()),
-        }
-
-    return {**summary(arr), "within_2m": summary(arr[arr[:, 6] < WITHIN_RANGE_M])}
+    pairs = [
+        (a.T_r1_from_r2, truth[a.frame])
+        for a in gnc.arrivals
+        if a.T_r1_from_r2 is not None and a.frame in truth
+    ]
+    T_meas = np.array([m for m, _ in pairs]).reshape(-1, 4, 4)
+    T_true = np.array([t for _, t in pairs]).reshape(-1, 4, 4)
+    return measurement_error(T_meas, T_true, WITHIN_RANGE_M)
 
 
 def parse_sensing(text: str) -> Sensing:

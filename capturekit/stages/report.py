@@ -17,7 +17,6 @@ renderer from a fixed external viewpoint (``core.camera.viewpoint``) beside the 
 from __future__ import annotations
 
 import csv
-import json
 import logging
 import shutil
 import time
@@ -33,11 +32,13 @@ from capturekit.core.camera.noise import quantize
 from capturekit.core.camera.pinhole import PinholeCamera
 from capturekit.core.camera.viewpoint import external_viewpoint
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.events import MissionEvents
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.core.spatial.geometry import support_centre_triangle
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_path
+from capturekit.io.events import read_events
 from capturekit.io.manifest import MANIFEST, read_manifest, record_stage
 from capturekit.io.parquet import TRUTH_SCHEMA, read_table
 from capturekit.io.published import read_published
@@ -143,9 +144,14 @@ class RunData:
     measurements: dict[str, np.ndarray] | None
     measurements_meta: dict[str, Any]
     closed_loop: dict[str, np.ndarray] | None
-    events: dict[str, Any] | None
+    events: MissionEvents | None
     bench_vision: list[dict[str, str]] | None
     bench_initial: list[dict[str, str]] | None
+
+    @property
+    def events_dict(self) -> dict[str, Any] | None:
+        """The events in events.json's layout, for the figures that read it so."""
+        return None if self.events is None else self.events.to_dict()
 
     @property
     def algorithm(self) -> str:
@@ -186,18 +192,6 @@ def _csv_rows(path: Path) -> list[dict[str, str]] | None:
         raise ArtifactError(f"{path}: unreadable CSV ({exc})") from None
 
 
-def _json(path: Path) -> dict[str, Any] | None:
-    if not path.exists():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"{path}: unreadable JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise ArtifactError(f"{path}: expected a JSON object")
-    return data
-
-
 def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None = None) -> RunData:
     """Read a run folder's artifacts (the missing ones as None)."""
     _check_run_folder(run_dir)
@@ -217,7 +211,7 @@ def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None 
         meas[0] if meas else None,
         meas[1] if meas else {},
         cl[0] if cl else None,
-        _json(run_dir / EVENTS_JSON),
+        read_events(run_dir / EVENTS_JSON) if (run_dir / EVENTS_JSON).exists() else None,
         _csv_rows(run_dir / "bench" / "vision.csv"),
         _csv_rows(run_dir / "bench" / "initial.csv"),
     )
@@ -341,15 +335,15 @@ def snapshot_times(run: RunData, published: Mapping[str, Any]) -> list[Snapshot]
     time available when the run does not reach it."""
     t = np.asarray(run.states()["time"], float)
     t_end = float(t[-1])
-    ev = run.events or {}
+    ev = run.events
     wanted = (
         (published["closed_loop"]["snapshot_s"], "t = {t:.2f} s (Fig. 20)", "reached"),
         (
-            ev.get("reached_desired_pose_s"),
+            ev.reached_desired_pose_s if ev else None,
             "desired pose reached, t = {t:.2f} s (Fig. 21)",
             "desired pose not reached",
         ),
-        (ev.get("captured_s"), "captured, t = {t:.2f} s (Fig. 22)", "no capture"),
+        (ev.captured_s if ev else None, "captured, t = {t:.2f} s (Fig. 22)", "no capture"),
     )
     out = []
     for value, title, missing in wanted:
@@ -440,15 +434,15 @@ def _glance_table(
             )
         )
     cl = published["closed_loop"]
-    ev = run.events or {}
     rows.append(
         (
             "desired pose reached (s)",
             float(cl["reached_desired_pose_s"]),
-            ev.get("reached_desired_pose_s"),
+            run.events.reached_desired_pose_s if run.events else None,
         )
     )
-    rows.append(("captured (s)", float(cl["captured_s"]), ev.get("captured_s")))
+    ev = run.events
+    rows.append(("captured (s)", float(cl["captured_s"]), ev.captured_s if ev else None))
     if tracking is not None:
         s, near = tracking.stats(), tracking.region(float(cl["within_distance_m"])).stats()
         rows.append(
@@ -479,8 +473,8 @@ def _glance_table(
                 near["attitude_axis_max_deg"],
             )
         )
-    if "propellant_kg" in ev:
-        rows.append(("propellant used (kg)", None, ev.get("propellant_kg")))
+    if ev is not None:
+        rows.append(("propellant used (kg)", None, ev.propellant_kg))
     return Table("at_a_glance", "At a glance", ("", "paper", "this run"), tuple(rows), digits=4)
 
 
@@ -499,7 +493,7 @@ def _build_report(
     )
     init = initial_state(run.measurements, run.frames) if run.frames is not None else None
     tracking = tracking_errors(run.closed_loop) if run.closed_loop is not None else None
-    cl_events = [run.events]
+    cl_events = [run.events_dict]
 
     out.table(page.section("Summary"), _glance_table(run, published, init, tracking))
 
@@ -570,7 +564,9 @@ def _build_report(
     else:
         out.table(s, events_table([(run.label, run.events)], published))
     if run.closed_loop is not None:
-        out.table(s, capture_table([(run.label, capture_metrics(run.closed_loop, run.events))]))
+        out.table(
+            s, capture_table([(run.label, capture_metrics(run.closed_loop, run.events_dict))])
+        )
         s.text(
             "CP&C against separated needs two runs that differ by `--planner`: "
             "`capturekit report --compare RUN_CPC RUN_SEPARATED`."
@@ -709,7 +705,7 @@ def _runs_table(runs: Sequence[RunData]) -> Table:
                 (sc.digest() if sc else str(r.manifest.get("scenario_sha256", "")))[:12],
                 sc.seed if sc else r.manifest.get("seed"),
                 r.algorithm or None,
-                (r.events or {}).get("planner"),
+                r.events.planner.value if r.events and r.events.planner else None,
                 r.closed_loop is not None,
             )
         )
@@ -774,7 +770,7 @@ def _build_compare(runs: list[RunData], published: Mapping[str, Any], out: _Out)
         s.text("Neither run has events.json: the closed loop was not run.")
     with_cl = [r for r in runs if r.closed_loop is not None]
     cl = [(r.label, r.closed_loop) for r in runs if r.closed_loop is not None]
-    ev = [r.events for r in with_cl]
+    ev = [r.events_dict for r in with_cl]
     if cl:
         metrics: list[tuple[str, CaptureMetrics]] = [
             (label, capture_metrics(c, e)) for (label, c), e in zip(cl, ev, strict=True)
