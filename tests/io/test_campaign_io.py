@@ -9,7 +9,7 @@ import pandas as pd
 import pyarrow.dataset as ds
 import pytest
 
-from capturekit.core.campaign.spec import plan_run
+from capturekit.core.campaign.plan import plan_run
 from capturekit.core.mission.truth import ColumnSpec
 from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io.campaign import (
@@ -76,7 +76,11 @@ def test_the_plan_round_trips(tmp_path, spec_and_base):
 
 
 def _row(spec, base, index, **extra):
-    from capturekit.core.campaign.spec import flatten_events, flatten_values
+    from dataclasses import replace
+
+    from capturekit.core.campaign.columns import flatten_values
+    from capturekit.core.mission.events import flatten_events
+    from tests.core.mission.example_events import example_events
 
     plan = plan_run(spec, base, index)
     return {
@@ -86,7 +90,11 @@ def _row(spec, base, index, **extra):
         "overrides": list(plan.overrides),
         "drift_overrides": list(plan.drift_overrides),
         **flatten_values(spec, plan),
-        **flatten_events({"success": index % 2 == 0, "reached_desired_pose_s": 60.0 + index}),
+        **flatten_events(
+            replace(
+                example_events(), success=index % 2 == 0, reached_desired_pose_s=60.0 + index
+            )
+        ),
         **extra,
     }
 

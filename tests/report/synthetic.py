@@ -15,7 +15,10 @@ from scipy.spatial.transform import Rotation
 
 from capturekit.core.mission.truth import ColumnSpec
 from capturekit.core.spatial.frames import quat_wxyz_from_rotation
+from capturekit.core.mission.events import MissionEvents
+from capturekit.io.events import write_events
 from capturekit.io.parquet import write_table
+from tests.core.mission.example_events import example_events
 
 REPO = Path(__file__).resolve().parents[2]
 SCHEMA_DOC = REPO / "docs" / "closed-loop-schema.md"
@@ -143,28 +146,14 @@ def closed_loop_columns(
     return cols
 
 
+def typed_events(planner: str = "cpc", captured_s: float | None = 19.0) -> MissionEvents:
+    """A run's events (``tests.core.mission.example_events``)."""
+    return example_events(planner, captured_s)
+
+
 def events(planner: str = "cpc", captured_s: float | None = 19.0) -> dict:
-    return {
-        "schema": "capturekit.events/1",
-        "sensing": "vision",
-        "algorithm": "subpixel",
-        "latency_compensation": True,
-        "planner": planner,
-        "reached_desired_pose_s": 12.0,
-        "reached_desired_pose_truth_s": 11.9,
-        "capture_started_s": 15.0,
-        "captured_s": captured_s,
-        "success": captured_s is not None,
-        "failure_reason": None,
-        "min_clearance_m": 0.31,
-        "collisions": [],
-        "propellant_kg": 0.2,
-        "tracking": {},
-        "nees": {"mean": 11.5, "lower": 10.0, "upper": 14.0, "dof": 12},
-        "measurements": {"frames": 80, "ok": 79, "accepted": 78},
-        "wall_time_s": 1.0,
-        "realtime_factor": 20.0,
-    }
+    """The same in events.json's layout, for the figures and metrics that read it so."""
+    return typed_events(planner, captured_s).to_dict()
 
 
 def write_closed_loop(run_dir: Path, planner: str = "cpc", **kw: float) -> dict[str, np.ndarray]:
@@ -174,5 +163,5 @@ def write_closed_loop(run_dir: Path, planner: str = "cpc", **kw: float) -> dict[
         run_dir / "closed_loop.parquet", cols, schema_columns(), SCHEMA, {"planner": planner}
     )
     captured = 19.0 + kw.get("planner_lag_s", 0.0)
-    (run_dir / "events.json").write_text(json.dumps(events(planner, captured)))
+    write_events(run_dir / "events.json", typed_events(planner, captured))
     return cols

@@ -25,7 +25,7 @@ from capturekit.report.tables import (
     measurement_error_table,
     tracking_error_table,
 )
-from tests.report.synthetic import closed_loop_columns, events
+from tests.report.synthetic import closed_loop_columns, events, typed_events
 
 
 @pytest.fixture(scope="module")
@@ -101,14 +101,15 @@ def test_capture_metrics_without_a_capture():
 
 def test_events_table_beside_the_paper(published):
     t = events_table(
-        [("A", events("cpc")), ("B", events("separated", None)), ("C", None)], published
+        [("A", typed_events("cpc")), ("B", typed_events("separated", None)), ("C", None)],
+        published,
     )
     assert t.columns == ("event", "paper", "A", "B", "C")
     assert t.row("captured (s)") == ("captured (s)", 116.5, 19.0, None, None)
     assert t.row("desired pose reached, estimate (s)")[1] == 68.25
     assert t.row("planner")[2:4] == ("cpc", "separated")
     assert t.row("contacts")[2] == 0 and t.row("NEES, mean")[2] == 11.5
-    assert all(r[0] != "failure reason" for r in t.rows)  # null everywhere: left out
+    assert t.row("failure reason")[2:] == (None, "timeout", None)
 
 
 def _frames_and_measurements(n=5, offset=0.002):

@@ -352,3 +352,39 @@ def test_32_runs_identical_on_local_and_dask_and_flat_worker_memory(tmp_path):
     slope = np.polyfit(later["worker_run_number"], later["worker_rss_mb"], 1)[0]
     rss = [round(v) for v in frame["worker_rss_mb"]]
     assert abs(slope) < 0.15, f"RSS grows by {slope:.3f} MB per run: {rss}"
+
+
+def test_a_vision_campaign_summary_has_the_measurement_error(tmp_path):
+    """Vision in the loop on the paper campaign, shortened: every run's summary has the
+    measurement error that replay computed (count, RMS), as in its events.json."""
+    import re
+
+    text = (REPO / "pipelines" / "paper2010-campaign.toml").read_text()
+    text = text.replace('scenario = "paper2010.toml"', f'scenario = "{PAPER}"')
+    text = re.sub(r"^runs = \d+", "runs = 2", text, flags=re.M)
+    text = re.sub(
+        r"^overrides = \[.*\]",
+        'overrides = ["simulation.duration_s=4.0", "closed_loop.duration_s=4.0"]',
+        text,
+        flags=re.M,
+    )
+    path = tmp_path / "vision.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    result = campaign(CampaignConfig(path, out, executor=Executor.LOCAL, quiet=True))
+    assert result.ok == 2
+    frame = read_summary(out)
+    assert (frame["sensing"] == "vision").all()
+    for column in (
+        "measurement_error.count",
+        "measurement_error.position_rms_m",
+        "measurement_error.attitude_rms_deg",
+    ):
+        assert frame[column].notna().all(), column
+    assert (frame["measurement_error.count"] >= 5).all()
+    assert (frame["measurement_error.position_rms_m"] < 0.05).all()
+    for _, row in frame.iterrows():
+        events = json.loads(row["events_json"])
+        assert events["measurement_error"]["count"] == row["measurement_error.count"]
+    report = (out / "report.md").read_text()
+    assert "measurement error, RMS (`measurement_error.position_rms_m`) | m | 2 |" in report

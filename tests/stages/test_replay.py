@@ -15,6 +15,7 @@ from tests.conftest import REPO, short
 
 pytest.importorskip("dartpy")
 
+from capturekit.io.events import read_events
 from capturekit.stages.replay import ReplayConfig, Sensing, replay
 
 
@@ -60,7 +61,11 @@ def test_the_table_has_exactly_the_documented_columns(truth_run):
 def test_events_and_bag(truth_run):
     run, result = truth_run
     events = json.loads((run / "events.json").read_text())
-    assert events == json.loads(json.dumps(result.events))
+    assert events == result.events.to_dict()
+    assert read_events(run / "events.json") == result.events
+    assert events["schema"] == "capturekit.events/2"
+    # Truth sensing has no image truth to compare with: no measurement error.
+    assert events["measurement_error"]["count"] == 0
     for key in (
         "reached_desired_pose_s",
         "capture_started_s",
@@ -131,8 +136,11 @@ def test_vision_in_the_loop(run, tmp_path):
     shutil.copytree(src, dst)
     sc = _short(3.0, "closed_loop.render_workers=1")
     r = replay(ReplayConfig(sc, dst, sensing=Sensing.VISION, algorithm="subpixel", quiet=True))
-    m = r.events["measurements"]
-    assert m["frames"] == 10 and m["ok"] >= 9  # images of 0 … 2.25 s arrive by 2.9 s
+    m = r.events.measurements
+    assert m.frames == 10 and m.ok >= 9  # images of 0 … 2.25 s arrive by 2.9 s
+    me = r.events.measurement_error
+    assert me.count >= 9 and me.position_rms_m is not None and me.position_rms_m < 0.03
+    assert me.attitude_rms_deg is not None and me.position_rms_xyz_m is not None
     df = pd.read_parquet(r.table_path)
     err = np.linalg.norm(df[[f"err_position_{c}" for c in "xyz"]].to_numpy(), axis=1)
     assert np.nanmax(err) < 0.03
@@ -186,7 +194,7 @@ def test_the_paper_mission_is_captured_on_ideal_measurements(tmp_path):
     from tests.conftest import load_scenario
 
     r = replay(ReplayConfig(load_scenario(), tmp_path / "run", sensing=Sensing.TRUTH, quiet=True))
-    ev = r.events
+    ev = r.events.to_dict()
     assert ev["success"] and ev["planner"] == "cpc"
     assert ev["reached_desired_pose_s"] < ev["capture_started_s"] < ev["captured_s"] < 130.0
     assert ev["collisions"] == [] and ev["min_clearance_m"] > 0.005

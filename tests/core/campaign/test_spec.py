@@ -1,4 +1,5 @@
-"""Campaign records: parsing, reproducible draws, overrides, statistics, event figures."""
+"""Campaign records: parsing, reproducible draws, overrides, statistics, ground-truth figures
+(the event columns: tests/core/mission/test_events.py)."""
 
 from __future__ import annotations
 
@@ -12,21 +13,14 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.camera.pinhole import PinholeCamera
-from capturekit.core.campaign.spec import (
-    EVENT_COLUMNS,
-    Distribution,
-    campaign_from_dict,
-    check_against,
+from capturekit.core.campaign.columns import flatten_values, value_columns
+from capturekit.core.campaign.dispersion import Distribution, parse_dispersion
+from capturekit.core.campaign.ground_truth import first_within
+from capturekit.core.campaign.plan import check_against, plan_run, toml_value
+from capturekit.core.campaign.spec import campaign_from_dict
+from capturekit.core.campaign.statistics import (
     clopper_pearson_interval,
-    first_within,
-    flatten_events,
-    flatten_values,
-    measurement_errors,
-    parse_dispersion,
-    plan_run,
     rss_slope_mb_per_run,
-    toml_value,
-    value_columns,
     wilson_interval,
 )
 from capturekit.errors import ScenarioError
@@ -308,49 +302,6 @@ def test_first_within_finds_the_first_instant_inside_both_thresholds():
         t, pos + np.array([1.0, 0.0, 0.0]), q, [1.6, 0, 0], [1, 0, 0, 0], 0.05, 3.0
     )
     assert never is None and dmin == pytest.approx(1.0)
-
-
-def test_measurement_errors_compare_with_the_truth_at_image_time():
-    t = np.arange(0.0, 10.0, 0.1)
-    pos = np.column_stack([5.0 - 0.3 * t, 0.1 * t, np.zeros_like(t)])
-    rot = Rotation.from_euler("x", (2.0 * t)[:, None], degrees=True)
-    q = rot.as_quat(scalar_first=True)
-    tm = t - 0.5  # half a second of latency
-    tm[:5] = np.nan  # nothing arrived yet
-    pm = np.column_stack([5.0 - 0.3 * tm, 0.1 * tm, np.full_like(t, 0.01)])
-    qm = Rotation.from_euler("x", np.nan_to_num(2.0 * tm + 0.5)[:, None], degrees=True).as_quat(
-        scalar_first=True
-    )
-    dp, da = measurement_errors(t, pos, q, tm, pm, qm)
-    assert dp.size == len(t) - 5
-    assert np.allclose(dp, 0.01, atol=1e-12)
-    assert np.allclose(da, 0.5, atol=1e-9)
-
-
-def test_events_flatten_onto_the_fixed_columns():
-    events = {
-        "schema": "capturekit.events/1",
-        "sensing": "vision",
-        "success": False,
-        "failure_reason": "timeout",
-        "reached_desired_pose_s": 61.3,
-        "captured_s": None,
-        "collisions": [{"time_s": 1.0}, {"time_s": 2.0}],
-        "tracking": {"overall": {"position_max_m": 0.04}, "within_2m": {}},
-        "nees": {"mean": 11.0, "dof": 12},
-        "measurements": {"frames": 400, "ok": 390, "accepted": 380},
-        "unknown": {"a": 1},
-    }
-    flat = flatten_events(events)
-    assert list(flat) == [c.name for c in EVENT_COLUMNS]
-    assert flat["success"] is False and flat["captured_s"] is None
-    assert flat["collisions.count"] == 2
-    assert flat["tracking.overall.position_max_m"] == 0.04
-    assert flat["tracking.within_2m.position_max_m"] is None
-    assert flat["nees.dof"] == 12 and flat["measurements.accepted"] == 380
-    assert math.isnan(
-        flatten_events({"reached_desired_pose_s": float("nan")})["reached_desired_pose_s"]
-    )
 
 
 def test_rss_slope():
