@@ -92,7 +92,9 @@ def _row(spec, base, index, **extra):
         **flatten_values(spec, plan),
         **flatten_events(
             replace(
-                example_events(), success=index % 2 == 0, reached_desired_pose_s=60.0 + index
+                example_events(captured_s=None),
+                success=index % 2 == 0,
+                reached_desired_pose_s=60.0 + index,
             )
         ),
         **extra,

@@ -64,8 +64,9 @@ def test_events_and_bag(truth_run):
     assert events == result.events.to_dict()
     assert read_events(run / "events.json") == result.events
     assert events["schema"] == "capturekit.events/2"
-    # Truth sensing has no image truth to compare with: no measurement error.
-    assert events["measurement_error"]["count"] == 0
+    # Truth sensing: every pose is the truth at its image time.
+    me = events["measurement_error"]
+    assert me["count"] == 22 and me["position_max_m"] < 1e-9 and me["attitude_max_deg"] < 1e-6
     for key in (
         "reached_desired_pose_s",
         "capture_started_s",
