@@ -93,6 +93,70 @@ def _reason(row: Any) -> str:
     return str(row.get("failure_reason") or "not successful")
 
 
+def _failed_lines(failed: Any, out: Path, params: list[str], campaign_file: Any) -> list[str]:
+    """The report's failed runs: a table, and the commands that rerun them."""
+    lines = ["## Failed runs", ""]
+    if failed.empty:
+        lines += ["None.", ""]
+    else:
+        header = ["run", "seed", "reason", *params]
+        lines += [
+            "| " + " | ".join(header) + " |",
+            "|" + "---|" * len(header),
+        ]
+        for _, row in failed.iterrows():
+            cells = [row["run_index"], row["seed"], _reason(row), *(_fmt(row[p]) for p in params)]
+            lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+        lines += ["", "Rerun one exactly (into `reruns/`, compared with its recorded row):", ""]
+        for _, row in failed.head(MAX_FAILED_DETAIL).iterrows():
+            i = int(row["run_index"])
+            cmd = rerun_command(out, i, campaign_file)
+            lines += [f"- run {row['run_index']}: `{cmd}`"]
+            replay = replay_command(out, _overrides(row), out / RERUNS_DIR / f"run-{i:05d}")
+            note = (
+                " (the same world; the chaser's calibration of the undrifted cameras is "
+                "written by --rerun only)"
+                if len(row["drift_overrides"])
+                else ""
+            )
+            lines += [f"  - the closed loop alone: `{replay}`{note}"]
+        if len(failed) > MAX_FAILED_DETAIL:
+            lines.append(f"- … and {len(failed) - MAX_FAILED_DETAIL} more (see the table)")
+        lines.append("")
+
+    return lines
+
+
+def _worker_lines(frame: Any, figures_dir: Path) -> tuple[list[str], list[float], list[Path]]:
+    """The report's workers: memory per worker, its slope over the runs, and the figure."""
+    lines = ["## Workers", ""]
+    figs = []
+    slopes = []
+    have = frame.dropna(subset=["worker_rss_mb"])
+    lines += [
+        "| worker | runs | RSS after the first (MB) | after the last (MB) | slope, runs 2– (MB/run)"
+        " | mean run wall (s) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for worker, rows in have.groupby("worker"):
+        rows = rows.sort_values("worker_run_number")
+        later = rows[rows["worker_run_number"] >= 2]  # the first run loads the libraries
+        slope = rss_slope_mb_per_run(later["worker_run_number"], later["worker_rss_mb"])
+        if len(later) >= 4:
+            slopes.append(slope)
+        lines.append(
+            f"| {worker} | {len(rows)} | {_fmt(float(rows['worker_rss_mb'].iloc[0]))} | "
+            f"{_fmt(float(rows['worker_rss_mb'].iloc[-1]))} | {_fmt(slope, 3)} | "
+            f"{_fmt(float(rows['run_wall_time_s'].mean()), 3)} |"
+        )
+    if not have.empty:
+        path = figures_dir / "campaign_memory.png"
+        memory_figure(have, path)
+        figs.append(path)
+        lines += ["", f"![worker memory]({FIGURES}/{path.name})", ""]
+    return lines, slopes, figs
+
+
 def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
     """Write ``DIR/report.md`` and ``DIR/figures/campaign_*.png`` from the summary parts."""
     out = config.out_dir
@@ -155,61 +219,10 @@ def campaign_report(config: CampaignReportConfig) -> CampaignReportResult:
         lines += [f"![{title}]({FIGURES}/{path.name}){note}", ""]
         figs.append(path)
 
-    failed = frame[~success]
-    campaign_file = record.get("campaign_file")
-    lines += ["## Failed runs", ""]
-    if failed.empty:
-        lines += ["None.", ""]
-    else:
-        header = ["run", "seed", "reason", *params]
-        lines += [
-            "| " + " | ".join(header) + " |",
-            "|" + "---|" * len(header),
-        ]
-        for _, row in failed.iterrows():
-            cells = [row["run_index"], row["seed"], _reason(row), *(_fmt(row[p]) for p in params)]
-            lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
-        lines += ["", "Rerun one exactly (into `reruns/`, compared with its recorded row):", ""]
-        for _, row in failed.head(MAX_FAILED_DETAIL).iterrows():
-            i = int(row["run_index"])
-            cmd = rerun_command(out, i, campaign_file)
-            lines += [f"- run {row['run_index']}: `{cmd}`"]
-            replay = replay_command(out, _overrides(row), out / RERUNS_DIR / f"run-{i:05d}")
-            note = (
-                " (the same world; the chaser's calibration of the undrifted cameras is "
-                "written by --rerun only)"
-                if len(row["drift_overrides"])
-                else ""
-            )
-            lines += [f"  - the closed loop alone: `{replay}`{note}"]
-        if len(failed) > MAX_FAILED_DETAIL:
-            lines.append(f"- … and {len(failed) - MAX_FAILED_DETAIL} more (see the table)")
-        lines.append("")
-
-    lines += ["## Workers", ""]
-    slopes = []
-    have = frame.dropna(subset=["worker_rss_mb"])
-    lines += [
-        "| worker | runs | RSS after the first (MB) | after the last (MB) | slope, runs 2– (MB/run)"
-        " | mean run wall (s) |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    for worker, rows in have.groupby("worker"):
-        rows = rows.sort_values("worker_run_number")
-        later = rows[rows["worker_run_number"] >= 2]  # the first run loads the libraries
-        slope = rss_slope_mb_per_run(later["worker_run_number"], later["worker_rss_mb"])
-        if len(later) >= 4:
-            slopes.append(slope)
-        lines.append(
-            f"| {worker} | {len(rows)} | {_fmt(float(rows['worker_rss_mb'].iloc[0]))} | "
-            f"{_fmt(float(rows['worker_rss_mb'].iloc[-1]))} | {_fmt(slope, 3)} | "
-            f"{_fmt(float(rows['run_wall_time_s'].mean()), 3)} |"
-        )
-    if not have.empty:
-        path = figures_dir / "campaign_memory.png"
-        memory_figure(have, path)
-        figs.append(path)
-        lines += ["", f"![worker memory]({FIGURES}/{path.name})", ""]
+    lines += _failed_lines(frame[~success], out, params, record.get("campaign_file"))
+    worker_lines, slopes, memory = _worker_lines(frame, figures_dir)
+    lines += worker_lines
+    figs += memory
     report = out / REPORT_MD
     atomic_write_bytes(report, ("\n".join(lines) + "\n").encode())
     return CampaignReportResult(

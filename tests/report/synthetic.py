@@ -6,16 +6,15 @@ tables are tested against the contract the closed loop writes, not against a cop
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from capturekit.core.mission.events import MissionEvents
 from capturekit.core.mission.truth import ColumnSpec
 from capturekit.core.spatial.frames import quat_wxyz_from_rotation
-from capturekit.core.mission.events import MissionEvents
 from capturekit.io.events import write_events
 from capturekit.io.parquet import write_table
 from tests.core.mission.example_events import example_events

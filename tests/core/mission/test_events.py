@@ -75,7 +75,7 @@ def test_bad_events_name_the_key(edit, message):
 
 def test_summary_columns_are_the_scalar_leaves_of_the_fields():
     names = [c.name for c in summary_fields()]
-    assert EVENT_COLUMNS == summary_fields()
+    assert summary_fields() == EVENT_COLUMNS
     for name in (
         "measurement_error.count",
         "measurement_error.position_rms_m",
