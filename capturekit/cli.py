@@ -232,8 +232,7 @@ def replay(
         quiet=quiet,
     )
     ev = run_replay(config).events
-    reached = ev["reached_desired_pose_s"]
-    overall = ev["tracking"]["overall"]
+    reached, captured, overall = ev.reached_desired_pose_s, ev.captured_s, ev.tracking.overall
     paper_reached = _paper_closed_loop("reached_desired_pose_s")
     paper_captured = _paper_closed_loop("captured_s")
     click.echo(
@@ -244,13 +243,14 @@ def replay(
             else "not reached"
         )
         + (
-            f", captured at {ev['captured_s']:.2f} s (paper: {paper_captured:g} s)"
-            if ev.get("captured_s") is not None
-            else (f", not captured ({ev['failure_reason']})" if capture else "")
+            f", captured at {captured:.2f} s (paper: {paper_captured:g} s)"
+            if captured is not None
+            else (f", not captured ({ev.failure_reason})" if capture else "")
         )
-        + f", tracking max {1e3 * (overall['position_max_m'] or float('nan')):.1f} mm / "
-        f"{overall['attitude_max_deg'] or float('nan'):.2f} deg, "
-        f"propellant {ev['propellant_kg']:.3f} kg, {ev['realtime_factor']:.1f}x real time "
+        + f", tracking max {1e3 * (overall.position_max_m or float('nan')):.1f} mm / "
+        f"{overall.attitude_max_deg or float('nan'):.2f} deg, "
+        f"propellant {ev.propellant_kg:.3f} kg, {ev.realtime_factor or float('nan'):.1f}x "
+        "real time "
         f"-> {catalog.EVENTS_JSON.under(run_dir)}"
     )
 

@@ -7,7 +7,7 @@ A campaign folder ``DIR`` holds
 - ``plan.parquet`` — one row per planned run: index, seed, its scenario overrides
   (``--set`` strings) and its sampled values (schema ``capturekit.campaign_plan/1``);
 - ``summary/part-NNNNN.summary.parquet`` — one row per finished run (schema
-  ``capturekit.campaign_summary/1``), written atomically: a run is finished when its part
+  ``capturekit.campaign_summary/2``), written atomically: a run is finished when its part
   exists. ``pandas.read_parquet(DIR / "summary")`` or ``pyarrow.dataset`` read them as one
   table; every part of a campaign has the same schema.
 
@@ -27,17 +27,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import tomllib
 
-from capturekit.core.campaign.spec import (
-    EVENT_COLUMNS,
-    CampaignSpec,
-    Distribution,
-    RunPlan,
-    campaign_from_dict,
-    flatten_values,
-    toml_value,
-    value_columns,
-)
+from capturekit.core.campaign.columns import EVENT_COLUMNS, flatten_values, value_columns
+from capturekit.core.campaign.dispersion import Distribution
+from capturekit.core.campaign.plan import toml_value
+from capturekit.core.campaign.spec import CampaignSpec, RunPlan, campaign_from_dict
 from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.io import catalog
 from capturekit.io.atomic import atomic_path
 from capturekit.io.resources import PackagedFolder, packaged_file
 
@@ -45,8 +40,12 @@ if TYPE_CHECKING:
     import pandas as pd
 
 PLAN_SCHEMA = "capturekit.campaign_plan/1"
-SUMMARY_SCHEMA = "capturekit.campaign_summary/1"
-SUMMARY_DIR = "summary"
+SUMMARY_SCHEMA = "capturekit.campaign_summary/2"  # /2: event columns of events/2
+SUMMARY_DIR = catalog.SUMMARY_DIR.path
+CAMPAIGN_JSON = catalog.CAMPAIGN_JSON.path
+CAMPAIGN_TOML = catalog.CAMPAIGN_TOML.path
+BASE_SCENARIO = catalog.BASE_SCENARIO_TOML.path
+RERUNS_DIR = catalog.RERUNS_DIR.path
 PART_RE = re.compile(r"^part-(\d+)\.summary\.parquet$")
 
 _TYPES = {
@@ -129,7 +128,7 @@ def summary_columns(spec: CampaignSpec) -> list[tuple[str, str, str, str]]:
     """(name, dtype, unit, description) of every summary column, in order."""
     params = [(c, t, "", "sampled value (see plan.parquet)") for c, t in value_dtypes(spec).items()]
     events = [(c.name, c.dtype, c.unit, c.description) for c in EVENT_COLUMNS]
-    extra = [("events_json", "str", "", "the run's whole events dict (JSON)")]
+    extra = [("events_json", "str", "", "the run's whole events.json (JSON)")]
     return [*RUN_COLUMNS, *params, *events, *extra]
 
 

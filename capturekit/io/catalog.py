@@ -237,7 +237,7 @@ EVENTS_JSON = Artifact(
     "replay",
     "capturekit.io.events:write_events",
     "capturekit.io.events:read_events",
-    "capturekit.events/1",
+    "capturekit.events/2",
 )
 FIGURES_DIR = Artifact(
     "figures",

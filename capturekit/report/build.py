@@ -60,15 +60,15 @@ def snapshot_times(run: RunData, published: Mapping[str, Any]) -> list[Snapshot]
     time available when the run does not reach it."""
     t = np.asarray(run.states()["time"], float)
     t_end = float(t[-1])
-    ev = run.events or {}
+    ev = run.events
     wanted = (
         (published["closed_loop"]["snapshot_s"], "t = {t:.2f} s (Fig. 20)", "reached"),
         (
-            ev.get("reached_desired_pose_s"),
+            ev.reached_desired_pose_s if ev else None,
             "desired pose reached, t = {t:.2f} s (Fig. 21)",
             "desired pose not reached",
         ),
-        (ev.get("captured_s"), "captured, t = {t:.2f} s (Fig. 22)", "no capture"),
+        (ev.captured_s if ev else None, "captured, t = {t:.2f} s (Fig. 22)", "no capture"),
     )
     out = []
     for value, title, missing in wanted:
@@ -161,15 +161,15 @@ def _glance_table(
             )
         )
     cl = published["closed_loop"]
-    ev = run.events or {}
+    ev = run.events
     rows.append(
         (
             "desired pose reached (s)",
             float(cl["reached_desired_pose_s"]),
-            ev.get("reached_desired_pose_s"),
+            ev.reached_desired_pose_s if ev else None,
         )
     )
-    rows.append(("captured (s)", float(cl["captured_s"]), ev.get("captured_s")))
+    rows.append(("captured (s)", float(cl["captured_s"]), ev.captured_s if ev else None))
     if tracking is not None:
         s, near = tracking.stats(), tracking.region(float(cl["within_distance_m"])).stats()
         rows.append(
@@ -200,8 +200,8 @@ def _glance_table(
                 near["attitude_axis_max_deg"],
             )
         )
-    if "propellant_kg" in ev:
-        rows.append(("propellant used (kg)", None, ev.get("propellant_kg")))
+    if ev is not None:
+        rows.append(("propellant used (kg)", None, ev.propellant_kg))
     return Table("at_a_glance", "At a glance", ("", "paper", "this run"), tuple(rows), digits=4)
 
 
@@ -232,7 +232,7 @@ def _closed_loop_section(
     published: Mapping[str, Any],
     tracking: TrackingErrors | None,
 ) -> None:
-    cl_events = [run.events]
+    cl_events = [run.events_dict]
     s = page.section("Closed loop (Figs. 16–19)")
     if run.closed_loop is not None and tracking is not None:
         cl = [(run.label, run.closed_loop)]
@@ -283,7 +283,7 @@ def _closed_loop_section(
 def _events_section(
     page: Page, out: ReportFiles, run: RunData, published: Mapping[str, Any]
 ) -> None:
-    cl_events = [run.events]
+    cl_events = [run.events_dict]
     s = page.section("Events, the capture and propellant")
     if run.events is None:
         s.text(
@@ -293,7 +293,9 @@ def _events_section(
     else:
         out.table(s, events_table([(run.label, run.events)], published))
     if run.closed_loop is not None:
-        out.table(s, capture_table([(run.label, capture_metrics(run.closed_loop, run.events))]))
+        out.table(
+            s, capture_table([(run.label, capture_metrics(run.closed_loop, run.events_dict))])
+        )
         s.text(
             "CP&C against separated needs two runs that differ by `--planner`: "
             "`capturekit report --compare RUN_CPC RUN_SEPARATED`."

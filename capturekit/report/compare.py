@@ -53,7 +53,7 @@ def _runs_table(runs: Sequence[RunData]) -> Table:
                 (sc.digest() if sc else str(r.manifest.get("scenario_sha256", "")))[:12],
                 sc.seed if sc else r.manifest.get("seed"),
                 r.algorithm or None,
-                (r.events or {}).get("planner"),
+                r.events.planner.value if r.events and r.events.planner else None,
                 r.closed_loop is not None,
             )
         )
@@ -111,7 +111,7 @@ def _events_section(
         s.text("Neither run has events.json: the closed loop was not run.")
     with_cl = [r for r in runs if r.closed_loop is not None]
     cl = [(r.label, r.closed_loop) for r in runs if r.closed_loop is not None]
-    ev = [r.events for r in with_cl]
+    ev = [r.events_dict for r in with_cl]
     if cl:
         metrics: list[tuple[str, CaptureMetrics]] = [
             (label, capture_metrics(c, e)) for (label, c), e in zip(cl, ev, strict=True)
@@ -124,7 +124,7 @@ def _closed_loop_section(
 ) -> None:
     with_cl = [r for r in runs if r.closed_loop is not None]
     cl = [(r.label, r.closed_loop) for r in runs if r.closed_loop is not None]
-    ev = [r.events for r in with_cl]
+    ev = [r.events_dict for r in with_cl]
     s = page.section("Closed loop (Figs. 16–19)")
     if cl:
         tracking: list[tuple[str, TrackingErrors]] = [(lab, tracking_errors(c)) for lab, c in cl]

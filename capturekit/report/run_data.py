@@ -7,7 +7,6 @@ the report says so instead of failing.
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,8 +15,10 @@ from typing import Any
 import numpy as np
 
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.events import MissionEvents
 from capturekit.errors import ArtifactError
 from capturekit.io import catalog
+from capturekit.io.events import read_events
 from capturekit.io.manifest import MANIFEST, read_manifest
 from capturekit.io.parquet import TRUTH_SCHEMA, read_table
 from capturekit.io.scenario_file import load_scenario
@@ -42,9 +43,14 @@ class RunData:
     measurements: dict[str, np.ndarray] | None
     measurements_meta: dict[str, Any]
     closed_loop: dict[str, np.ndarray] | None
-    events: dict[str, Any] | None
+    events: MissionEvents | None
     bench_vision: list[dict[str, str]] | None
     bench_initial: list[dict[str, str]] | None
+
+    @property
+    def events_dict(self) -> dict[str, Any] | None:
+        """The events in events.json's layout, for the figures that read it so."""
+        return None if self.events is None else self.events.to_dict()
 
     @property
     def algorithm(self) -> str:
@@ -85,18 +91,6 @@ def _csv_rows(path: Path) -> list[dict[str, str]] | None:
         raise ArtifactError(f"{path}: unreadable CSV ({exc})") from None
 
 
-def _json(path: Path) -> dict[str, Any] | None:
-    if not path.exists():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"{path}: unreadable JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise ArtifactError(f"{path}: expected a JSON object")
-    return data
-
-
 def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None = None) -> RunData:
     """Read a run folder's artifacts (the missing ones as None)."""
     _check_run_folder(run_dir)
@@ -121,7 +115,7 @@ def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None 
         meas[0] if meas else None,
         meas[1] if meas else {},
         cl[0] if cl else None,
-        _json(run_dir / EVENTS_JSON),
+        read_events(run_dir / EVENTS_JSON) if (run_dir / EVENTS_JSON).exists() else None,
         _csv_rows(catalog.BENCH_VISION_CSV.under(run_dir)),
         _csv_rows(catalog.BENCH_INITIAL_CSV.under(run_dir)),
     )

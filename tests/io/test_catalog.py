@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
 
 import pytest
@@ -13,9 +12,6 @@ from capturekit.io.catalog import CATALOG, Root, undeclared, written_by
 from capturekit.stages._common import record_stage
 from capturekit.stages.run import STAGES
 from tests.conftest import REPO, short
-
-# Being written on another branch; remove once it is merged.
-PENDING_MODULES = {"capturekit.io.events"}
 
 
 def test_names_and_paths_are_unique():
@@ -31,9 +27,6 @@ def test_reader_and_writer_resolve(art):
     for ref in (art.writer, art.reader):
         if ref is None:
             continue
-        module = ref.partition(":")[0]
-        if module in PENDING_MODULES and importlib.util.find_spec(module) is None:
-            pytest.skip(f"{module} not on this branch yet")
         assert callable(catalog.resolve(ref))
 
 
@@ -117,3 +110,9 @@ def test_the_literal_check_finds_a_bare_name():
     assert len(_bare_names("render", text)) == 2
     assert _bare_names("report", 'out.bytes("report.md", page)') == []
     assert len(_bare_names("campaign_report", 'out / "report.md"')) == 1
+
+
+def test_the_events_schema_is_the_typed_records():
+    from capturekit.core.mission.events import EVENTS_SCHEMA
+
+    assert catalog.EVENTS_JSON.schema_id == EVENTS_SCHEMA
