@@ -389,7 +389,7 @@ def _mission_events(
     planner: PlannerKind,
     times_s: tuple[float, float],
 ) -> MissionEvents:
-    """events.json's record: the loop's events, then the capture's (when it ran)."""
+    """The mission events record: the loop's events, then the capture's (when it ran)."""
     err, nees = errors
     loop_wall_s, duration_s = times_s
     events = _events(config, sc, gnc, table, err, nees, loop_wall_s, duration_s)
