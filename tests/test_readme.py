@@ -84,4 +84,4 @@ def test_every_example_runs(example, workdir, tmp_path, monkeypatch):
     exec(compile(source, f"{name}#{index}", "exec"), namespace)
     if name == "docs/closed-loop-schema.md":
         # The schema's NEES is that of the 6-dof pose.
-        assert namespace["result"].events["nees"]["dof"] == 6
+        assert namespace["result"].events.nees.dof == 6

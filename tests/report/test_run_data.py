@@ -6,8 +6,10 @@ import json
 import pytest
 
 from capturekit.errors import ArtifactError
+from capturekit.io.events import write_events
 from capturekit.report.compare import run_labels
 from capturekit.report.run_data import desired_pose, load_run
+from tests.report.synthetic import typed_events
 
 
 def _bare_run(tmp_path):
@@ -29,17 +31,18 @@ def test_a_run_with_only_a_manifest_reads_as_missing_artifacts(tmp_path):
 
 def test_events_and_bench_are_read(tmp_path):
     folder = _bare_run(tmp_path)
-    (folder / "events.json").write_text(json.dumps({"captured_s": 19.0}))
+    write_events(folder / "events.json", typed_events(captured_s=19.0))
     (folder / "bench").mkdir()
     (folder / "bench" / "vision.csv").write_text("algorithm,frames\npaper,3\n")
     run = load_run(folder, label="A")
-    assert run.label == "A" and run.events == {"captured_s": 19.0}
+    assert run.label == "A" and run.events == typed_events(captured_s=19.0)
+    assert run.events_dict is not None and run.events_dict["captured_s"] == 19.0
     assert run.bench_vision == [{"algorithm": "paper", "frames": "3"}]
 
 
 @pytest.mark.parametrize(
     ("text", "message"),
-    [("{not json", "unreadable JSON"), ("[1, 2]", "expected a JSON object")],
+    [("{not json", "not JSON"), ("[1, 2]", "events: expected a table"), ('{"schema": 1}', "schema")],
 )
 def test_a_broken_events_file_is_one_clear_error(tmp_path, text, message):
     folder = _bare_run(tmp_path)
