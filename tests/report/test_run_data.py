@@ -42,7 +42,11 @@ def test_events_and_bench_are_read(tmp_path):
 
 @pytest.mark.parametrize(
     ("text", "message"),
-    [("{not json", "not JSON"), ("[1, 2]", "events: expected a table"), ('{"schema": 1}', "schema")],
+    [
+        ("{not json", "not JSON"),
+        ("[1, 2]", "events: expected a table"),
+        ('{"schema": 1}', "schema"),
+    ],
 )
 def test_a_broken_events_file_is_one_clear_error(tmp_path, text, message):
     folder = _bare_run(tmp_path)
