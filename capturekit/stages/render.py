@@ -19,6 +19,7 @@ from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, T_r1_from_camera
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.core.mission.vision_frames import scene_at, vision_rows
+from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
@@ -110,6 +111,19 @@ def _pairs(
             yield window.popleft().result()
 
 
+def _stereo_projections(sc: Scenario, K: FloatArray) -> dict[str, FloatArray]:
+    """camera_info's P of the rectified pair (the right camera's carries -f·baseline)."""
+    baseline = float(
+        np.linalg.norm(
+            T_r1_from_camera(sc, "base_right")[:3, 3] - T_r1_from_camera(sc, "base_left")[:3, 3]
+        )
+    )
+    return {
+        "left": np.hstack([K, np.zeros((3, 1))]),
+        "right": np.hstack([K, np.array([[-K[0, 0] * baseline], [0.0], [0.0]])]),
+    }
+
+
 def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     """Render the base stereo pair at the vision rate: images.bag, frames.parquet, PNGs."""
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
@@ -127,15 +141,7 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     stamps = np.round(truth.time_s[rows] * 1e9).astype(np.int64)
     cam = PinholeCamera.from_config(sc.cameras)
     K = cam.K
-    baseline = float(
-        np.linalg.norm(
-            T_r1_from_camera(sc, "base_right")[:3, 3] - T_r1_from_camera(sc, "base_left")[:3, 3]
-        )
-    )
-    P = {
-        "left": np.hstack([K, np.zeros((3, 1))]),
-        "right": np.hstack([K, np.array([[-K[0, 0] * baseline], [0.0], [0.0]])]),
-    }
+    P = _stereo_projections(sc, K)
     workers = config.workers or (os.cpu_count() or 1)
     keep = set(config.png_frames)
     t0 = time.perf_counter()

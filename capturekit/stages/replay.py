@@ -257,22 +257,21 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
     )
 
 
-def replay(config: ReplayConfig) -> ReplayResult:
-    """Fly the closed loop and write closed_loop.parquet, closed_loop.bag, events.json."""
+@dataclass
+class _Loop:
+    """The closed loop's parts: DART, the GNC, the measurement source, the capture's hooks."""
 
+    sim: Any
+    gnc: ClosedLoopGNC
+    source: Any
+    holder: dict[str, Any]
+
+
+def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Loop:
+    """DART (with the arm controller and the contact monitor when capturing), the source
+    of measurements and the GNC wired into the simulation loop."""
     from capturekit.sim.engine import Simulator
-    from capturekit.vision.algorithms import get_algorithm
 
-    sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
-    if config.sensing is Sensing.VISION:
-        get_algorithm(config.algorithm)  # an unknown name fails before any work
-    duration = sc0.closed_loop.duration_s
-    # The resolved scenario beside the outputs, in replay's own file: scenario.toml is
-    # simulate's and must keep matching truth.parquet after a replay with --set.
-    write_scenario(run_dir / CLOSED_LOOP_SCENARIO_TOML, sc0)
-    sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
-    t_start = time.perf_counter()
-    planner = config.planner or sc.capture.planner
     holder: dict[str, Any] = {}
 
     def monitor(models: Any) -> Any:
@@ -309,22 +308,21 @@ def replay(config: ReplayConfig) -> ReplayResult:
     sim.controller = gnc
     gnc.arm = holder.get("arm")
     sim.samplers = [source]
-    n_steps = round(duration * sc.simulation.control_rate_hz)
-    try:
-        with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
-            result = sim.run(progress=lambda k, n: bar.update(k - bar.n))
-    finally:
-        source.close()
-    loop_wall = time.perf_counter() - t_start
-    truth = result.truth
-    cols = truth.to_columns()
+    return _Loop(sim, gnc, source, holder)
+
+
+def _tabulate(
+    sc: Scenario, loop: _Loop, cols: dict[str, np.ndarray]
+) -> tuple[dict[str, np.ndarray], list[ColumnSpec], list[int], tuple[FloatArray, FloatArray]]:
+    """closed_loop.parquet's columns, one row per GNC record; the records' control steps and
+    their (estimate − truth) errors and NEES."""
     step_s = 1.0 / sc.simulation.control_rate_hz
-    n_thr = gnc.thrusters.count
+    n_thr = loop.gnc.thrusters.count
     rows, errs, nees = [], [], []
     ks = []
-    hold = sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
+    hold = loop.sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
     T_grasp = T_cap_from_grasp(sc.capture)
-    for rec in gnc.records:
+    for rec in loop.gnc.records:
         k = round(rec.time_s / step_s)
         ks.append(k)
         jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
@@ -337,9 +335,35 @@ def replay(config: ReplayConfig) -> ReplayResult:
         s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)
         for i, s in enumerate(specs)
     }
-    errors = (np.array(errs), np.array(nees))
+    return table, specs, ks, (np.array(errs), np.array(nees))
+
+
+def replay(config: ReplayConfig) -> ReplayResult:
+    """Fly the closed loop and write closed_loop.parquet, closed_loop.bag, events.json."""
+    from capturekit.vision.algorithms import get_algorithm
+
+    sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    if config.sensing is Sensing.VISION:
+        get_algorithm(config.algorithm)  # an unknown name fails before any work
+    duration = sc0.closed_loop.duration_s
+    # The resolved scenario beside the outputs, in replay's own file: scenario.toml is
+    # simulate's and must keep matching truth.parquet after a replay with --set.
+    write_scenario(run_dir / CLOSED_LOOP_SCENARIO_TOML, sc0)
+    sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
+    t_start = time.perf_counter()
+    planner = config.planner or sc.capture.planner
+    loop = _build_loop(config, sc, planner)
+    n_steps = round(duration * sc.simulation.control_rate_hz)
+    try:
+        with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
+            result = loop.sim.run(progress=lambda k, n: bar.update(k - bar.n))
+    finally:
+        loop.source.close()
+    loop_wall = time.perf_counter() - t_start
+    cols = result.truth.to_columns()
+    table, specs, ks, errors = _tabulate(sc, loop, cols)
     times = (loop_wall, duration)
-    events = _mission_events(config, sc, gnc, table, errors, holder, planner, times)
+    events = _mission_events(config, sc, loop.gnc, table, errors, loop.holder, planner, times)
     meta = {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc0.digest(),
@@ -367,6 +391,11 @@ def replay(config: ReplayConfig) -> ReplayResult:
             "realtime_factor": events.realtime_factor,
         },
     )
+    _log_outcome(config, events)
+    return ReplayResult(run_dir, events, wall)
+
+
+def _log_outcome(config: ReplayConfig, events: MissionEvents) -> None:
     reached = events.reached_desired_pose_s
     log.info(
         "closed loop (%s): desired pose %s, tracking %.1f mm / %.2f° max, %.1f× real time",
@@ -376,7 +405,6 @@ def replay(config: ReplayConfig) -> ReplayResult:
         events.tracking.overall.attitude_max_deg or np.nan,
         events.realtime_factor or np.nan,
     )
-    return ReplayResult(run_dir, events, wall)
 
 
 def _mission_events(

@@ -74,7 +74,7 @@ def test_record_stage_refuses_an_undeclared_artifact(tmp_path):
 
 
 def _sources():
-    yield REPO / "capturekit" / "cli.py"
+    yield from sorted((REPO / "capturekit" / "cli").glob("*.py"))
     yield from sorted((REPO / "capturekit" / "stages").glob("*.py"))
 
 
