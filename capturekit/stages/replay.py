@@ -314,7 +314,7 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
 def _tabulate(
     sc: Scenario, loop: _Loop, cols: dict[str, np.ndarray]
 ) -> tuple[dict[str, np.ndarray], list[ColumnSpec], list[int], tuple[FloatArray, FloatArray]]:
-    """closed_loop.parquet's columns, one row per GNC record; the records' control steps and
+    """The closed-loop table's columns, one row per GNC record; the records' control steps and
     their (estimate − truth) errors and NEES."""
     step_s = 1.0 / sc.simulation.control_rate_hz
     n_thr = loop.gnc.thrusters.count
