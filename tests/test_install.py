@@ -141,6 +141,6 @@ def test_the_installed_command_simulates_from_any_folder(site: Path) -> None:
     assert out.returncode == 0, out.stderr
     truth = pq.read_table(run / "truth.parquet")
     assert truth.num_rows > 1
-    assert (run / "truth.bag").is_dir()
+    assert (run / "truth").is_dir()
     # The resolved scenario is the installed paper scenario with the override applied.
     assert "duration_s = 0.5" in (run / "scenario.toml").read_text()

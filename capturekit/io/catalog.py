@@ -27,7 +27,8 @@ class ArtifactKind(enum.Enum):
 
     PARQUET = "parquet"
     PARQUET_FOLDER = "parquet-folder"  # a folder of Parquet parts read as one table
-    ROSBAG2 = "rosbag2"  # a rosbag2 folder (metadata.yaml + storage file)
+    ROSBAG2 = "rosbag2"  # a rosbag2 folder NAME/ (metadata.yaml + NAME_0.mcap)
+    URDF = "urdf"  # a URDF robot description (XML)
     JSON = "json"
     TOML = "toml"
     PNG_FOLDER = "png-folder"
@@ -121,6 +122,7 @@ _FILE_KINDS = frozenset(
         ArtifactKind.TOML,
         ArtifactKind.MARKDOWN,
         ArtifactKind.CSV,
+        ArtifactKind.URDF,
     }
 )
 
@@ -154,11 +156,27 @@ TRUTH_PARQUET = Artifact(
 )
 TRUTH_BAG = Artifact(
     "truth_bag",
-    "truth.bag",
+    "truth",
     _K.ROSBAG2,
     "simulate",
     "capturekit.io.rosbag:write_truth_bag",
     "capturekit.io.rosbag:read_pose_series",
+)
+CHASER_URDF = Artifact(
+    "chaser_urdf",
+    "chaser.urdf",
+    _K.URDF,
+    "simulate",
+    "capturekit.io.urdf:write_urdf",
+    "capturekit.io.urdf:read_urdf",
+)
+TARGET_URDF = Artifact(
+    "target_urdf",
+    "target.urdf",
+    _K.URDF,
+    "simulate",
+    "capturekit.io.urdf:write_urdf",
+    "capturekit.io.urdf:read_urdf",
 )
 CALIBRATION_JSON = Artifact(
     "calibration",
@@ -170,7 +188,7 @@ CALIBRATION_JSON = Artifact(
 )
 IMAGES_BAG = Artifact(
     "images",
-    "images.bag",
+    "images",
     _K.ROSBAG2,
     "render",
     "capturekit.io.rosbag:open_bag",
@@ -199,7 +217,7 @@ MEASUREMENTS_PARQUET = Artifact(
 )
 VISION_BAG = Artifact(
     "vision_bag",
-    "vision.bag",
+    "vision",
     _K.ROSBAG2,
     "measure",
     "capturekit.io.rosbag:open_bag",
@@ -224,7 +242,7 @@ CLOSED_LOOP_PARQUET = Artifact(
 )
 CLOSED_LOOP_BAG = Artifact(
     "closed_loop_bag",
-    "closed_loop.bag",
+    "closed_loop",
     _K.ROSBAG2,
     "replay",
     "capturekit.io.rosbag:write_closed_loop_bag",

@@ -1,13 +1,17 @@
 """rosbag2 folders (MCAP storage) with standard ROS 2 messages, written with ``rosbags``.
 
-Foxglove opens them directly; ``rosbags.rosbag2.Reader`` and evo (``evo_traj bag2``,
-``evo_ape bag2``) read them. Stamps are the simulation time from t = 0.
+A bag is a folder named after it (``truth/``), holding ``truth_0.mcap`` and
+``metadata.yaml``: rosbag2's own layout, which Foxglove, ``rosbags.highlevel.AnyReader``,
+``rosbags.rosbag2.Reader``, evo (``evo_traj bag2``) and the ``mcap`` library open as they
+are. Stamps are the scenario's epoch (``simulation.epoch_utc``) plus mission time; the
+epoch is also in ``metadata.yaml``'s ``custom_data`` (``capturekit.epoch_ns``), which the
+readers here subtract to give mission time back.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,12 +36,23 @@ from capturekit.io.atomic import atomic_path
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 _T = TYPESTORE.types
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
+WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
+FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
+STRING = "std_msgs/msg/String"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 TOPIC_TARGET_POSE = "/truth/target_pose"
 TOPIC_CAPTURE_POSE = "/truth/capture_pose"
-TOPIC_JOINTS = "/truth/joint_states"
+TOPIC_NAV_POSE = "/nav/target_pose"
+TOPIC_VISION_POSE = "/vision/target_pose"
+TOPIC_THRUST_WRENCH = "/thrusters/wrench"  # what the thrusters gave, mean over the step
+TOPIC_THRUST_COMMAND = "/thrusters/command"  # the wrench asked of them
+TOPIC_THRUSTER_ON_MS = "/thrusters/on_ms"  # each thruster's on-time in the step
+TOPIC_JOINTS = "/joint_states"
+TOPIC_ROBOT_DESCRIPTION = "/robot_description"  # the chaser's URDF (latched)
+TOPIC_TARGET_DESCRIPTION = "/target_description"  # the target's URDF (latched)
 JOINT_NAMES = [f"joint{i}" for i in range(1, 7)]
 
 _LATCHED = Qos(
@@ -89,12 +104,24 @@ def transform_stamped(ns: int, parent: str, child: str, p: np.ndarray, q_wxyz: n
     )
 
 
-class BagWriter:
-    """Thin wrapper over rosbags' Writer that serialises typed messages by type name."""
+EPOCH_KEY = "capturekit.epoch_ns"
+"""``custom_data`` key of ``metadata.yaml``: the stamp of mission time 0, in ns."""
 
-    def __init__(self, writer: Writer):
+
+class BagWriter:
+    """Thin wrapper over rosbags' Writer that serialises typed messages by type name.
+
+    ``stamp(mission_ns)`` is the ROS time of a mission time: the bag's epoch added.
+    """
+
+    def __init__(self, writer: Writer, epoch_ns: int = 0):
         self._writer = writer
         self._connections: dict[str, Any] = {}
+        self.epoch_ns = int(epoch_ns)
+
+    def stamp(self, mission_ns: int) -> int:
+        """The bag stamp (ns since 1970) of a mission time in ns."""
+        return self.epoch_ns + int(mission_ns)
 
     def add(self, topic: str, msgtype: str, latched: bool = False) -> None:
         qos = (_LATCHED,) if latched else ()
@@ -111,35 +138,56 @@ class BagWriter:
 
 
 @contextlib.contextmanager
-def open_bag(path: Path) -> Iterator[BagWriter]:
+def open_bag(path: Path, epoch_ns: int = 0) -> Iterator[BagWriter]:
     """A streaming MCAP rosbag2 writer whose folder appears at ``path`` only when complete;
-    an exception (or a kill) leaves any previous bag there untouched."""
+    an exception (or a kill) leaves any previous bag there untouched. ``epoch_ns`` is the
+    stamp of mission time 0, recorded in ``metadata.yaml``'s ``custom_data``."""
     with atomic_path(path) as tmp:
-        # rosbags names the storage file after the folder: write the bag under its final
-        # name inside the staging folder, then lift its files up.
-        inner = tmp / path.name
+        # rosbags names the storage file after the folder it writes: write the bag as
+        # ``NAME_0`` inside the staging folder (giving rosbag2's ``NAME_0.mcap``, listed so
+        # in metadata.yaml), then lift its files up.
+        inner = tmp / f"{path.name}_0"
         tmp.mkdir()
         with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-            yield BagWriter(w)
+            w.set_custom_data(EPOCH_KEY, str(int(epoch_ns)))
+            yield BagWriter(w, epoch_ns)
         for f in inner.iterdir():
             f.replace(tmp / f.name)
         inner.rmdir()
 
 
 def storage_file(path: Path) -> Path:
-    """The MCAP file inside a bag folder. ``rosbags.highlevel.AnyReader`` takes any path
-    ending in ``.bag`` for ROS 1, so open ``AnyReader([storage_file(bag)])`` instead."""
-    return path / f"{path.name}.mcap"
+    """The MCAP file inside a bag folder (``NAME/NAME_0.mcap``)."""
+    return path / f"{path.name}_0.mcap"
 
 
-def write_bag(path: Path, fill: Any) -> None:
+def bag_epoch_ns(path: Path) -> int:
+    """The stamp of mission time 0 of a bag folder: its ``custom_data`` epoch, 0 without
+    (a bag from elsewhere: its stamps are taken as they are)."""
+    from ruamel.yaml import YAML  # rosbags' own YAML reader
+
+    try:
+        meta = YAML(typ="safe").load((path / "metadata.yaml").read_text())
+        custom = meta["rosbag2_bagfile_information"].get("custom_data") or {}
+        return int(custom.get(EPOCH_KEY, 0))
+    except (OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ArtifactError(f"{path}/metadata.yaml: no readable {EPOCH_KEY} ({exc})") from None
+
+
+def write_bag(path: Path, fill: Any, epoch_ns: int = 0) -> None:
     """Create an MCAP rosbag2 folder at ``path`` atomically; ``fill(BagWriter)`` writes it."""
-    with open_bag(path) as bag:
+    with open_bag(path, epoch_ns) as bag:
         fill(bag)
 
 
-def _write_static_tf(bag: BagWriter, ns: int, static_frames: list[StaticFrame]) -> None:
-    """The latched ``/tf_static`` message of the fixed frames (added to ``bag`` first)."""
+def _write_static_tf(
+    bag: BagWriter,
+    ns: int,
+    static_frames: list[StaticFrame],
+    descriptions: Mapping[str, str] | None,
+) -> None:
+    """The latched ``/tf_static`` message of the fixed frames and the latched URDF
+    documents of ``descriptions`` (topic → URDF: ``/robot_description`` …)."""
     bag.add("/tf_static", TF_MESSAGE, latched=True)
     bag.write(
         "/tf_static",
@@ -151,28 +199,18 @@ def _write_static_tf(bag: BagWriter, ns: int, static_frames: list[StaticFrame]) 
             ]
         ),
     )
+    for topic, urdf in (descriptions or {}).items():
+        bag.add(topic, STRING, latched=True)
+        bag.write(topic, ns, _T[STRING](data=urdf))
 
 
-def _write_joints_and_tf(
+def write_frames_tf(
     bag: BagWriter,
-    topic_joints: str,
     ns: int,
-    truth: TruthTrajectory,
-    i: int,
     tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+    i: int,
 ) -> None:
-    """Row ``i`` of the truth as a JointState on ``topic_joints`` and a ``/tf`` message."""
-    bag.write(
-        topic_joints,
-        ns,
-        _T[JOINT_STATE](
-            header=_header(ns, ""),
-            name=JOINT_NAMES,
-            position=truth.joint_angles_rad[i].copy(),
-            velocity=truth.joint_rates_rad_s[i].copy(),
-            effort=truth.joint_torques_nm[i].copy(),
-        ),
-    )
+    """Row ``i`` of the moving frames as one ``/tf`` message."""
     bag.write(
         "/tf",
         ns,
@@ -185,25 +223,63 @@ def _write_joints_and_tf(
     )
 
 
+def _write_joints_and_tf(
+    bag: BagWriter,
+    ns: int,
+    truth: TruthTrajectory,
+    i: int,
+    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+) -> None:
+    """Row ``i`` of the truth as a JointState on ``/joint_states`` and a ``/tf`` message."""
+    bag.write(
+        TOPIC_JOINTS,
+        ns,
+        _T[JOINT_STATE](
+            header=_header(ns, ""),
+            name=JOINT_NAMES,
+            position=truth.joint_angles_rad[i].copy(),
+            velocity=truth.joint_rates_rad_s[i].copy(),
+            effort=truth.joint_torques_nm[i].copy(),
+        ),
+    )
+    write_frames_tf(bag, ns, tf_frames, i)
+
+
+def add_frames_topics(
+    bag: BagWriter,
+    ns: int,
+    static_frames: list[StaticFrame],
+    descriptions: Mapping[str, str] | None = None,
+) -> None:
+    """``/tf`` and the latched ``/tf_static`` of a bag without joint states (images.bag)."""
+    bag.add("/tf", TF_MESSAGE)
+    _write_static_tf(bag, ns, static_frames, descriptions)
+
+
 def write_truth_bag(
     path: Path,
     truth: TruthTrajectory,
     tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
     static_frames: list[StaticFrame],
+    *,
+    epoch_ns: int = 0,
+    descriptions: Mapping[str, str] | None = None,
 ) -> None:
-    """``truth.bag``: R1→R2 and R1→Cap poses, joint states and the TF tree per control step.
+    """``truth``: R1→R2 and R1→Cap poses, joint states and the TF tree per control step,
+    the robots' URDF (``descriptions``: ``/robot_description`` …).
 
     ``tf_frames`` maps a child frame to (parent, positions (n, 3), quats_wxyz (n, 4)).
     """
-    stamps = np.round(truth.time_s * 1e9).astype(np.int64)
+    mission_ns = np.round(truth.time_s * 1e9).astype(np.int64)
 
     def fill(bag: BagWriter) -> None:
         bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
         bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
         bag.add(TOPIC_JOINTS, JOINT_STATE)
         bag.add("/tf", TF_MESSAGE)
-        _write_static_tf(bag, int(stamps[0]), static_frames)
-        for i, ns in enumerate(stamps.tolist()):
+        _write_static_tf(bag, bag.stamp(int(mission_ns[0])), static_frames, descriptions)
+        for i, t_ns in enumerate(mission_ns.tolist()):
+            ns = bag.stamp(t_ns)
             bag.write(
                 TOPIC_TARGET_POSE,
                 ns,
@@ -214,9 +290,26 @@ def write_truth_bag(
                 ns,
                 pose_stamped(ns, "r1", truth.r1_cap_position_xyz[i], truth.r1_cap_quat_wxyz[i]),
             )
-            _write_joints_and_tf(bag, TOPIC_JOINTS, ns, truth, i, tf_frames)
+            _write_joints_and_tf(bag, ns, truth, i, tf_frames)
 
-    write_bag(path, fill)
+    write_bag(path, fill, epoch_ns)
+
+
+def pose_with_covariance_stamped(
+    ns: int, frame_id: str, p: np.ndarray, q_wxyz: np.ndarray, covariance_6x6: np.ndarray
+) -> Any:
+    """geometry_msgs/PoseWithCovarianceStamped; ``covariance_6x6`` over (x, y, z, rx, ry, rz)."""
+    return _T[POSE_WITH_COVARIANCE_STAMPED](
+        header=_header(ns, frame_id),
+        pose=_T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=_pose(p, q_wxyz),
+            covariance=np.ascontiguousarray(covariance_6x6, dtype=float).reshape(36),
+        ),
+    )
+
+
+def _vector3(v: np.ndarray) -> Any:
+    return _T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
 def write_closed_loop_bag(
@@ -225,86 +318,164 @@ def write_closed_loop_bag(
     table: Mapping[str, np.ndarray],
     tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
     static_frames: list[StaticFrame],
+    *,
+    vision_covariance: Callable[[np.ndarray], np.ndarray] | None = None,
+    epoch_ns: int = 0,
+    descriptions: Mapping[str, str] | None = None,
 ) -> None:
-    """``closed_loop.bag``: truth, navigation estimate and vision poses of Σ_R2 in Σ_R1
-    (``/truth/target_pose``, ``/nav/target_pose``, ``/vision/target_pose`` stamped at the
-    image time), joint states and TF, from the closed-loop table's rows and their truth."""
-    stamps = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
+    """``closed_loop``: truth, navigation estimate and vision poses of Σ_R2 in Σ_R1, the
+    thrusters, joint states and TF (truth, and the estimate as ``r2_est``), from the
+    closed-loop table's rows and their truth.
+
+    ``/nav/target_pose`` and ``/vision/target_pose`` (stamped at the image time) are
+    PoseWithCovarianceStamped: the filter's 1σ columns squared on the diagonal, and
+    ``vision_covariance(T_r1_from_r2)`` (the filter's R) for the measurements; without it
+    the vision covariance is zero ("unknown" is not representable). The attitude block is in
+    the filter's error coordinates (Σ_R2 axes).
+    """
+    mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
+    n_thr = sum(1 for k in table if k.startswith("thruster_on_ms_"))
+
+    def col3(prefix: str, i: int) -> np.ndarray:
+        return np.array([table[f"{prefix}_{c}"][i] for c in "xyz"], float)
 
     def pose_at(prefix: str, i: int) -> tuple[np.ndarray, np.ndarray] | None:
-        p = np.array([table[f"{prefix}_position_{c}"][i] for c in "xyz"], float)
+        p = col3(f"{prefix}_position", i)
         q = np.array([table[f"{prefix}_quat_{c}"][i] for c in "wxyz"], float)
         return (p, q) if np.all(np.isfinite(p)) and np.all(np.isfinite(q)) else None
 
     def fill(bag: BagWriter) -> None:
-        for topic in ("/truth/target_pose", "/nav/target_pose", "/vision/target_pose"):
-            bag.add(topic, POSE_STAMPED)
-        bag.add("/joint_states", JOINT_STATE)
+        bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
+        bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
+        bag.add(TOPIC_NAV_POSE, POSE_WITH_COVARIANCE_STAMPED)
+        bag.add(TOPIC_VISION_POSE, POSE_WITH_COVARIANCE_STAMPED)
+        bag.add(TOPIC_THRUST_WRENCH, WRENCH_STAMPED)
+        bag.add(TOPIC_THRUST_COMMAND, WRENCH_STAMPED)
+        bag.add(TOPIC_THRUSTER_ON_MS, FLOAT64_ARRAY)
+        bag.add(TOPIC_JOINTS, JOINT_STATE)
         bag.add("/tf", TF_MESSAGE)
-        _write_static_tf(bag, int(stamps[0]) if stamps.size else 0, static_frames)
+        first = bag.stamp(int(mission_ns[0])) if mission_ns.size else bag.stamp(0)
+        _write_static_tf(bag, first, static_frames, descriptions)
+        layout = _T["std_msgs/msg/MultiArrayLayout"](
+            dim=[
+                _T["std_msgs/msg/MultiArrayDimension"](label="thruster", size=n_thr, stride=n_thr)
+            ],
+            data_offset=0,
+        )
         vision: list[tuple[int, Any]] = []
-        for i, ns in enumerate(stamps.tolist()):
-            for topic, prefix in (
-                ("/truth/target_pose", "r1_r2"),
-                ("/nav/target_pose", "est_r1_r2"),
-            ):
+        for i, t_ns in enumerate(mission_ns.tolist()):
+            ns = bag.stamp(t_ns)
+            for topic, prefix in ((TOPIC_TARGET_POSE, "r1_r2"), (TOPIC_CAPTURE_POSE, "r1_cap")):
                 pq_ = pose_at(prefix, i)
                 if pq_ is not None:
                     bag.write(topic, ns, pose_stamped(ns, "r1", *pq_))
+            est = pose_at("est_r1_r2", i)
+            if est is not None:
+                std = np.concatenate([col3("std_position", i), col3("std_attitude", i)])
+                cov = np.diag(np.where(np.isfinite(std), std, 0.0) ** 2)
+                bag.write(TOPIC_NAV_POSE, ns, pose_with_covariance_stamped(ns, "r1", *est, cov))
+                bag.write(
+                    "/tf",
+                    ns,
+                    _T[TF_MESSAGE](transforms=[transform_stamped(ns, "r1", "r2_est", *est)]),
+                )
             meas = pose_at("meas_r1_r2", i)
             if meas is not None:
                 # Stamped with the image time (the measurement's validity), written in
                 # stamp order after the loop.
-                img_ns = round(float(table["meas_time"][i]) * 1e9)
-                vision.append((img_ns, pose_stamped(img_ns, "r1", *meas)))
-            _write_joints_and_tf(bag, "/joint_states", ns, truth, i, tf_frames)
+                img_ns = bag.stamp(round(float(table["meas_time"][i]) * 1e9))
+                T = np.eye(4)
+                T[:3, 3] = meas[0]
+                R = np.zeros((6, 6)) if vision_covariance is None else vision_covariance(T)
+                vision.append((img_ns, pose_with_covariance_stamped(img_ns, "r1", *meas, R)))
+            for topic, kind in ((TOPIC_THRUST_WRENCH, "thrust"), (TOPIC_THRUST_COMMAND, "cmd")):
+                wrench = _T["geometry_msgs/msg/Wrench"](
+                    force=_vector3(col3(f"{kind}_force", i)),
+                    torque=_vector3(col3(f"{kind}_torque", i)),
+                )
+                bag.write(topic, ns, _T[WRENCH_STAMPED](header=_header(ns, "base"), wrench=wrench))
+            on_ms = [float(table[f"thruster_on_ms_{k:02d}"][i]) for k in range(1, n_thr + 1)]
+            bag.write(
+                TOPIC_THRUSTER_ON_MS,
+                ns,
+                _T[FLOAT64_ARRAY](layout=layout, data=np.asarray(on_ms, dtype=float)),
+            )
+            _write_joints_and_tf(bag, ns, truth, i, tf_frames)
         for ns, msg in sorted(vision, key=lambda v: v[0]):
-            bag.write("/vision/target_pose", ns, msg)
+            bag.write(TOPIC_VISION_POSE, ns, msg)
 
-    write_bag(path, fill)
+    write_bag(path, fill, epoch_ns)
 
 
 @dataclass(frozen=True)
 class PoseSeries:
-    """Poses of one PoseStamped topic: stamps (n,), positions (n, 3), quats_wxyz (n, 4)."""
+    """Poses of one pose topic: header stamps (n,) in ns since 1970, positions (n, 3),
+    quats_wxyz (n, 4); ``epoch_ns`` is the bag's stamp of mission time 0."""
 
     stamps_ns: np.ndarray
     frame_id: str
     positions_xyz: np.ndarray
     quats_wxyz: np.ndarray
+    epoch_ns: int = 0
+
+    @property
+    def mission_time_s(self) -> np.ndarray:
+        """Mission time of each pose (stamp − epoch), in s."""
+        return (self.stamps_ns - self.epoch_ns) * 1e-9
 
 
-def _messages(path: Path, topic: str) -> Iterator[tuple[int, Any]]:
+def _open_reader(path: Path) -> Reader:
     if not path.is_dir():
         raise ArtifactError(f"{path}: rosbag2 folder not found")
     try:
-        # rosbag2's own Reader: AnyReader takes any path ending in ".bag" for ROS 1.
-        with Reader(path) as reader:
-            conns = [c for c in reader.connections if c.topic == topic]
-            if not conns:
-                raise ArtifactError(f"{path}: no topic {topic}")
-            for conn, ns, raw in reader.messages(connections=conns):
-                yield ns, TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # rosbags raises several unrelated types for a broken bag
+        raise ArtifactError(f"{path}: unreadable rosbag2 ({exc})") from None
+    return reader
+
+
+def _messages(path: Path, topic: str, epoch: list[int] | None = None) -> Iterator[tuple[int, Any]]:
+    reader = _open_reader(path)
+    try:
+        if epoch is not None:
+            epoch.append(bag_epoch_ns(path))
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise ArtifactError(f"{path}: no topic {topic}")
+        for conn, ns, raw in reader.messages(connections=conns):
+            yield ns, TYPESTORE.deserialize_cdr(raw, conn.msgtype)
     except ArtifactError:
         raise
     except Exception as exc:  # rosbags raises several unrelated types for a broken bag
         raise ArtifactError(f"{path}: unreadable rosbag2 ({exc})") from None
+    finally:
+        reader.close()
 
 
 def read_pose_series(path: Path, topic: str) -> PoseSeries:
-    """All poses of a PoseStamped topic, by header stamp."""
+    """All poses of a PoseStamped or PoseWithCovarianceStamped topic, by header stamp."""
     stamps, pos, quat, frame = [], [], [], ""
-    for _ns, msg in _messages(path, topic):
-        h, p, o = msg.header, msg.pose.position, msg.pose.orientation
+    epoch: list[int] = []
+    for _ns, msg in _messages(path, topic, epoch):
+        h = msg.header
+        pose = msg.pose.pose if hasattr(msg.pose, "covariance") else msg.pose
+        p, o = pose.position, pose.orientation
         stamps.append(h.stamp.sec * 1_000_000_000 + h.stamp.nanosec)
         frame = h.frame_id
         pos.append((p.x, p.y, p.z))
         quat.append((o.w, o.x, o.y, o.z))
-    return PoseSeries(np.asarray(stamps, np.int64), frame, np.asarray(pos), np.asarray(quat))
+    return PoseSeries(
+        np.asarray(stamps, np.int64),
+        frame,
+        np.asarray(pos).reshape(-1, 3),
+        np.asarray(quat).reshape(-1, 4),
+        epoch[0] if epoch else 0,
+    )
 
 
 def read_joint_states(path: Path, topic: str = TOPIC_JOINTS) -> tuple[np.ndarray, np.ndarray]:
-    """(stamps_ns (n,), positions (n, 6)) of a JointState topic."""
+    """(header stamps_ns (n,), positions (n, 6)) of a JointState topic."""
     stamps, pos = [], []
     for _ns, msg in _messages(path, topic):
         stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
@@ -365,7 +536,8 @@ def add_stereo_topics(bag: BagWriter) -> None:
 
 @dataclass(frozen=True)
 class StereoFrame:
-    """One stereo pair from an images bag: index in the bag, stamp, two mono8 images."""
+    """One stereo pair from an images bag: index in the bag, mission time in ns (header
+    stamp minus the bag's epoch), two mono8 images."""
 
     index: int
     stamp_ns: int
@@ -392,6 +564,7 @@ def _decode_image(path: Path, topic: str, index: int, msg: Any) -> np.ndarray:
 
 def read_stereo_frames(path: Path) -> Iterator[StereoFrame]:
     """Stereo pairs of an images bag, in time order, paired by header stamp; streamed.
+    Their ``stamp_ns`` is mission time (``frames.parquet``'s ``stamp_ns``).
 
     A pair whose other half never comes is skipped; a corrupt image is an ArtifactError
     naming the frame.
@@ -400,14 +573,9 @@ def read_stereo_frames(path: Path) -> Iterator[StereoFrame]:
     pending: dict[int, dict[str, np.ndarray]] = {}
     counts = {left_topic: 0, right_topic: 0}
     index = 0
-    if not path.is_dir():
-        raise ArtifactError(f"{path}: rosbag2 folder not found")
+    reader = _open_reader(path)
     try:
-        reader = Reader(path)
-        reader.open()
-    except Exception as exc:
-        raise ArtifactError(f"{path}: unreadable rosbag2 ({exc})") from None
-    try:
+        epoch_ns = bag_epoch_ns(path)
         conns = [c for c in reader.connections if c.topic in counts]
         if len(conns) < 2:
             raise ArtifactError(f"{path}: no stereo image topics {left_topic}, {right_topic}")
@@ -420,7 +588,7 @@ def read_stereo_frames(path: Path) -> Iterator[StereoFrame]:
                 raise ArtifactError(
                     f"{path}: frame {n} on {conn.topic}: corrupt message ({exc})"
                 ) from None
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec - epoch_ns
             side = "left" if conn.topic == left_topic else "right"
             slot = pending.setdefault(stamp, {})
             slot[side] = _decode_image(path, conn.topic, n, msg)

@@ -10,15 +10,15 @@ import numpy as np
 from capturekit.core.arm.kinematics import ArmGeometry
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.spatial.frames import FloatArray
-from capturekit.core.spatial.geometry import Solid, SolidKind, chaser_solids, target_solids
+from capturekit.core.spatial.geometry import (
+    MATERIAL_RGB,
+    Solid,
+    SolidKind,
+    chaser_solids,
+    target_solids,
+)
 
-COLOURS = {
-    "base": (0.8, 0.75, 0.55),
-    "arm": (0.85, 0.85, 0.85),
-    "bus": (0.75, 0.6, 0.3),
-    "panel": (0.1, 0.15, 0.45),
-    "support": (0.9, 0.9, 0.9),
-}
+COLOURS = MATERIAL_RGB
 
 
 @dataclass

@@ -156,9 +156,10 @@ def measure(config: MeasureConfig) -> MeasureResult:
         "seed": sc.seed,
         "algorithm": config.algorithm,
         "latency_s": sc.vision.latency_s,
+        "epoch_utc": sc.simulation.epoch_utc,
     }
     write_table(run_dir / MEASUREMENTS_PARQUET, columns, specs, MEASUREMENTS_SCHEMA, meta)
-    _write_vision_bag(run_dir / VISION_BAG, frames, results)
+    _write_vision_bag(run_dir / VISION_BAG, frames, results, sc.simulation.epoch_ns)
     ok = sum(1 for _, m in results if m.ok)
     ms = float(np.mean(columns["ms_total"])) if rows else 0.0
     record_stage(
@@ -176,10 +177,13 @@ def measure(config: MeasureConfig) -> MeasureResult:
 
 
 def _write_vision_bag(
-    path: Path, frames: dict[str, np.ndarray], results: list[tuple[int, SupportMeasurement]]
+    path: Path,
+    frames: dict[str, np.ndarray],
+    results: list[tuple[int, SupportMeasurement]],
+    epoch_ns: int,
 ) -> None:
     """Measured poses (ok frames) and the truth at the same stamps, frame_id r1."""
-    with open_bag(path) as bag:
+    with open_bag(path, epoch_ns) as bag:
         for topic in (
             "/vision/target_pose",
             "/vision/capture_pose",
@@ -188,7 +192,7 @@ def _write_vision_bag(
         ):
             bag.add(topic, POSE_STAMPED)
         for index, m in results:
-            ns = int(frames["stamp_ns"][index])
+            ns = bag.stamp(int(frames["stamp_ns"][index]))
             for name, prefix in (("target", "r1_r2"), ("capture", "r1_cap")):
                 p = np.array([frames[f"{prefix}_position_{c}"][index] for c in "xyz"])
                 q = np.array([frames[f"{prefix}_quat_{c}"][index] for c in "wxyz"])

@@ -17,6 +17,7 @@ import numpy as np
 from capturekit.core.camera.pinhole import PinholeCamera
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, T_r1_from_camera
+from capturekit.core.mission.tf_tree import camera_frame_id, tf_tree
 from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.core.mission.vision_frames import scene_at, vision_rows
 from capturekit.errors import ScenarioError
@@ -26,11 +27,14 @@ from capturekit.io.images import write_png
 from capturekit.io.parquet import read_truth, write_table
 from capturekit.io.rosbag import (
     STEREO_TOPICS,
+    add_frames_topics,
     add_stereo_topics,
     camera_info_message,
     image_message,
     open_bag,
+    write_frames_tf,
 )
+from capturekit.io.urdf import robot_descriptions
 from capturekit.render.worker import PairResult, init_worker, render_pair
 from capturekit.stages._common import progress, record_stage
 
@@ -139,16 +143,24 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     workers = config.workers or (os.cpu_count() or 1)
     keep = set(config.png_frames)
     t0 = time.perf_counter()
+    # The TF tree at each image, so that the images bag alone shows the scene.
+    tf_dynamic, tf_static = tf_tree(
+        sc, TruthTrajectory.from_columns({k: v[rows] for k, v in truth.to_columns().items()})
+    )
     with (
-        open_bag(run_dir / IMAGES_BAG) as bag,
+        open_bag(run_dir / IMAGES_BAG, sc.simulation.epoch_ns) as bag,
         progress(len(states), "render", "pair", config.quiet) as bar,
     ):
         add_stereo_topics(bag)
+        add_frames_topics(
+            bag, bag.stamp(int(stamps[0]) if stamps.size else 0), tf_static, robot_descriptions(sc)
+        )
         for index, noisy, clean in _pairs(sc, states, keep, workers):
-            ns = int(stamps[index])
+            ns = bag.stamp(int(stamps[index]))
+            write_frames_tf(bag, ns, tf_dynamic, index)
             for side, img in zip(("left", "right"), noisy, strict=True):
                 image_topic, info_topic = STEREO_TOPICS[side]
-                frame_id = f"camera_base_{side}"
+                frame_id = camera_frame_id(f"base_{side}")
                 bag.write(image_topic, ns, image_message(ns, frame_id, img))
                 bag.write(
                     info_topic,
@@ -174,6 +186,7 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
             "scenario_sha256": sc.digest(),
             "seed": sc.seed,
             "vision_rate_hz": sc.vision.rate_hz,
+            "epoch_utc": sc.simulation.epoch_utc,
         },
     )
     artifacts = [IMAGES_BAG, FRAMES_PARQUET]

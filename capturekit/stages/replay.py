@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC, GncRecord
+from capturekit.core.gnc.navigation import vision_measurement_covariance
 from capturekit.core.mission.events import (
     EVENTS_SCHEMA,
     CaptureRecord,
@@ -47,6 +48,7 @@ from capturekit.io.events import write_events
 from capturekit.io.parquet import write_table
 from capturekit.io.rosbag import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
+from capturekit.io.urdf import robot_descriptions
 from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
@@ -347,11 +349,21 @@ def replay(config: ReplayConfig) -> ReplayResult:
         "sensing": config.sensing.value,
         "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
         "latency_compensation": events.latency_compensation,
+        "epoch_utc": sc.simulation.epoch_utc,
     }
     write_table(run_dir / CLOSED_LOOP_PARQUET, table, specs, CLOSED_LOOP_SCHEMA, meta)
     sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
     dynamic, statics = tf_tree(sc, sub)
-    write_closed_loop_bag(run_dir / CLOSED_LOOP_BAG, sub, table, dynamic, statics)
+    write_closed_loop_bag(
+        run_dir / CLOSED_LOOP_BAG,
+        sub,
+        table,
+        dynamic,
+        statics,
+        vision_covariance=lambda T: vision_measurement_covariance(sc.navigation, T),
+        epoch_ns=sc.simulation.epoch_ns,
+        descriptions=robot_descriptions(sc),
+    )
     write_events(run_dir / EVENTS_JSON, events)
     wall = time.perf_counter() - t_start
     record_stage(

@@ -15,12 +15,15 @@ from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.parquet import write_truth
 from capturekit.io.rosbag import write_truth_bag
 from capturekit.io.scenario_file import write_scenario
+from capturekit.io.urdf import robot_descriptions, write_urdf
 from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
 
 TRUTH_PARQUET = catalog.TRUTH_PARQUET.path
 TRUTH_BAG = catalog.TRUTH_BAG.path
+CHASER_URDF = catalog.CHASER_URDF.path
+TARGET_URDF = catalog.TARGET_URDF.path
 SCENARIO_TOML = catalog.SCENARIO_TOML.path
 
 
@@ -72,17 +75,28 @@ def simulate(config: SimulateConfig) -> SimulateResult:
         "scenario_sha256": scenario.digest(),
         "seed": scenario.seed,
         "control_rate_hz": scenario.simulation.control_rate_hz,
+        "epoch_utc": scenario.simulation.epoch_utc,
     }
     write_truth(run_dir / TRUTH_PARQUET, result.truth, meta)
     dynamic, statics = tf_tree(scenario, result.truth)
-    write_truth_bag(run_dir / TRUTH_BAG, result.truth, dynamic, statics)
+    descriptions = robot_descriptions(scenario)
+    write_urdf(run_dir / CHASER_URDF, descriptions["/robot_description"])
+    write_urdf(run_dir / TARGET_URDF, descriptions["/target_description"])
+    write_truth_bag(
+        run_dir / TRUTH_BAG,
+        result.truth,
+        dynamic,
+        statics,
+        epoch_ns=scenario.simulation.epoch_ns,
+        descriptions=descriptions,
+    )
     wall = time.perf_counter() - t_start
     record_stage(
         run_dir,
         "simulate",
         scenario,
         wall_time_s=wall,
-        artifacts=[SCENARIO_TOML, TRUTH_PARQUET, TRUTH_BAG],
+        artifacts=[SCENARIO_TOML, TRUTH_PARQUET, TRUTH_BAG, CHASER_URDF, TARGET_URDF],
         extra={"steps": result.steps, "loop_realtime_factor": round(result.realtime_factor, 2)},
     )
     return SimulateResult(run_dir, result.truth, result.steps, wall, result.realtime_factor)

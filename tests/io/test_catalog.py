@@ -60,7 +60,7 @@ def test_every_stage_declares_catalog_artifacts():
 
 
 def test_artifacts_inside_a_declared_folder_are_declared():
-    assert undeclared("render", ["images.bag", "png/frame00000_left_clean.png"]) == []
+    assert undeclared("render", ["images", "png/frame00000_left_clean.png"]) == []
     assert undeclared("render", ["pngs/x.png", "truth.parquet"]) == ["pngs/x.png", "truth.parquet"]
     assert undeclared("report", ["report/index.html"]) == []
     assert undeclared("replay", ["scenario.toml"]) == ["scenario.toml"]

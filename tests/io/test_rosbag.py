@@ -33,7 +33,7 @@ def test_truth_bag_round_trip(tmp_path):
     )
     tf = {"base": ("o2", truth.base_position_xyz, unit_quats(truth.base_quat_wxyz))}
     statics = [StaticFrame("base", "r1", np.array([0.75, 0, 0]), np.array([1.0, 0, 0, 0]))]
-    path = tmp_path / "truth.bag"
+    path = tmp_path / "truth"
     write_truth_bag(path, truth, tf, statics)
     poses = read_pose_series(path, TOPIC_TARGET_POSE)
     np.testing.assert_array_equal(poses.stamps_ns, np.arange(9) * 5_000_000)
@@ -54,7 +54,7 @@ def test_truth_bag_round_trip(tmp_path):
             if c.topic == "/tf_static"
         ]
         assert static[0].transforms[0].child_frame_id == "r1"
-    assert sorted(p.name for p in path.iterdir()) == ["metadata.yaml", "truth.bag.mcap"]
+    assert sorted(p.name for p in path.iterdir()) == ["metadata.yaml", "truth_0.mcap"]
 
 
 def test_missing_bag_and_topic(tmp_path):

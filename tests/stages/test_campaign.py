@@ -140,7 +140,7 @@ def test_runs_are_recorded_one_part_each_failures_included_and_the_campaign_resu
     for i in frame.loc[~bad, "run_index"]:
         run = out / "runs" / f"run-{i:05d}"
         assert (run / "closed_loop.parquet").is_file() and (run / "events.json").is_file()
-        assert not (run / "truth.bag").exists()
+        assert not (run / "truth").exists()
     # The report: interval, failed runs with the command that reruns one.
     report = (out / "report.md").read_text()
     assert "Wilson score interval" in report

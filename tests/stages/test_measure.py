@@ -29,8 +29,8 @@ def test_measurements_table_and_vision_bag(run, algorithm):
     np.testing.assert_array_equal(cols["available_ns"] - cols["stamp_ns"], 500_000_000)
     assert set(cols["status"]) == {"ok"}
     assert (cols["ms_total"] > 0).all()
-    vision = read_pose_series(run_dir / "vision.bag", "/vision/target_pose")
-    truth = read_pose_series(run_dir / "vision.bag", "/truth/target_pose")
+    vision = read_pose_series(run_dir / "vision", "/vision/target_pose")
+    truth = read_pose_series(run_dir / "vision", "/truth/target_pose")
     np.testing.assert_array_equal(vision.stamps_ns, truth.stamps_ns)
     assert vision.frame_id == truth.frame_id == "r1"
     err = np.abs(vision.positions_xyz - truth.positions_xyz).max()
@@ -61,7 +61,7 @@ def test_our_error_figures_equal_evos(run):
 
     sc, run_dir = run
     measure(MeasureConfig(sc, run_dir, "paper", quiet=True))
-    with Reader(run_dir / "vision.bag") as reader:
+    with Reader(run_dir / "vision") as reader:
         ref = file_interface.read_bag_trajectory(reader, "/truth/target_pose")
         est = file_interface.read_bag_trajectory(reader, "/vision/target_pose")
     ref, est = sync.associate_trajectories(ref, est)

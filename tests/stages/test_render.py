@@ -61,7 +61,7 @@ def test_any_reader_decodes_the_rendered_pixels(rendered):
         renderer.render_state(state, "base_left"), sc.noise, frame_rng(sc.seed, 4, 0)
     )
     renderer.release()
-    with AnyReader([storage_file(run / "images.bag")]) as reader:
+    with AnyReader([storage_file(run / "images")]) as reader:
         conns = [c for c in reader.connections if c.topic == "/camera/left/image_raw"]
         msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)]
         infos = [c for c in reader.connections if c.topic == "/camera/right/camera_info"]
@@ -70,7 +70,7 @@ def test_any_reader_decodes_the_rendered_pixels(rendered):
     got = np.asarray(msgs[4].data).reshape(msgs[4].height, msgs[4].width)
     np.testing.assert_array_equal(got, expected_left)
     assert info.p[3] == pytest.approx(-info.k[0] * 0.36)
-    frames = list(read_stereo_frames(run / "images.bag"))
+    frames = list(read_stereo_frames(run / "images"))
     assert [f.index for f in frames] == list(range(5))
     np.testing.assert_array_equal(frames[4].left, expected_left)
     assert frames[4].time_s == pytest.approx(1.0)
@@ -83,7 +83,7 @@ def test_png_export(rendered):
     assert clean.shape == noisy.shape == (512, 512)
     # Noise: black space becomes a ~20 grey-level background.
     assert clean[:50, :50].mean() < 2 and 15 < noisy[:50, :50].mean() < 25
-    frames = list(read_stereo_frames(run / "images.bag"))
+    frames = list(read_stereo_frames(run / "images"))
     np.testing.assert_array_equal(frames[0].left, noisy)
 
 
@@ -95,8 +95,8 @@ def test_two_workers_give_the_same_images(rendered, tmp_path):
     shutil.copytree(run, other)
     render_images(RenderImagesConfig(sc, other, quiet=True, workers=2))
     for a, b in zip(
-        read_stereo_frames(run / "images.bag"),
-        read_stereo_frames(other / "images.bag"),
+        read_stereo_frames(run / "images"),
+        read_stereo_frames(other / "images"),
         strict=True,
     ):
         np.testing.assert_array_equal(a.left, b.left)
@@ -118,7 +118,7 @@ def test_memory_stays_flat_with_frames(tmp_path):
 
 
 def test_corrupt_image_names_the_frame(tmp_path):
-    bag_path = tmp_path / "images.bag"
+    bag_path = tmp_path / "images"
     good = np.zeros((4, 4), np.uint8)
     with open_bag(bag_path) as bag:
         add_stereo_topics(bag)

@@ -93,7 +93,7 @@ def test_events_and_bag(truth_run):
     from capturekit.io.rosbag import storage_file
 
     df = pd.read_parquet(run / "closed_loop.parquet")
-    with AnyReader([storage_file(run / "closed_loop.bag")]) as reader:
+    with AnyReader([storage_file(run / "closed_loop")]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts["/truth/target_pose"] == len(df)
     assert counts["/nav/target_pose"] == int(df["est_r1_r2_position_x"].notna().sum())
@@ -212,7 +212,7 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     time = columns["time"]
     np.testing.assert_allclose(time, np.arange(60) * 0.1, atol=1e-9)
 
-    bag = run / "closed_loop.bag"
+    bag = run / "closed_loop"
     with Reader(bag) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert set(counts) == {

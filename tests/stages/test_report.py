@@ -82,7 +82,7 @@ def test_report_of_a_run_without_the_closed_loop(mission_run, tmp_path):
     shutil.copytree(config.run_dir, run)
     for name in ("closed_loop.parquet", "events.json"):
         (run / name).unlink()
-    shutil.rmtree(run / "closed_loop.bag")
+    shutil.rmtree(run / "closed_loop")
     shutil.rmtree(run / "report")
     report(ReportConfig(run, config.scenario, quiet=True))
     out = run / "report"

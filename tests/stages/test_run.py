@@ -112,7 +112,7 @@ def test_vision_frames_matches_the_render_stage(mission_run, tmp_path):
     assert n == len(frames)
     rate = config.scenario.vision.rate_hz
     assert frames["time"].to_numpy() == pytest.approx(np.arange(n) / rate, abs=1e-9)
-    with Reader(config.run_dir / "images.bag") as reader:
+    with Reader(config.run_dir / "images") as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     for image_topic, _info in STEREO_TOPICS.values():
         assert counts[image_topic] == n
@@ -154,7 +154,7 @@ def test_a_stage_killed_part_way_leaves_the_artifacts_and_the_next_run_completes
     old_bag = {
         k: v["sha256"]
         for k, v in before["stages"]["render"]["artifacts"].items()
-        if k.startswith("images.bag/")
+        if k.startswith("images/")
     }
     # Another exposure: every stage is out of date; kill the run while it renders.
     change = [
@@ -177,7 +177,7 @@ def test_a_stage_killed_part_way_leaves_the_artifacts_and_the_next_run_completes
     )
     try:
         deadline = time.monotonic() + 120
-        while not list(run.glob(".images.bag.tmp-*")):
+        while not list(run.glob(".images.tmp-*")):
             assert proc.poll() is None, "the run ended before rendering started"
             assert time.monotonic() < deadline
             time.sleep(0.01)
@@ -191,7 +191,7 @@ def test_a_stage_killed_part_way_leaves_the_artifacts_and_the_next_run_completes
     for stage, entry in manifest["stages"].items():
         for name, info in entry["artifacts"].items():
             assert sha256_file(run / name) == info["sha256"], (stage, name)
-    assert list(run.glob(".images.bag.tmp-*"))  # the killed writer's staging folder
+    assert list(run.glob(".images.tmp-*"))  # the killed writer's staging folder
     # The next run cleans up and completes: simulate and calibrate had finished.
     from capturekit.io.scenario_file import load_scenario
 
@@ -199,7 +199,7 @@ def test_a_stage_killed_part_way_leaves_the_artifacts_and_the_next_run_completes
     result = run_mission(replace(mission_copy, scenario=scenario))
     assert [o.name for o in result.outcomes if not o.ran] == ["simulate", "calibrate"]
     assert ran(result) == ["render", "measure", "replay", "pictures", "bench_vision", "report"]
-    assert any(p.name.startswith(".images.bag.tmp-") for p in result.recovered)
+    assert any(p.name.startswith(".images.tmp-") for p in result.recovered)
     assert not list(run.rglob(".*.tmp-*"))
     final = read_manifest(run)
     assert final["scenario_sha256"] == scenario.digest()

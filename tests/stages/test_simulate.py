@@ -22,9 +22,10 @@ def paper_run(tmp_path_factory, paper):
 
 
 @pytest.mark.parametrize(("topic", "eq"), [(TOPIC_TARGET_POSE, EQ32), (TOPIC_CAPTURE_POSE, EQ33)])
-def test_initial_truth_from_bag_matches_eqs_32_33(paper_run, topic, eq):
+def test_initial_truth_from_bag_matches_eqs_32_33(paper_run, paper, topic, eq):
     poses = read_pose_series(paper_run.bag_path, topic)
-    assert poses.stamps_ns[0] == 0 and poses.frame_id == "r1"
+    assert poses.stamps_ns[0] == paper.simulation.epoch_ns and poses.frame_id == "r1"
+    assert poses.mission_time_s[0] == 0.0
     assert np.abs(poses.positions_xyz[0] - eq[0]).max() < 1e-3
     psi = euler_zyx_deg(rotation_from_quat_wxyz(poses.quats_wxyz[0]))
     assert np.abs(psi - eq[1]).max() < 0.05
@@ -47,13 +48,20 @@ def test_ground_truth_approach_reaches_desired_pose(paper_run, paper):
 def test_artifacts_and_manifest(paper_run, paper):
     run = paper_run.run_dir
     names = sorted(p.name for p in run.iterdir())
-    assert names == ["manifest.json", "scenario.toml", "truth.bag", "truth.parquet"]
+    assert names == [
+        "chaser.urdf",
+        "manifest.json",
+        "scenario.toml",
+        "target.urdf",
+        "truth",
+        "truth.parquet",
+    ]
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["scenario_sha256"] == paper.digest()
     assert manifest["seed"] == paper.seed
     arts = manifest["stages"]["simulate"]["artifacts"]
     assert arts["truth.parquet"]["sha256"] == sha256_file(run / "truth.parquet")
-    assert "truth.bag/truth.bag.mcap" in arts
+    assert "truth/truth_0.mcap" in arts and "chaser.urdf" in arts
     truth, meta = read_truth(run / "truth.parquet")
     assert meta["scenario_sha256"] == paper.digest()
     np.testing.assert_array_equal(truth.r1_r2_position_xyz, paper_run.truth.r1_r2_position_xyz)

@@ -74,7 +74,8 @@ class MissionOptions:
 @dataclass(frozen=True, kw_only=True)
 class OutputOptions:
     drop: tuple[str, ...] = param(
-        ("*.bag",), doc="glob patterns of run artifacts deleted once the run is summarized"
+        ("truth", "images", "vision", "closed_loop"),
+        doc="glob patterns of run artifacts deleted once the run is summarized (the bags)",
     )
 
 

@@ -7,6 +7,7 @@ the key says otherwise (``_deg``, ``_deg_s``, ``_hz``, ``_km``, ``_px``).
 
 from __future__ import annotations
 
+import datetime
 import enum
 import hashlib
 import json
@@ -101,6 +102,26 @@ __all__ = [
 ]
 
 
+DEFAULT_EPOCH_UTC = "2010-01-01T00:00:00Z"
+"""Mission time 0 unless a scenario says otherwise: a fixed date, so that the same scenario
+gives the same stamps (the paper's year; nothing depends on the orbit's phase)."""
+
+
+def epoch_ns_from_iso(text: str, key: str) -> int:
+    """Nanoseconds since the Unix epoch of an ISO 8601 UTC date-time (``Z`` or ``+00:00``);
+    ScenarioError naming ``key`` for anything else."""
+    try:
+        when = datetime.datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError:
+        raise ScenarioError(f"{key}: expected an ISO 8601 UTC date-time, got {text!r}") from None
+    if when.utcoffset() != datetime.timedelta(0):
+        raise ScenarioError(f"{key}: expected a UTC date-time (Z or +00:00), got {text!r}")
+    if when.year < 1970:
+        raise ScenarioError(f"{key}: expected a date-time from 1970 on, got {text!r}")
+    delta = when - datetime.datetime(1970, 1, 1, tzinfo=datetime.timezone.utc)
+    return (delta.days * 86_400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1_000
+
+
 class OrbitModel(enum.Enum):
     """Relative orbital dynamics applied to the chaser."""
 
@@ -134,6 +155,20 @@ class SimulationConfig:
     duration_s: float = param(gt=0.0, le=3600.0, doc="length of the ground-truth run")
     control_rate_hz: float = param(200.0, gt=0.0, le=5000.0, doc="one truth row per control step")
     physics_substeps: int = param(1, ge=1, le=100, doc="DART steps per control step")
+    epoch_utc: str = param(
+        DEFAULT_EPOCH_UTC,
+        doc="UTC date and time of mission time 0 (ISO 8601, e.g. 2010-01-01T00:00:00Z): "
+        "bag stamps are the epoch plus mission time",
+    )
+
+    def validate(self, prefix: str) -> None:
+        key = f"{prefix}.epoch_utc" if prefix else "epoch_utc"
+        epoch_ns_from_iso(self.epoch_utc, key)
+
+    @property
+    def epoch_ns(self) -> int:
+        """The epoch in nanoseconds since 1970-01-01T00:00:00Z (the ROS time base)."""
+        return epoch_ns_from_iso(self.epoch_utc, "simulation.epoch_utc")
 
 
 @dataclass(frozen=True, kw_only=True)

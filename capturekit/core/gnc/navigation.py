@@ -40,6 +40,18 @@ N_STATE = 15
 P, U, TH, OM, BI = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
 
 
+def vision_measurement_covariance(config: NavigationConfig, T_meas: ArrayLike) -> FloatArray:
+    """R (6×6: position in Σ_R1, attitude error in Σ_R2) of a stereo pose: the configured
+    1σ at the reference range, scaled with the range (depth as r², across and attitude as
+    r), floored at ``min_std_scale``."""
+    c = config
+    T = np.asarray(T_meas, dtype=float)
+    k = max(float(np.linalg.norm(T[:3, 3])) / c.reference_range_m, c.min_std_scale)
+    pos = np.asarray(c.position_std_m) * np.array([k * k, k, k])
+    att = np.radians(c.attitude_std_deg) * k
+    return np.diag(np.concatenate([pos, att]) ** 2)
+
+
 def _exp(rotvec: FloatArray) -> FloatArray:
     """Rotation matrix of a rotation vector (frames' Rodrigues formula, as scipy's)."""
     return mat3_array(mat3_from_rotvec(np.asarray(rotvec, dtype=float).tolist()))
@@ -192,14 +204,8 @@ class RelativeNavigationFilter:
         return r
 
     def measurement_covariance(self, T_meas: ArrayLike) -> FloatArray:
-        """R of a stereo pose: the configured 1σ at the reference range, scaled with the
-        range (depth as r², across and attitude as r), floored at ``min_std_scale``."""
-        c = self.config
-        T = np.asarray(T_meas, dtype=float)
-        k = max(float(np.linalg.norm(T[:3, 3])) / c.reference_range_m, c.min_std_scale)
-        pos = np.asarray(c.position_std_m) * np.array([k * k, k, k])
-        att = np.radians(c.attitude_std_deg) * k
-        return np.diag(np.concatenate([pos, att]) ** 2)
+        """R of a stereo pose (``vision_measurement_covariance``)."""
+        return vision_measurement_covariance(self.config, T_meas)
 
     # ---- initialisation --------------------------------------------------------------
 

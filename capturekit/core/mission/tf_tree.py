@@ -1,6 +1,7 @@
 """The TF tree of a run: which frame hangs from which, and their poses over time.
 
-o2 → base → link1 … link6 → ee, o2 → target → r2 / cap, base → r1 → cameras. The stage
+o2 → base → link1 … link6 → ee, o2 → target → r2 / cap, base → r1 → cameras (their
+optical frames, ``camera_base_left_optical_frame`` …). The stage
 ``simulate`` writes it to truth.bag, ``replay`` to closed_loop.bag (through ``io.rosbag``).
 """
 
@@ -30,6 +31,12 @@ class StaticFrame:
     child: str
     position_xyz: np.ndarray
     quat_wxyz: np.ndarray
+
+
+def camera_frame_id(camera: str) -> str:
+    """The TF frame of a camera (``base_left`` …): its optical frame (x right, y down, z
+    along the line of sight), named with REP 103's ``_optical_frame`` suffix."""
+    return f"camera_{camera}_optical_frame"
 
 
 def _pose_series(T: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -67,5 +74,5 @@ def tf_tree(scenario: Scenario, truth: TruthTrajectory) -> tuple[DynamicFrames, 
     for name in ("base_left", "base_right", "ee_left", "ee_right"):
         mount = getattr(cams, name)
         parent = "r1" if mount.parent is MountFrame.R1 else "ee"
-        statics.append(_static(parent, f"camera_{name}", T_parent_from_camera(mount)))
+        statics.append(_static(parent, camera_frame_id(name), T_parent_from_camera(mount)))
     return dynamic, statics

@@ -20,6 +20,15 @@ from capturekit.core.target.support import (
     support_corner_points,
 )
 
+MATERIAL_RGB: dict[str, tuple[float, float, float]] = {
+    "base": (0.8, 0.75, 0.55),
+    "arm": (0.85, 0.85, 0.85),
+    "bus": (0.75, 0.6, 0.3),
+    "panel": (0.1, 0.15, 0.45),
+    "support": (0.9, 0.9, 0.9),
+}
+"""Display colour of each solid material (DART's visual aspects, the URDF's materials)."""
+
 
 class SolidKind(enum.Enum):
     BOX = "box"
