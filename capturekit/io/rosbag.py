@@ -209,18 +209,15 @@ def write_frames_tf(
     ns: int,
     tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
     i: int,
+    extra: list[Any] | None = None,
 ) -> None:
-    """Row ``i`` of the moving frames as one ``/tf`` message."""
-    bag.write(
-        "/tf",
-        ns,
-        _T[TF_MESSAGE](
-            transforms=[
-                transform_stamped(ns, parent, child, p[i], q[i])
-                for child, (parent, p, q) in tf_frames.items()
-            ]
-        ),
-    )
+    """Row ``i`` of the moving frames, and the TransformStamped of ``extra``, as one
+    ``/tf`` message."""
+    transforms = [
+        transform_stamped(ns, parent, child, p[i], q[i])
+        for child, (parent, p, q) in tf_frames.items()
+    ]
+    bag.write("/tf", ns, _T[TF_MESSAGE](transforms=transforms + (extra or [])))
 
 
 def _write_joints_and_tf(
@@ -229,6 +226,7 @@ def _write_joints_and_tf(
     truth: TruthTrajectory,
     i: int,
     tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+    extra_tf: list[Any] | None = None,
 ) -> None:
     """Row ``i`` of the truth as a JointState on ``/joint_states`` and a ``/tf`` message."""
     bag.write(
@@ -242,7 +240,7 @@ def _write_joints_and_tf(
             effort=truth.joint_torques_nm[i].copy(),
         ),
     )
-    write_frames_tf(bag, ns, tf_frames, i)
+    write_frames_tf(bag, ns, tf_frames, i, extra_tf)
 
 
 def add_frames_topics(
@@ -374,11 +372,6 @@ def write_closed_loop_bag(
                 std = np.concatenate([col3("std_position", i), col3("std_attitude", i)])
                 cov = np.diag(np.where(np.isfinite(std), std, 0.0) ** 2)
                 bag.write(TOPIC_NAV_POSE, ns, pose_with_covariance_stamped(ns, "r1", *est, cov))
-                bag.write(
-                    "/tf",
-                    ns,
-                    _T[TF_MESSAGE](transforms=[transform_stamped(ns, "r1", "r2_est", *est)]),
-                )
             meas = pose_at("meas_r1_r2", i)
             if meas is not None:
                 # Stamped with the image time (the measurement's validity), written in
@@ -400,7 +393,9 @@ def write_closed_loop_bag(
                 ns,
                 _T[FLOAT64_ARRAY](layout=layout, data=np.asarray(on_ms, dtype=float)),
             )
-            _write_joints_and_tf(bag, ns, truth, i, tf_frames)
+            # The estimate as a frame beside the true r2, in the same /tf message.
+            extra = [transform_stamped(ns, "r1", "r2_est", *est)] if est is not None else []
+            _write_joints_and_tf(bag, ns, truth, i, tf_frames, extra)
         for ns, msg in sorted(vision, key=lambda v: v[0]):
             bag.write(TOPIC_VISION_POSE, ns, msg)
 

@@ -11,6 +11,7 @@ robots on ``/tf``; the frames without a body (``r1``, ``ee``, the camera optical
 
 from __future__ import annotations
 
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -47,7 +48,10 @@ def _vec(v: FloatArray | tuple[float, ...]) -> str:
 
 
 def _origin(parent: ET.Element, T: FloatArray) -> None:
-    rpy = Rotation.from_matrix(np.asarray(T, float)[:3, :3]).as_euler("xyz")  # URDF: fixed X-Y-Z
+    with warnings.catch_warnings():
+        # At gimbal lock scipy sets the third angle to 0; the angles still give the matrix.
+        warnings.simplefilter("ignore", UserWarning)
+        rpy = Rotation.from_matrix(np.asarray(T, float)[:3, :3]).as_euler("xyz")  # fixed X-Y-Z
     ET.SubElement(parent, "origin", xyz=_vec(np.asarray(T)[:3, 3]), rpy=_vec(rpy))
 
 

@@ -216,13 +216,18 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     with Reader(bag) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert set(counts) == {
-        "/truth/target_pose", "/nav/target_pose", "/vision/target_pose",
-        "/joint_states", "/tf", "/tf_static",
+        "/truth/target_pose", "/truth/capture_pose", "/nav/target_pose", "/vision/target_pose",
+        "/thrusters/wrench", "/thrusters/command", "/thrusters/on_ms",
+        "/joint_states", "/tf", "/tf_static", "/robot_description", "/target_description",
     }  # fmt: skip
-    stamps_ns = np.round(time * 1e9).astype(np.int64)
+    assert meta["epoch_utc"] == _short(6.0).simulation.epoch_utc
+    epoch_ns = _short(6.0).simulation.epoch_ns
+    stamps_ns = np.round(time * 1e9).astype(np.int64) + epoch_ns
     truth = read_pose_series(bag, "/truth/target_pose")
-    assert truth.frame_id == "r1"
+    assert truth.frame_id == "r1" and truth.epoch_ns == epoch_ns
     np.testing.assert_array_equal(truth.stamps_ns, stamps_ns)
+    capture = read_pose_series(bag, "/truth/capture_pose")
+    np.testing.assert_array_equal(capture.positions_xyz, _xyz(columns, "r1_cap_position"))
     np.testing.assert_array_equal(truth.positions_xyz, _xyz(columns, "r1_r2_position"))
     estimated = np.isfinite(columns["est_r1_r2_position_x"])
     assert 0 < estimated.sum() < time.size  # no estimate before the first pose
@@ -234,12 +239,33 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     vision = read_pose_series(bag, "/vision/target_pose")
     assert vision.stamps_ns.size == measured.sum() == events["measurements"]["ok"]
     np.testing.assert_array_equal(
-        vision.stamps_ns, np.round(columns["meas_time"][measured] * 1e9).astype(np.int64)
+        vision.stamps_ns,
+        np.round(columns["meas_time"][measured] * 1e9).astype(np.int64) + epoch_ns,
     )
     np.testing.assert_array_equal(
         vision.positions_xyz, _xyz(columns, "meas_r1_r2_position", measured)
     )
     assert columns["meas_accepted"].sum() == events["measurements"]["accepted"]
+    # The covariances: the filter's 1σ columns squared on the diagonal, the filter's R.
+    from capturekit.core.gnc.navigation import vision_measurement_covariance
+    from capturekit.io.rosbag import TYPESTORE
+
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("target_pose")]
+        msgs = {c.topic: [] for c in conns}
+        for c, _, raw in reader.messages(connections=conns):
+            msgs[c.topic].append(TYPESTORE.deserialize_cdr(raw, c.msgtype))
+    nav_cov = np.array([m.pose.covariance.reshape(6, 6) for m in msgs["/nav/target_pose"]])
+    std = np.column_stack(
+        [columns[f"std_{k}_{c}"][estimated] for k in ("position", "attitude") for c in "xyz"]
+    )
+    np.testing.assert_allclose(np.diagonal(nav_cov, axis1=1, axis2=2), std**2, rtol=1e-12)
+    first = msgs["/vision/target_pose"][0].pose.covariance.reshape(6, 6)
+    T = np.eye(4)
+    T[:3, 3] = vision.positions_xyz[0]
+    np.testing.assert_allclose(
+        first, vision_measurement_covariance(_short(6.0).navigation, T), rtol=1e-12
+    )
     joint_stamps, joints = read_joint_states(bag, "/joint_states")
     np.testing.assert_array_equal(joint_stamps, stamps_ns)
     angles = np.column_stack([columns[f"joint_angle_{j}"] for j in range(1, 7)])
