@@ -39,12 +39,15 @@ class _Group(click.Group):
 
 
 def _logging(quiet: bool) -> None:
+    # capturekit's own progress at INFO; other libraries' INFO chatter (numexpr's "NumExpr
+    # defaulting to N threads", …) stays off stderr: only their warnings come through.
     logging.basicConfig(
-        level=logging.WARNING if quiet else logging.INFO,
+        level=logging.WARNING,
         format="capturekit: %(message)s",
         stream=sys.stderr,
         force=True,
     )
+    logging.getLogger("capturekit").setLevel(logging.WARNING if quiet else logging.INFO)
 
 
 def scenario_options(func: F) -> F:

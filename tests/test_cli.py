@@ -44,8 +44,11 @@ def run_cli(args, cwd):
     ("make_args", "fragment"),
     [
         (lambda d: ["--scenario", str(d / "bad.toml")], "bad.toml: malformed TOML"),
-        (lambda d: ["--set", "orbit.colour=1"], "orbit.colour: unknown key"),
-        (lambda d: ["--set", "target.mass=-3"], "target.mass: expected a value > 0.0, got -3"),
+        (lambda d: ["--set", "orbit.colour=1"], "--set orbit.colour: unknown key"),
+        (
+            lambda d: ["--set", "target.mass=-3"],
+            "--set target.mass: expected a value > 0.0, got -3",
+        ),
         (
             lambda d: ["--scenario", str(d / "missing.toml")],
             "missing.toml: scenario file not found",

@@ -55,13 +55,23 @@ def load_scenario(path: Path | None = None, overrides: Sequence[str] = ()) -> Sc
     """Load, override and validate a scenario (default: the paper's)."""
     path = path or default_scenario_path()
     data = read_scenario_dict(path)
+    overridden: list[str] = []
     for text in overrides:
         key, value = parse_override(text)
         apply_override(data, key, value)
+        overridden.append(key)
     try:
         return scenario_from_dict(data)
     except ScenarioError as exc:
-        raise ScenarioError(f"{path}: {exc}") from None
+        # A value given with --set is the user's, not the file's: name the option.
+        message = str(exc)
+        failed = message.split(":", 1)[0]
+        for key in reversed(overridden):
+            if failed == key:
+                raise ScenarioError(f"--set {message}") from None
+            if failed.startswith((f"{key}.", f"{key}[")):
+                raise ScenarioError(f"--set {key}: {message}") from None
+        raise ScenarioError(f"{path}: {message}") from None
 
 
 def write_scenario(path: Path, scenario: Scenario) -> None:

@@ -96,10 +96,12 @@ def measure(config: MeasureConfig) -> MeasureResult:
     from capturekit.vision.algorithms import get_algorithm
     from capturekit.vision.context import frame_info, undistorter, vision_context
 
-    sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    sc, run_dir = config.scenario, config.run_dir
     factory = get_algorithm(config.algorithm)
     frames, _ = read_table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
     calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
+    # Only once the inputs are there: a mistyped --run is not created on the way to failing.
+    ensure_run_folder(run_dir)
     undistort = undistorter(sc, calibration)
     algorithm = factory(vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0)))
     n = int(frames["frame"].size)

@@ -123,11 +123,11 @@ def test_evo_traj_bag2_reads_it(run, tmp_path):
         ('"2010-13-01T00:00:00Z"', "expected an ISO 8601 UTC date-time"),
         ('"2010-01-01T00:00:00+02:00"', "expected a UTC date-time"),
         ('"2010-01-01T00:00:00"', "expected a UTC date-time"),
-        ('"1969-12-31T00:00:00Z"', "from 1970 on"),
+        ('"1969-12-31T00:00:00Z"', "expected a date-time from 1970 on"),
     ],
 )
-def test_a_bad_epoch_names_its_key(value, message):
+def test_a_bad_epoch_names_its_set_key(value, message):
     from capturekit.errors import ScenarioError
 
-    with pytest.raises(ScenarioError, match=f"^simulation.epoch_utc: {message}"):
+    with pytest.raises(ScenarioError, match=f"^--set simulation.epoch_utc: {message}"):
         short(0.5, f"simulation.epoch_utc={value}")
