@@ -32,8 +32,12 @@ def test_errors_name_the_file(tmp_path):
         load_scenario(bad)
     with pytest.raises(ScenarioError, match=r"missing\.toml: scenario file not found"):
         load_scenario(tmp_path / "missing.toml")
-    with pytest.raises(ScenarioError, match=r"paper2010\.toml: orbit\.model: expected one of"):
+    # A bad value given with --set names the option, one in the file names the file.
+    with pytest.raises(ScenarioError, match=r"^--set orbit\.model: expected one of"):
         load_scenario(None, ["orbit.model=3"])
+    bad.write_text("[scenario]\nname = 3\n")
+    with pytest.raises(ScenarioError, match=r"bad\.toml: scenario\.name: expected a string"):
+        load_scenario(bad, ["orbit.model='cw'"])
 
 
 def test_write_read_round_trip(tmp_path, paper):
