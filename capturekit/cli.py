@@ -172,6 +172,94 @@ def measure(scenario: Scenario, quiet: bool, run_dir: Path, algorithm: str) -> N
     )
 
 
+def _topic_pair(value: str | None, option: str) -> tuple[str, str] | None:
+    if value is None:
+        return None
+    parts = [p.strip() for p in value.split(",")]
+    if len(parts) != 2 or not all(parts):
+        raise click.BadParameter(f"expected LEFT,RIGHT topics, got {value!r}", param_hint=option)
+    return parts[0], parts[1]
+
+
+@main.group(cls=_Group)
+def export() -> None:
+    """Write capturekit's models in the robotics ecosystem's formats."""
+
+
+@stage_command(export, "urdf", run_folder=False)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=DEFAULT_RUN,
+    show_default=True,
+    help="Folder for chaser.urdf and target.urdf.",
+)
+def export_urdf(scenario: Scenario, quiet: bool, out: Path) -> None:
+    """URDF of the chaser and the target, from the model DART simulates."""
+    from capturekit.stages.export import ExportUrdfConfig
+    from capturekit.stages.export import export_urdf as run_export
+
+    result = run_export(ExportUrdfConfig(scenario, out))
+    click.echo(f"export urdf: -> {result.chaser}, {result.target}")
+
+
+@stage_command(main, "import")
+@click.argument("recording", type=click.Path(path_type=Path))
+@click.option("--left", required=True, help="Topic of the left images (sensor_msgs/Image).")
+@click.option("--right", required=True, help="Topic of the right images.")
+@click.option(
+    "--camera-info",
+    "camera_info",
+    default=None,
+    metavar="LEFT,RIGHT",
+    help="CameraInfo topics of the two cameras: the calibration (else --calibration).",
+)
+@click.option(
+    "--calibration",
+    "calibration",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="A capturekit calibration.json to use instead of camera_info.",
+)
+@click.option(
+    "--truth", default=None, help="Optional ground-truth pose topic: Σ_R2 in Σ_R1 (PoseStamped)."
+)
+@click.option(
+    "--max-skew-ms",
+    type=click.FloatRange(min=0.0),
+    default=1.0,
+    show_default=True,
+    help="Largest stamp difference of a left and a right image paired.",
+)
+def import_command(
+    scenario: Scenario,
+    quiet: bool,
+    run_dir: Path,
+    recording: Path,
+    left: str,
+    right: str,
+    camera_info: str | None,
+    calibration: Path | None,
+    truth: str | None,
+    max_skew_ms: float,
+) -> None:
+    """A stereo recording (ROS 1 .bag or ROS 2 folder) as a run folder: images,
+    frames.parquet, calibration.json; then measure, bench vision and report run on it."""
+    from capturekit.io.recording import StereoTopics
+    from capturekit.stages.import_recording import ImportConfig, import_recording
+
+    left_info, right_info = _topic_pair(camera_info, "--camera-info") or (None, None)
+    topics = StereoTopics(left, right, left_info, right_info, truth)
+    result = import_recording(
+        ImportConfig(scenario, run_dir, recording, topics, calibration, max_skew_ms, quiet)
+    )
+    click.echo(
+        f"import: {result.pairs} stereo pairs from {recording}, epoch {result.epoch_utc}"
+        f"{', with ground truth' if result.with_truth else ''} -> "
+        f"{catalog.IMAGES_BAG.under(run_dir)}"
+    )
+
+
 @stage_command(main)
 @click.option(
     "--sensing",

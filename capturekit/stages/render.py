@@ -18,8 +18,8 @@ from capturekit.core.camera.pinhole import PinholeCamera
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, T_r1_from_camera
 from capturekit.core.mission.tf_tree import camera_frame_id, tf_tree
-from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
-from capturekit.core.mission.vision_frames import scene_at, vision_rows
+from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.core.mission.vision_frames import frame_columns, scene_at, vision_rows
 from capturekit.errors import ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
@@ -44,16 +44,6 @@ IMAGES_BAG = catalog.IMAGES_BAG.path
 FRAMES_PARQUET = catalog.FRAMES_PARQUET.path
 FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
 PNG_DIR = catalog.PNG_DIR.path
-# Truth columns repeated in frames.parquet: the poses at each image's stamp.
-_FRAME_TRUTH_PREFIXES = (
-    "r1_r2_",
-    "r1_cap_",
-    "base_position_",
-    "base_quat_",
-    "target_position_",
-    "target_quat_",
-    "joint_angle_",
-)
 
 
 @dataclass(frozen=True)
@@ -76,17 +66,6 @@ class RenderImagesResult:
     @property
     def pairs_per_s(self) -> float:
         return self.frames / self.wall_time_s if self.wall_time_s > 0 else float("inf")
-
-
-def frame_columns() -> list[ColumnSpec]:
-    """Schema of frames.parquet: frame index, stamp and the truth at that stamp."""
-    truth = [s for s in TruthTrajectory.column_specs() if s.name.startswith(_FRAME_TRUTH_PREFIXES)]
-    return [
-        ColumnSpec("frame", "1", "frame index in images.bag", "int64"),
-        ColumnSpec("stamp_ns", "ns", "image header stamp", "int64"),
-        ColumnSpec("time", "s", "image time from the start of the run"),
-        *truth,
-    ]
 
 
 def _pairs(

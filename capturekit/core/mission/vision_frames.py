@@ -10,7 +10,7 @@ import numpy as np
 
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, scene_state
-from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.errors import ArtifactError, ScenarioError
 
 
@@ -39,3 +39,29 @@ def scene_at(scenario: Scenario, truth: TruthTrajectory, row: int) -> SceneState
         truth.target_position_xyz[row],
         truth.target_quat_wxyz[row],
     )
+
+
+# Truth columns repeated in frames.parquet: the poses at each image's stamp.
+_FRAME_TRUTH_PREFIXES = (
+    "r1_r2_",
+    "r1_cap_",
+    "base_position_",
+    "base_quat_",
+    "target_position_",
+    "target_quat_",
+    "joint_angle_",
+)
+
+
+def frame_columns() -> list[ColumnSpec]:
+    """Schema of frames.parquet (render, import): frame index, stamp and the truth at that
+    stamp."""
+    truth = [s for s in TruthTrajectory.column_specs() if s.name.startswith(_FRAME_TRUTH_PREFIXES)]
+    return [
+        ColumnSpec("frame", "1", "frame index in the images bag", "int64"),
+        ColumnSpec(
+            "stamp_ns", "ns", "image time (the images bag's stamp minus its epoch)", "int64"
+        ),
+        ColumnSpec("time", "s", "image time from the start of the run"),
+        *truth,
+    ]
