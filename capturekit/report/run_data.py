@@ -57,12 +57,15 @@ class RunData:
         return str(self.measurements_meta.get("algorithm", ""))
 
     def states(self) -> dict[str, np.ndarray]:
-        """The table the scene is drawn from: the closed loop if it ran, else the truth."""
+        """The table the scene is drawn from: the closed loop if it ran, else the truth,
+        else the images' frames (a run folder of an imported recording)."""
         if self.closed_loop is not None:
             return self.closed_loop
-        if self.truth is None:
-            raise ArtifactError(f"{catalog.TRUTH_PARQUET.under(self.run_dir)}: not found")
-        return self.truth
+        if self.truth is not None:
+            return self.truth
+        if self.frames is not None:
+            return self.frames
+        raise ArtifactError(f"{catalog.TRUTH_PARQUET.under(self.run_dir)}: not found")
 
 
 def _check_run_folder(run_dir: Path) -> None:

@@ -50,6 +50,7 @@ from capturekit.io.rosbag import (
     image_message,
     open_bag,
 )
+from capturekit.io.scenario_file import write_scenario
 from capturekit.stages._common import progress, record_stage
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,7 @@ log = logging.getLogger(__name__)
 IMAGES_BAG = catalog.IMAGES_BAG.path
 FRAMES_PARQUET = catalog.FRAMES_PARQUET.path
 CALIBRATION_JSON = catalog.CALIBRATION_JSON.path
+SCENARIO_TOML = catalog.SCENARIO_TOML.path
 
 
 @dataclass(frozen=True)
@@ -258,9 +260,11 @@ def import_recording(config: ImportConfig) -> ImportResult:
         run_dir / FRAMES_PARQUET, columns, frame_columns(), catalog.FRAMES_PARQUET.schema_id, meta
     )
     write_calibration(run_dir / CALIBRATION_JSON, calib, {"provenance": source})
+    write_scenario(run_dir / SCENARIO_TOML, sc)  # what report renders the scene with
     wall = time.perf_counter() - t0
-    # The artifacts are those of render and calibrate, so they are recorded as theirs,
-    # with where they came from: measure, bench vision and report read them as such.
+    # The artifacts are those of render, calibrate and simulate (the scenario alone), so
+    # they are recorded as theirs, with where they came from: measure, bench vision and
+    # report read them as such.
     imported = {"imported_from": str(config.recording), "pairs": int(stamps_ns.size)}
     record_stage(
         run_dir,
@@ -272,6 +276,9 @@ def import_recording(config: ImportConfig) -> ImportResult:
     )
     record_stage(
         run_dir, "calibrate", sc, wall_time_s=0.0, artifacts=[CALIBRATION_JSON], extra=source
+    )
+    record_stage(
+        run_dir, "simulate", sc, wall_time_s=0.0, artifacts=[SCENARIO_TOML], extra=imported
     )
     log.info("imported %d stereo pairs from %s", stamps_ns.size, config.recording)
     return ImportResult(run_dir, int(stamps_ns.size), bool(poses), epoch_utc, wall)

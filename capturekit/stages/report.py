@@ -4,7 +4,8 @@
 ``run_dir/report/``: ``index.html`` (self-contained: images are PNG and GIF files beside
 it, no script, nothing from the network), ``report.md`` (the same content), the figures as
 PNG and the tables as CSV. What a stage did not produce is said in the report (the closed
-loop not run, no vision benchmark …) instead of failing; only ``truth.parquet`` is needed.
+loop not run, no vision benchmark …) instead of failing; only ``truth.parquet`` (or, for an
+imported recording, ``frames.parquet``) is needed.
 
 ``compare(CompareConfig(run_a, run_b))`` writes the same kind of folder for two runs:
 events (CP&C against separated when the runs differ by their planner), tracking and
@@ -173,14 +174,14 @@ def report(config: ReportConfig) -> ReportResult:
     """Write the run's report into ``run_dir/report`` (or ``out_dir``)."""
     t0 = time.perf_counter()
     run = load_run(config.run_dir, config.scenario)
-    if run.truth is None and run.closed_loop is None:
+    if run.truth is None and run.closed_loop is None and run.frames is None:
         raise ArtifactError(
             f"{catalog.TRUTH_PARQUET.under(config.run_dir)}: not found; "
             "run `capturekit run` (or `capturekit simulate`) first"
         )
     published = read_published()
     out_dir = config.out_dir or config.run_dir / REPORT_DIR
-    # The truth or the closed loop is there (checked above): there is a scene to render.
+    # The truth, the closed loop or the frames are there (checked above): a scene to render.
     views = _render_views(config, run, snapshot_times(run, published))
     files = write_report_folder(out_dir, lambda out: build_report(run, published, views, out))
     wall = time.perf_counter() - t0

@@ -150,6 +150,12 @@ def test_a_foreign_recording_is_imported_measured_and_benchmarked(measured, tmp_
     assert bench is not None
     text = (out / "bench" / "vision.csv").read_text()
     assert "subpixel" in text
+    if fmt == "ros2":  # the report too, once (it renders its snapshots)
+        from capturekit.stages.report import ReportConfig, report
+
+        page = report(ReportConfig(out, quiet=True))
+        md = (page.out_dir / "report.md").read_text()
+        assert "measurement_errors.png" in md and (page.out_dir / "index.html").exists()
 
 
 def test_calibration_file_gives_the_runs_measurements(measured, tmp_path):
