@@ -40,6 +40,7 @@ POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
 FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
 STRING = "std_msgs/msg/String"
+IMU = "sensor_msgs/msg/Imu"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
@@ -50,6 +51,7 @@ TOPIC_VISION_POSE = "/vision/target_pose"
 TOPIC_THRUST_WRENCH = "/thrusters/wrench"  # what the thrusters gave, mean over the step
 TOPIC_THRUST_COMMAND = "/thrusters/command"  # the wrench asked of them
 TOPIC_THRUSTER_ON_MS = "/thrusters/on_ms"  # each thruster's on-time in the step
+TOPIC_GYRO = "/imu/gyro"  # the rate gyro of the base (sensor_msgs/Imu, rates only)
 TOPIC_JOINTS = "/joint_states"
 TOPIC_ROBOT_DESCRIPTION = "/robot_description"  # the chaser's URDF (latched)
 TOPIC_TARGET_DESCRIPTION = "/target_description"  # the target's URDF (latched)
@@ -306,6 +308,22 @@ def pose_with_covariance_stamped(
     )
 
 
+def imu_rates(ns: int, frame_id: str, rate_xyz: np.ndarray, variance: float) -> Any:
+    """sensor_msgs/Imu of a rate gyro: angular velocity only (REP 145: orientation and
+    acceleration marked unknown with covariance[0] = -1)."""
+    unknown = np.zeros(9)
+    unknown[0] = -1.0
+    return _T[IMU](
+        header=_header(ns, frame_id),
+        orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        orientation_covariance=unknown.copy(),
+        angular_velocity=_vector3(rate_xyz),
+        angular_velocity_covariance=(np.eye(3) * variance).reshape(9),
+        linear_acceleration=_vector3(np.zeros(3)),
+        linear_acceleration_covariance=unknown.copy(),
+    )
+
+
 def _vector3(v: np.ndarray) -> Any:
     return _T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
@@ -318,6 +336,7 @@ def write_closed_loop_bag(
     static_frames: list[StaticFrame],
     *,
     vision_covariance: Callable[[np.ndarray], np.ndarray] | None = None,
+    gyro_variance_rad2_s2: float | None = None,
     epoch_ns: int = 0,
     descriptions: Mapping[str, str] | None = None,
 ) -> None:
@@ -329,9 +348,11 @@ def write_closed_loop_bag(
     PoseWithCovarianceStamped: the filter's 1σ columns squared on the diagonal, and
     ``vision_covariance(T_r1_from_r2)`` (the filter's R) for the measurements; without it
     the vision covariance is zero ("unknown" is not representable). The attitude block is in
-    the filter's error coordinates (Σ_R2 axes).
+    the filter's error coordinates (Σ_R2 axes). ``/imu/gyro`` carries the gyro's readings
+    (table columns ``gyro_rate_*``) with ``gyro_variance_rad2_s2`` on the diagonal.
     """
     mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
+    gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
     n_thr = sum(1 for k in table if k.startswith("thruster_on_ms_"))
 
     def col3(prefix: str, i: int) -> np.ndarray:
@@ -350,6 +371,9 @@ def write_closed_loop_bag(
         bag.add(TOPIC_THRUST_WRENCH, WRENCH_STAMPED)
         bag.add(TOPIC_THRUST_COMMAND, WRENCH_STAMPED)
         bag.add(TOPIC_THRUSTER_ON_MS, FLOAT64_ARRAY)
+        gyro = "gyro_rate_x" in table
+        if gyro:
+            bag.add(TOPIC_GYRO, IMU)
         bag.add(TOPIC_JOINTS, JOINT_STATE)
         bag.add("/tf", TF_MESSAGE)
         first = bag.stamp(int(mission_ns[0])) if mission_ns.size else bag.stamp(0)
@@ -395,6 +419,8 @@ def write_closed_loop_bag(
             )
             # The estimate as a frame beside the true r2, in the same /tf message.
             extra = [transform_stamped(ns, "r1", "r2_est", *est)] if est is not None else []
+            if gyro:
+                bag.write(TOPIC_GYRO, ns, imu_rates(ns, "base", col3("gyro_rate", i), gyro_var))
             _write_joints_and_tf(bag, ns, truth, i, tf_frames, extra)
         for ns, msg in sorted(vision, key=lambda v: v[0]):
             bag.write(TOPIC_VISION_POSE, ns, msg)

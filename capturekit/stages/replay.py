@@ -113,6 +113,7 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
     specs += vec("est_velocity", "m/s", "estimated rate of R2's origin, R1 axes")
     specs += vec("est_omega", "rad/s", "estimated rate of R2 relative to R1, R1 axes")
     specs += vec("est_gyro_bias", "rad/s", "estimated gyro bias")
+    specs += vec("gyro_rate", "rad/s", "the rate gyro's reading, base axes")
     for name, unit in (
         ("position", "m"),
         ("velocity", "m/s"),
@@ -208,6 +209,7 @@ def _row(
         *rec.velocity_in_r1.tolist(),
         *rec.omega_in_r1.tolist(),
         *rec.gyro_bias.tolist(),
+        *rec.gyro_rate.tolist(),
         *rec.std[0:3].tolist(),
         *rec.std[3:6].tolist(),
         *rec.std[6:9].tolist(),
@@ -361,6 +363,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
         dynamic,
         statics,
         vision_covariance=lambda T: vision_measurement_covariance(sc.navigation, T),
+        gyro_variance_rad2_s2=gnc.gyro.noise_variance_rad2_s2,
         epoch_ns=sc.simulation.epoch_ns,
         descriptions=robot_descriptions(sc),
     )

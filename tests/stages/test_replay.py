@@ -217,7 +217,7 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert set(counts) == {
         "/truth/target_pose", "/truth/capture_pose", "/nav/target_pose", "/vision/target_pose",
-        "/thrusters/wrench", "/thrusters/command", "/thrusters/on_ms",
+        "/thrusters/wrench", "/thrusters/command", "/thrusters/on_ms", "/imu/gyro",
         "/joint_states", "/tf", "/tf_static", "/robot_description", "/target_description",
     }  # fmt: skip
     assert meta["epoch_utc"] == _short(6.0).simulation.epoch_utc
@@ -266,6 +266,14 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     np.testing.assert_allclose(
         first, vision_measurement_covariance(_short(6.0).navigation, T), rtol=1e-12
     )
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/imu/gyro"]
+        imu = [TYPESTORE.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages(conns)]
+    rates = np.array(
+        [[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z] for m in imu]
+    )
+    np.testing.assert_array_equal(rates, _xyz(columns, "gyro_rate"))
+    assert imu[0].orientation_covariance[0] == -1.0 and imu[0].angular_velocity_covariance[0] > 0
     joint_stamps, joints = read_joint_states(bag, "/joint_states")
     np.testing.assert_array_equal(joint_stamps, stamps_ns)
     angles = np.column_stack([columns[f"joint_angle_{j}"] for j in range(1, 7)])

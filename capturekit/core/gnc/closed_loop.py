@@ -12,7 +12,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -95,6 +95,11 @@ class Gyro:
         self._sigma_walk = math.radians(config.bias_walk_deg_s_sqrt_s) * math.sqrt(sample_s)
         self.bias = rng.normal(0.0, math.radians(config.bias_initial_deg_s), 3)
 
+    @property
+    def noise_variance_rad2_s2(self) -> float:
+        """Variance of one sample's white noise (the bias aside), per axis."""
+        return self._sigma_n**2
+
     def sample(self, omega_body_true: ArrayLike) -> FloatArray:
         out = np.asarray(omega_body_true, float) + self.bias + self._rng.normal(0, self._sigma_n, 3)
         self.bias = self.bias + self._rng.normal(0.0, self._sigma_walk, 3)
@@ -122,6 +127,7 @@ class GncRecord:
     joint_command: FloatArray | None
     thrusters: ThrusterCommand | None
     propellant_kg: float
+    gyro_rate: FloatArray = field(default_factory=lambda: np.full(3, np.nan))  # base axes, rad/s
 
 
 def _nan_T() -> FloatArray:
@@ -315,6 +321,7 @@ class ClosedLoopGNC:
             joint_command=self.arm.joint_command if self.arm is not None else None,
             thrusters=None,
             propellant_kg=self.propellant_kg,
+            gyro_rate=self._gyro.copy(),  # the reading the filter was given at this instant
         )
 
     # ---- ChaserController ------------------------------------------------------------
