@@ -40,6 +40,7 @@ POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
 FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
 STRING = "std_msgs/msg/String"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 IMU = "sensor_msgs/msg/Imu"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
@@ -51,6 +52,8 @@ TOPIC_VISION_POSE = "/vision/target_pose"
 TOPIC_THRUST_WRENCH = "/thrusters/wrench"  # what the thrusters gave, mean over the step
 TOPIC_THRUST_COMMAND = "/thrusters/command"  # the wrench asked of them
 TOPIC_THRUSTER_ON_MS = "/thrusters/on_ms"  # each thruster's on-time in the step
+TOPIC_NAV_ERROR_POSITION = "/nav/error/position"  # estimate − truth, m, R1 axes
+TOPIC_NAV_ERROR_ATTITUDE = "/nav/error/attitude"  # rotation vector of R_est R_truthᵀ, deg
 TOPIC_GYRO = "/imu/gyro"  # the rate gyro of the base (sensor_msgs/Imu, rates only)
 TOPIC_JOINTS = "/joint_states"
 TOPIC_ROBOT_DESCRIPTION = "/robot_description"  # the chaser's URDF (latched)
@@ -349,7 +352,9 @@ def write_closed_loop_bag(
     ``vision_covariance(T_r1_from_r2)`` (the filter's R) for the measurements; without it
     the vision covariance is zero ("unknown" is not representable). The attitude block is in
     the filter's error coordinates (Σ_R2 axes). ``/imu/gyro`` carries the gyro's readings
-    (table columns ``gyro_rate_*``) with ``gyro_variance_rad2_s2`` on the diagonal.
+    (table columns ``gyro_rate_*``) with ``gyro_variance_rad2_s2`` on the diagonal;
+    ``/nav/error/position`` (m) and ``/nav/error/attitude`` (deg) the tracking errors of
+    the estimate (``err_*``), for plots.
     """
     mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
     gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
@@ -371,6 +376,8 @@ def write_closed_loop_bag(
         bag.add(TOPIC_THRUST_WRENCH, WRENCH_STAMPED)
         bag.add(TOPIC_THRUST_COMMAND, WRENCH_STAMPED)
         bag.add(TOPIC_THRUSTER_ON_MS, FLOAT64_ARRAY)
+        bag.add(TOPIC_NAV_ERROR_POSITION, VECTOR3_STAMPED)
+        bag.add(TOPIC_NAV_ERROR_ATTITUDE, VECTOR3_STAMPED)
         gyro = "gyro_rate_x" in table
         if gyro:
             bag.add(TOPIC_GYRO, IMU)
@@ -396,6 +403,13 @@ def write_closed_loop_bag(
                 std = np.concatenate([col3("std_position", i), col3("std_attitude", i)])
                 cov = np.diag(np.where(np.isfinite(std), std, 0.0) ** 2)
                 bag.write(TOPIC_NAV_POSE, ns, pose_with_covariance_stamped(ns, "r1", *est, cov))
+                for topic, name in (
+                    (TOPIC_NAV_ERROR_POSITION, "err_position"),
+                    (TOPIC_NAV_ERROR_ATTITUDE, "err_attitude"),
+                ):
+                    vector = _vector3(col3(name, i))
+                    msg = _T[VECTOR3_STAMPED](header=_header(ns, "r1"), vector=vector)
+                    bag.write(topic, ns, msg)
             meas = pose_at("meas_r1_r2", i)
             if meas is not None:
                 # Stamped with the image time (the measurement's validity), written in

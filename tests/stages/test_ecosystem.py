@@ -131,3 +131,52 @@ def test_a_bad_epoch_names_its_set_key(value, message):
 
     with pytest.raises(ScenarioError, match=f"^--set simulation.epoch_utc: {message}"):
         short(0.5, f"simulation.epoch_utc={value}")
+
+
+def _resolve(msg, path):
+    for name in path:
+        msg = getattr(msg, name)
+    return float(msg)
+
+
+def test_the_foxglove_layout_names_what_the_bags_hold(tmp_path):
+    """Every topic and plotted message path of docs/foxglove-layout.json is in the bags."""
+    import json
+
+    from capturekit.io.rosbag import STEREO_TOPICS, TYPESTORE
+    from capturekit.stages.replay import ReplayConfig, Sensing, replay
+
+    layout = json.loads((Path(__file__).parents[2] / "docs" / "foxglove-layout.json").read_text())
+    panels = layout["configById"]
+    run_dir = tmp_path / "run"
+    replay(
+        ReplayConfig(short(1.0, "closed_loop.duration_s=6.0"), run_dir, Sensing.TRUTH, quiet=True)
+    )
+    first = {}
+    with Reader(run_dir / "closed_loop") as reader:
+        for c, _t, raw in reader.messages():
+            first.setdefault(c.topic, TYPESTORE.deserialize_cdr(raw, c.msgtype))
+    image_topics = {t for pair in STEREO_TOPICS.values() for t in pair}
+    for key, panel in panels.items():
+        if key.startswith("Image!"):
+            mode = panel["imageMode"]
+            assert {mode["imageTopic"], mode["calibrationTopic"]} <= image_topics, key
+        elif key.startswith("3D!"):
+            assert set(panel["topics"]) <= set(first), key
+            urdf = {v["topic"] for v in panel["layers"].values() if v["layerId"] == "foxglove.Urdf"}
+            assert urdf == {"/robot_description", "/target_description"} <= set(first)
+            assert panel["followTf"] in {t.child_frame_id for t in first["/tf_static"].transforms}
+        elif key.startswith("Plot!"):
+            for entry in panel["paths"]:
+                topic, *fields = entry["value"].split(".")
+                value = _resolve(first[topic], fields)  # an AttributeError names a bad path
+                assert np.isfinite(value), entry["value"]
+        else:
+            raise AssertionError(f"unexpected panel {key}")
+    assert sorted(_leaves(layout["layout"])) == sorted(panels)
+
+
+def _leaves(node):
+    if isinstance(node, str):
+        return [node]
+    return _leaves(node["first"]) + _leaves(node["second"])

@@ -218,6 +218,7 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     assert set(counts) == {
         "/truth/target_pose", "/truth/capture_pose", "/nav/target_pose", "/vision/target_pose",
         "/thrusters/wrench", "/thrusters/command", "/thrusters/on_ms", "/imu/gyro",
+        "/nav/error/position", "/nav/error/attitude",
         "/joint_states", "/tf", "/tf_static", "/robot_description", "/target_description",
     }  # fmt: skip
     assert meta["epoch_utc"] == _short(6.0).simulation.epoch_utc
