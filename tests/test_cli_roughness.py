@@ -44,3 +44,17 @@ def test_other_libraries_info_lines_stay_off_stderr(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "NumExpr" not in out.stderr
     assert "capturekit: simulated 0.2 s" in out.stderr  # capturekit's own INFO still there
+
+
+def test_export_urdf_and_import_from_the_command_line(tmp_path):
+    out = run_cli(["export", "urdf", "-q", "--out", str(tmp_path / "urdf")], tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert sorted(p.name for p in (tmp_path / "urdf").iterdir()) == ["chaser.urdf", "target.urdf"]
+    assert '<robot name="chaser">' in (tmp_path / "urdf" / "chaser.urdf").read_text()
+    args = ["--left", "/l", "--right", "/r", "--run", str(tmp_path / "run")]
+    out = run_cli(["import", "-q", str(tmp_path / "none.bag"), *args], tmp_path)
+    assert out.returncode == 2
+    assert out.stderr.strip() == f"capturekit: error: {tmp_path / 'none.bag'}: recording not found"
+    assert not (tmp_path / "run").exists()
+    out = run_cli(["import", "-q", "x.bag", *args, "--camera-info", "/only-one"], tmp_path)
+    assert out.returncode == 2 and "expected LEFT,RIGHT topics" in out.stderr
