@@ -3,7 +3,7 @@
 import numpy as np
 
 from capturekit.core.mission.scene import CAMERA_NAMES, scene_state
-from capturekit.core.mission.tf_tree import tf_tree
+from capturekit.core.mission.tf_tree import camera_frame_id, tf_tree
 from capturekit.core.spatial.frames import rotation_from_quat_wxyz, transform
 from capturekit.io.scenario_file import load_scenario
 from tests.io.test_parquet import random_truth
@@ -46,5 +46,6 @@ def test_tree_composes_to_the_scene_state():
         for body, T in state.bodies.items():
             np.testing.assert_allclose(pose_of(body), T, atol=1e-9, err_msg=body)
         for cam in CAMERA_NAMES:
-            np.testing.assert_allclose(pose_of(f"camera_{cam}"), state.cameras[cam], atol=1e-9)
+            frame = camera_frame_id(cam)  # camera_base_left_optical_frame …
+            np.testing.assert_allclose(pose_of(frame), state.cameras[cam], atol=1e-9)
     assert {s.child for s in statics} >= {"r1", "ee", "r2", "cap"}
