@@ -96,10 +96,12 @@ def measure(config: MeasureConfig) -> MeasureResult:
     from capturekit.vision.algorithms import get_algorithm
     from capturekit.vision.context import frame_info, undistorter, vision_context
 
-    sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    sc, run_dir = config.scenario, config.run_dir
     factory = get_algorithm(config.algorithm)
     frames, _ = read_table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
     calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
+    # Only once the inputs are there: a mistyped --run is not created on the way to failing.
+    ensure_run_folder(run_dir)
     undistort = undistorter(sc, calibration)
     algorithm = factory(vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0)))
     n = int(frames["frame"].size)
@@ -156,9 +158,10 @@ def measure(config: MeasureConfig) -> MeasureResult:
         "seed": sc.seed,
         "algorithm": config.algorithm,
         "latency_s": sc.vision.latency_s,
+        "epoch_utc": sc.simulation.epoch_utc,
     }
     write_table(run_dir / MEASUREMENTS_PARQUET, columns, specs, MEASUREMENTS_SCHEMA, meta)
-    _write_vision_bag(run_dir / VISION_BAG, frames, results)
+    _write_vision_bag(run_dir / VISION_BAG, frames, results, sc.simulation.epoch_ns)
     ok = sum(1 for _, m in results if m.ok)
     ms = float(np.mean(columns["ms_total"])) if rows else 0.0
     record_stage(
@@ -176,10 +179,13 @@ def measure(config: MeasureConfig) -> MeasureResult:
 
 
 def _write_vision_bag(
-    path: Path, frames: dict[str, np.ndarray], results: list[tuple[int, SupportMeasurement]]
+    path: Path,
+    frames: dict[str, np.ndarray],
+    results: list[tuple[int, SupportMeasurement]],
+    epoch_ns: int,
 ) -> None:
     """Measured poses (ok frames) and the truth at the same stamps, frame_id r1."""
-    with open_bag(path) as bag:
+    with open_bag(path, epoch_ns) as bag:
         for topic in (
             "/vision/target_pose",
             "/vision/capture_pose",
@@ -188,7 +194,7 @@ def _write_vision_bag(
         ):
             bag.add(topic, POSE_STAMPED)
         for index, m in results:
-            ns = int(frames["stamp_ns"][index])
+            ns = bag.stamp(int(frames["stamp_ns"][index]))
             for name, prefix in (("target", "r1_r2"), ("capture", "r1_cap")):
                 p = np.array([frames[f"{prefix}_position_{c}"][index] for c in "xyz"])
                 q = np.array([frames[f"{prefix}_quat_{c}"][index] for c in "wxyz"])
