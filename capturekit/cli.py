@@ -407,18 +407,31 @@ def bench_capture(scenario: Scenario, quiet: bool, out: Path) -> None:
     show_default=True,
     help="Noise draws of the initial-state study (Eqs. 32–37); 0 skips it.",
 )
+@click.option(
+    "--sweep",
+    "sweep",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Random viewpoints of the viewpoint sweep (bench/sweep.md); 0 skips it.",
+)
+@click.option("--sweep-seed", type=int, default=2010, show_default=True)
 def bench_vision(
     scenario: Scenario,
     quiet: bool,
     run_dir: Path,
     algorithms: tuple[str, ...],
     initial_seeds: int,
+    sweep: int,
+    sweep_seed: int,
 ) -> None:
     """Every algorithm on the run's recorded images: accuracy and speed, side by side."""
     from capturekit.stages.bench_vision import BenchVisionConfig
     from capturekit.stages.bench_vision import bench_vision as run_bench
 
-    result = run_bench(BenchVisionConfig(scenario, run_dir, algorithms, initial_seeds, quiet))
+    result = run_bench(
+        BenchVisionConfig(scenario, run_dir, algorithms, initial_seeds, quiet, sweep, sweep_seed)
+    )
     for path in result.paths:
         if path.suffix == ".md":
             click.echo(path.read_text())

@@ -270,6 +270,23 @@ BENCH_INITIAL_CSV = Artifact(
     "csv:DictReader",
     required=False,
 )
+BENCH_SWEEP_MD = Artifact(
+    "bench_sweep_md",
+    "bench/sweep.md",
+    _K.MARKDOWN,
+    "bench_vision",
+    _BYTES_W,
+    required=False,  # only with --sweep N
+)
+BENCH_SWEEP_CSV = Artifact(
+    "bench_sweep_csv",
+    "bench/sweep.csv",
+    _K.CSV,
+    "bench_vision",
+    _BYTES_W,
+    "csv:DictReader",
+    required=False,
+)
 REPORT_DIR = Artifact("report", "report", _K.HTML_FOLDER, "report", _BYTES_W)
 
 # ---- a campaign folder ------------------------------------------------------------------

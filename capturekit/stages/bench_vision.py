@@ -41,6 +41,7 @@ from capturekit.stages._common import record_stage
 
 if TYPE_CHECKING:
     from capturekit.vision.algorithms import FrameInfo, VisionContext
+    from capturekit.vision.sweep import BinScore
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,8 @@ class BenchVisionConfig:
     algorithms: tuple[str, ...] = ()  # empty: every registered one
     initial_seeds: int = 0  # > 0: also the initial-state study with this many noise draws
     quiet: bool = False
+    sweep_viewpoints: int = 0  # > 0: also the viewpoint sweep (bench/sweep.{md,csv})
+    sweep_seed: int = 2010
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,7 @@ class BenchVisionResult:
     recorded: list[AlgorithmScore]
     initial: list[AlgorithmScore]
     paths: list[Path]
+    sweep: list[BinScore] = field(default_factory=list)
 
 
 def _true_transforms(frames: dict[str, np.ndarray], prefix: str, rows: np.ndarray) -> FloatArray:
@@ -181,15 +185,26 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     if config.initial_seeds > 0:
         initial = _initial_study(sc, calibration, frames, names, config.initial_seeds)
         paths += _write(out_dir, "initial", _initial_markdown(sc, initial, frames), initial)
+    sweep: list[BinScore] = []
+    if config.sweep_viewpoints > 0:
+        sweep = _sweep_study(
+            sc, calibration, frames, names, config.sweep_viewpoints, config.sweep_seed
+        )
+        paths += _write_sweep(out_dir, sweep, config.sweep_viewpoints, config.sweep_seed)
     record_stage(
         run_dir,
         "bench_vision",
         sc,
         wall_time_s=time.perf_counter() - t_start,
         artifacts=[p.relative_to(run_dir).as_posix() for p in paths],
-        extra={"algorithms": list(names), "initial_seeds": config.initial_seeds},
+        extra={
+            "algorithms": list(names),
+            "initial_seeds": config.initial_seeds,
+            "sweep_viewpoints": config.sweep_viewpoints,
+            "sweep_seed": config.sweep_seed,
+        },
     )
-    return BenchVisionResult(machine(), recorded, initial, paths)
+    return BenchVisionResult(machine(), recorded, initial, paths, sweep)
 
 
 def _initial_study(
@@ -225,6 +240,123 @@ def _initial_study(
         results, ms = _run(name, ctx, pairs, infos, fresh_each=True)
         scores.append(_score(name, results, ms, truth))
     return scores
+
+
+def _sweep_study(
+    sc: Scenario,
+    calibration: StereoCalibration,
+    frames: dict[str, np.ndarray],
+    names: tuple[str, ...],
+    count: int,
+    seed: int,
+) -> list[BinScore]:
+    """Seeded random viewpoints about frame 0's chaser, each rendered once with its own Sun
+    and noise, and measured by every algorithm from scratch (its acquisition included)."""
+    from capturekit.render.renderer import Renderer
+    from capturekit.vision.algorithms import get_algorithm
+    from capturekit.vision.context import frame_info, undistorter, vision_context
+    from capturekit.vision.sweep import (
+        SweepConfig,
+        sample_viewpoints,
+        score_bins,
+        viewpoint_scenario,
+        viewpoint_scene,
+    )
+
+    first = scene_state_from_columns(sc, frames, 0)
+    viewpoints = sample_viewpoints(sc, first, SweepConfig(count=count, seed=seed))
+    renderer = Renderer(sc)
+    undistort = undistorter(sc, calibration)
+    factories = {name: get_algorithm(name) for name in names}
+    results: dict[str, list[SupportMeasurement]] = {name: [] for name in names}
+    t0 = time.perf_counter()
+    try:
+        for vp in viewpoints:
+            sc_vp = viewpoint_scenario(sc, vp)
+            state = viewpoint_scene(first, vp)
+            # The Sun is a uniform of the one renderer: no new context per viewpoint.
+            renderer.program["sun"].value = tuple(float(x) for x in vp.sun_direction_o2)
+            left, right = (
+                add_noise(
+                    renderer.render_state(state, cam),
+                    sc_vp.noise,
+                    frame_rng(seed + 2_000_003, vp.index, c),
+                )
+                for c, cam in enumerate(("base_left", "base_right"))
+            )
+            left, right = undistort.pair(left, right)
+            # The operator's click on this viewpoint's truth, and its lighting.
+            ctx = vision_context(sc_vp, calibration, state)
+            info = frame_info(sc_vp, state)
+            for name, factory in factories.items():
+                results[name].append(factory(ctx).measure(left, right, info))
+    finally:
+        renderer.release()
+    log.info("sweep: %d viewpoints in %.1f s", len(viewpoints), time.perf_counter() - t0)
+    return [
+        b for name in names for b in score_bins(name, viewpoints, results[name], sc.navigation)
+    ]
+
+
+def _sweep_markdown(bins: list[BinScore], count: int, seed: int) -> str:
+    lines = [
+        f"# Viewpoint sweep: {count} seeded viewpoints (seed {seed})",
+        "",
+        f"Machine: {machine()}. R1→R2 at a range of 1.6–8 m from Σ_R1, anywhere in the field",
+        "of view, the target turned ±20° per axis, the Sun lighting the support, image noise",
+        "σ × 1–2; each viewpoint measured from scratch (the operator's reference points from",
+        "its truth). Rates and errors over the viewpoints whose P1–P6 are all in both images;",
+        "wrong: ok but more than 2 cm or 2° off (out of view: wrong ok poses among the",
+        "others). Depth along the line of sight, lateral across it (RMS, mm); attitude RMS",
+        "per axis of Σ_R2 (°); 99th percentiles of |e_p| (mm) and of the rotation angle (°);",
+        "NEES of the 6-dof pose error (expected 6) with the measurement's covariance.",
+        "",
+        "| algorithm | range (m) | in view | recognised | wrong | wrong (out of view) "
+        "| depth RMS | lateral RMS | attitude RMS (°) | p99 pos | p99 att | NEES |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|",
+    ]
+    for b in bins:
+        att = " / ".join(_fmt(v, 2) for v in b.attitude_rms_deg)
+        lines.append(
+            f"| {b.algorithm} | {b.range_lo_m:.1f}–{b.range_hi_m:.1f} | "
+            f"{b.in_view}/{b.viewpoints} | {b.ok} ({_pct(b.recognition)}) | "
+            f"{b.wrong} ({_pct(b.wrong_rate)}) | {b.wrong_out_of_view} | "
+            f"{_fmt(b.depth_rms_mm, 1)} | {_fmt(b.lateral_rms_mm, 1)} | {att} | "
+            f"{_fmt(b.position_p99_mm, 1)} | {_fmt(b.attitude_p99_deg, 2)} | "
+            f"{_fmt(b.nees_mean, 1)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _pct(x: float) -> str:
+    return "—" if not np.isfinite(x) else f"{100 * x:.1f} %"
+
+
+def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> list[Path]:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(
+        [
+            "algorithm", "range_lo_m", "range_hi_m", "viewpoints", "in_view", "ok", "wrong",
+            "wrong_out_of_view", "recognition", "wrong_rate", "depth_rms_mm", "lateral_rms_mm",
+            "att1_rms_deg", "att2_rms_deg", "att3_rms_deg", "position_rms_mm",
+            "attitude_rms_deg", "position_p99_mm", "attitude_p99_deg", "nees_mean",
+        ]
+    )  # fmt: skip
+    for b in bins:
+        w.writerow(
+            [
+                b.algorithm, b.range_lo_m, b.range_hi_m, b.viewpoints, b.in_view, b.ok, b.wrong,
+                b.wrong_out_of_view, b.recognition, b.wrong_rate, b.depth_rms_mm,
+                b.lateral_rms_mm, *b.attitude_rms_deg, b.position_rms_mm,
+                b.attitude_angle_rms_deg, b.position_p99_mm, b.attitude_p99_deg, b.nees_mean,
+            ]
+        )  # fmt: skip
+    md = out_dir / catalog.BENCH_SWEEP_MD.path.rsplit("/", 1)[-1]
+    cs = out_dir / catalog.BENCH_SWEEP_CSV.path.rsplit("/", 1)[-1]
+    atomic_write_bytes(md, _sweep_markdown(bins, count, seed).encode())
+    atomic_write_bytes(cs, buf.getvalue().encode())
+    return [md, cs]
 
 
 def _fmt(v: float, digits: int = 4) -> str:

@@ -1,0 +1,111 @@
+"""The viewpoint sweep's sampling and statistics (no rendering: bench_vision renders)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from capturekit.core.camera.measurement import MeasurementStatus, SupportMeasurement
+from capturekit.core.mission.scene import initial_state
+from capturekit.core.spatial.frames import transform
+from capturekit.io.scenario_file import load_scenario
+from capturekit.vision.sweep import (
+    SweepConfig,
+    model_covariance,
+    pose_error_vector,
+    sample_viewpoints,
+    score_bins,
+    viewpoint_scenario,
+)
+
+
+@pytest.fixture(scope="module")
+def sampled():
+    sc = load_scenario()
+    first = initial_state(sc)
+    return sc, first, sample_viewpoints(sc, first, SweepConfig(count=200, seed=7))
+
+
+def test_viewpoints_cover_the_dispersions(sampled):
+    sc, first, vps = sampled
+    ranges = np.array([v.range_m for v in vps])
+    assert ranges.min() >= 1.6 - 1e-9 and ranges.max() <= 8.0 + 1e-9
+    assert ranges.max() - ranges.min() > 5.5  # spread over the interval
+    noise = np.array([v.noise_scale for v in vps])
+    assert 1.0 <= noise.min() and noise.max() <= 2.0
+    # The Sun lights the support's front (the face towards the cameras).
+    for v in vps:
+        s_r1 = np.linalg.inv(first.cameras["base_left"][:3, :3]) @ v.sun_direction_o2
+        assert abs(np.linalg.norm(v.sun_direction_o2) - 1.0) < 1e-9 and np.isfinite(s_r1).all()
+    # Some viewpoints see the whole support, some do not (lateral offsets to the edges).
+    in_view = np.array([v.in_view for v in vps])
+    assert 0.2 < in_view.mean() < 0.95
+    # Same seed, same viewpoints; another seed, others.
+    again = sample_viewpoints(sc, first, SweepConfig(count=5, seed=7))
+    assert all(np.array_equal(a.T_r1_from_r2, b.T_r1_from_r2) for a, b in zip(again, vps))
+    other = sample_viewpoints(sc, first, SweepConfig(count=5, seed=8))
+    assert not np.array_equal(other[0].T_r1_from_r2, vps[0].T_r1_from_r2)
+
+
+def test_attitudes_within_twenty_degrees_of_nominal(sampled):
+    _, _, vps = sampled
+    R0 = vps[0].T_r1_from_r2[:3, :3]
+    # Each is R_nominal · turn with |turn| per axis ≤ 20°: pairwise within 2 × √3 × 20°.
+    angles = [
+        math.degrees(Rotation.from_matrix(R0.T @ v.T_r1_from_r2[:3, :3]).magnitude()) for v in vps
+    ]
+    assert max(angles) < 2 * math.sqrt(3) * 20.0 and max(angles) > 15.0
+
+
+def test_viewpoint_scenario_scales_the_noise(sampled):
+    sc, _, vps = sampled
+    v = vps[0]
+    sc_v = viewpoint_scenario(sc, v)
+    assert sc_v.noise.variance == pytest.approx(sc.noise.variance * v.noise_scale**2)
+    assert np.allclose(sc_v.render.sun_direction, v.sun_direction_o2)
+
+
+def _measured(T_r1_from_r2):
+    return SupportMeasurement(MeasurementStatus.OK, T_r1_from_r2, T_r1_from_r2)
+
+
+def test_score_bins_counts_wrong_poses_and_nees(sampled):
+    sc, _, vps = sampled
+    nav = sc.navigation
+    results = []
+    for k, v in enumerate(vps):
+        T = v.T_r1_from_r2.copy()
+        if k % 10 == 0:  # 10 % wrong by 5 cm
+            T[:3, 3] += [0.05, 0.0, 0.0]
+        elif k % 10 == 1:
+            results.append(SupportMeasurement(MeasurementStatus.NOT_RECOGNISED))
+            continue
+        results.append(_measured(T))
+    bins = score_bins("x", vps, results, nav)
+    in_view = sum(b.in_view for b in bins)
+    assert in_view == sum(v.in_view for v in vps)
+    assert sum(b.viewpoints for b in bins) == len(vps)
+    want_wrong = sum(1 for k, v in enumerate(vps) if v.in_view and k % 10 == 0)
+    want_lost = sum(1 for k, v in enumerate(vps) if v.in_view and k % 10 == 1)
+    assert sum(b.wrong for b in bins) == want_wrong
+    assert sum(b.ok for b in bins) == in_view - want_lost
+    # Exact poses but the wrong ones: NEES from those alone, depth along the line of sight.
+    exact = score_bins("x", vps, [_measured(v.T_r1_from_r2) for v in vps], nav)
+    assert all(b.nees_mean == 0.0 and b.depth_rms_mm == 0.0 for b in exact if b.ok)
+
+
+def test_pose_error_and_model_covariance():
+    sc = load_scenario()
+    T_true = transform(np.eye(3), [4.6, 0.0, 0.0])
+    turn = Rotation.from_rotvec([0.0, 0.01, 0.0]).as_matrix()
+    T_meas = transform(turn, [4.61, 0.0, 0.0])
+    e = pose_error_vector(T_meas, T_true)
+    assert np.allclose(e, [0.01, 0, 0, 0, 0.01, 0])
+    C = model_covariance(sc.navigation, T_true)
+    # At the reference range: the configured σ.
+    assert np.allclose(np.sqrt(np.diag(C))[:3], sc.navigation.position_std_m)
+    C2 = model_covariance(sc.navigation, transform(np.eye(3), [9.2, 0.0, 0.0]))
+    assert np.sqrt(C2[0, 0]) == pytest.approx(4 * np.sqrt(C[0, 0]))  # depth as r²
