@@ -270,6 +270,12 @@ class Renderer:
         _set(prog, "panel_grid_line_width_m", c.panel_grid_line_width_m)
         _set(prog, "marker_albedo", alb.board_marker)
 
+    def set_sun_direction(self, sun_direction_o2: FloatArray) -> None:
+        """Light the next images from another direction (Σ_O2; normalised here), without a
+        new context: the viewpoint sweep of ``bench vision``."""
+        sun = np.asarray(sun_direction_o2, dtype=float)
+        _set(self.program, "sun", tuple(float(x) for x in sun / np.linalg.norm(sun)))
+
     def _make_stars(self) -> moderngl.VertexArray | None:
         n = self.config.stars
         if n == 0:

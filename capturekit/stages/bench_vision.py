@@ -275,7 +275,7 @@ def _sweep_study(
             sc_vp = viewpoint_scenario(sc, vp)
             state = viewpoint_scene(first, vp)
             # The Sun is a uniform of the one renderer: no new context per viewpoint.
-            renderer.program["sun"].value = tuple(float(x) for x in vp.sun_direction_o2)
+            renderer.set_sun_direction(vp.sun_direction_o2)
             left, right = (
                 add_noise(
                     renderer.render_state(state, cam),
@@ -293,9 +293,7 @@ def _sweep_study(
     finally:
         renderer.release()
     log.info("sweep: %d viewpoints in %.1f s", len(viewpoints), time.perf_counter() - t0)
-    return [
-        b for name in names for b in score_bins(name, viewpoints, results[name], sc.navigation)
-    ]
+    return [b for name in names for b in score_bins(name, viewpoints, results[name], sc.navigation)]
 
 
 def _sweep_markdown(bins: list[BinScore], count: int, seed: int) -> str:

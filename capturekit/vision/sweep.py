@@ -11,6 +11,7 @@ this module holds the geometry and the statistics, so that both are tested witho
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, replace
 
@@ -89,7 +90,9 @@ def _corners_in_view(
     return True
 
 
-def sample_viewpoints(scenario: Scenario, first: SceneState, config: SweepConfig) -> list[Viewpoint]:
+def sample_viewpoints(
+    scenario: Scenario, first: SceneState, config: SweepConfig
+) -> list[Viewpoint]:
     """``config.count`` viewpoints about the chaser's pose in ``first`` (seeded)."""
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 13]))
     frames = target_support_frames(scenario.target)
@@ -208,7 +211,7 @@ def score_bins(
     """Per range bin: recognition and wrong-pose rates, errors and NEES of R1→R2."""
     ranges = np.array([v.range_m for v in viewpoints])
     out = []
-    for lo, hi in zip(bins_m[:-1], bins_m[1:], strict=True):
+    for lo, hi in itertools.pairwise(bins_m):
         idx = [i for i, r in enumerate(ranges) if lo <= r < hi or (hi == bins_m[-1] and r == hi)]
         in_view = [i for i in idx if viewpoints[i].in_view]
         errs, nees, wrong_out = [], [], 0

@@ -35,7 +35,7 @@ def test_viewpoints_cover_the_dispersions(sampled):
     assert ranges.min() >= 1.6 - 1e-9 and ranges.max() <= 8.0 + 1e-9
     assert ranges.max() - ranges.min() > 5.5  # spread over the interval
     noise = np.array([v.noise_scale for v in vps])
-    assert 1.0 <= noise.min() and noise.max() <= 2.0
+    assert noise.min() >= 1.0 and noise.max() <= 2.0
     # The Sun lights the support's front (the face towards the cameras).
     for v in vps:
         s_r1 = np.linalg.inv(first.cameras["base_left"][:3, :3]) @ v.sun_direction_o2
@@ -45,7 +45,8 @@ def test_viewpoints_cover_the_dispersions(sampled):
     assert 0.2 < in_view.mean() < 0.95
     # Same seed, same viewpoints; another seed, others.
     again = sample_viewpoints(sc, first, SweepConfig(count=5, seed=7))
-    assert all(np.array_equal(a.T_r1_from_r2, b.T_r1_from_r2) for a, b in zip(again, vps))
+    pairs = zip(again, vps[:5], strict=True)
+    assert all(np.array_equal(a.T_r1_from_r2, b.T_r1_from_r2) for a, b in pairs)
     other = sample_viewpoints(sc, first, SweepConfig(count=5, seed=8))
     assert not np.array_equal(other[0].T_r1_from_r2, vps[0].T_r1_from_r2)
 
