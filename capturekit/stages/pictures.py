@@ -21,13 +21,13 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from capturekit.core.config.scenario import Scenario
+from capturekit.core.config.scenario import Acquisition, Scenario
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ArtifactError, CaptureKitError, ScenarioError
@@ -122,13 +122,17 @@ def _pair_and_refs(
     if not 0 <= index < n:
         raise ScenarioError(f"--frame {index}: out of range (0..{n - 1})")
     calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
+    # The pictures show the paper's steps from the operator's reference points (Fig. 10).
+    operator = replace(sc, vision=replace(sc.vision, acquisition=Acquisition.OPERATOR))
     algorithm = PaperAlgorithm(
-        vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0))
+        vision_context(operator, calibration, scene_state_from_columns(sc, frames, 0))
     )
     pair = _track_to(
         catalog.IMAGES_BAG.under(run_dir), np.asarray(frames["stamp_ns"]), index, algorithm
     )
-    pr1, pr2 = (np.asarray(p, float) for p in algorithm.refs[side])
+    refs = algorithm.refs[side]
+    assert refs is not None  # operator's acquisition
+    pr1, pr2 = (np.asarray(p, float) for p in refs)
     return pair, pr1, pr2
 
 

@@ -18,11 +18,13 @@ import numpy as np
 
 from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.measurement import MeasurementStatus, SupportMeasurement
+from capturekit.core.camera.pinhole import project
 from capturekit.core.camera.stereo import triangulate
+from capturekit.core.config.sensing import Acquisition
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.core.target.support import frames_from_corner_points
 from capturekit.errors import CaptureKitError, DegenerateGeometryError, ScenarioError
-from capturekit.vision import steps
+from capturekit.vision import acquire, steps
 from capturekit.vision.refine import check_edge_points, refine_line_arrays
 from capturekit.vision.steps import Line, NotRecognisedError
 from capturekit.vision.walls import Illumination, front_face_offsets
@@ -47,6 +49,10 @@ class VisionContext:
     corner_pair_distances_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
     # The lighting the chaser knows at the first frame (None: no side-wall correction).
     illumination: Illumination | None = None
+    # "auto": the support is found in the images (vision.acquire), Pr1/Pr2 unused.
+    acquisition: Acquisition = Acquisition.OPERATOR
+    # The model check: P1–P6 of the support's model in Σ_R2 (NaN: no check).
+    corners_r2_xyz: FloatArray = field(default_factory=lambda: np.full((6, 3), np.nan))
 
 
 @dataclass(frozen=True)
@@ -125,6 +131,7 @@ def pose_from_corners(
     timer: _Timer,
     check_bar_widths: bool = False,
     inner_only: bool = False,
+    max_residual: float = float("inf"),
 ) -> SupportMeasurement:
     """Triangulation (Eqs. 9–11), frames (Eqs. 18–31) and geometric sanity checks: the
     centre triangle's size always; the bars' widths (outer and inner corners as far apart as
@@ -133,9 +140,21 @@ def pose_from_corners(
 
     ``inner_only``: the outer corners are outside the images (close range); they are
     rebuilt from the inner triangle and the support's known bar width.
+
+    ``max_residual``: the model check (``_model_residual``), when the context has the
+    model's corners: a pose whose corners lie farther from the model's than this fraction
+    of the bars' width in the images (the median outer-to-inner corner distance, px) is
+    ``degenerate``. A line on a wrong edge moves corners by about a bar width; noise moves
+    them by a fraction of a pixel, at any range.
     """
     cal = ctx.calibration
-    P = triangulate(cal.C_left, cal.C_right, uv_left, uv_right)
+    try:
+        P = triangulate(cal.C_left, cal.C_right, uv_left, uv_right)
+    except np.linalg.LinAlgError:
+        return SupportMeasurement(
+            MeasurementStatus.DEGENERATE, timings_ms=timer.ms, detail="no stereo depth"
+        )
+    front = np.zeros(3)  # the front faces' offset from the centre plane
     if inner_only:
         P = outer_from_inner(P, ctx.corner_pair_distances_m)
     timer.lap("triangulate")
@@ -146,6 +165,7 @@ def pose_from_corners(
             # plane on which P1–P6 are defined: move the points back along the normal.
             shift = 0.5 * ctx.bar_thickness_m * frames.T_points_from_r2[:3, 0]
             P = P + shift[None, :]
+            front = -shift
             # One shift of all six points moves both frames by it and turns neither: the
             # frames of the moved points, without computing Eqs. 18–31 again.
             frames = frames.translated(shift)
@@ -163,7 +183,25 @@ def pose_from_corners(
     pairs = np.linalg.norm(P[0::2] - P[1::2], axis=1)
     pair_error = np.abs(pairs / ctx.corner_pair_distances_m - 1.0)
     worst_pair = float(np.max(pair_error)) if np.isfinite(pair_error).all() else 0.0
+    residual = _model_residual(ctx, frames.T_points_from_r2, front, uv_left, uv_right, inner_only)
+    bar_px = float(
+        np.median(
+            np.linalg.norm(
+                np.concatenate([uv_left[0::2] - uv_left[1::2], uv_right[0::2] - uv_right[1::2]]),
+                axis=1,
+            )
+        )
+    )
     timer.lap("frames")
+    if residual > max_residual * bar_px:
+        return SupportMeasurement(
+            MeasurementStatus.DEGENERATE,
+            corners_left_uv=uv_left,
+            corners_right_uv=uv_right,
+            timings_ms=timer.ms,
+            detail=f"corners {residual:.1f} px from the model's",
+            residual_px=residual,
+        )
     if check_bar_widths and worst_pair > 0.5:
         return SupportMeasurement(
             MeasurementStatus.DEGENERATE,
@@ -188,7 +226,36 @@ def pose_from_corners(
         uv_right,
         P,
         timer.ms,
+        residual_px=residual,
     )
+
+
+def _model_residual(
+    ctx: VisionContext,
+    T_r1_from_r2: FloatArray,
+    shift_xyz: FloatArray,
+    uv_left: np.ndarray,
+    uv_right: np.ndarray,
+    inner_only: bool,
+) -> float:
+    """Largest pixel distance between the measured corners and the model's, placed at the
+    measured pose and moved as the measured points were (``shift_xyz``: the front faces).
+
+    Eqs. 18–31 build the pose from a few midpoints and differences of P1–P6; a wrong edge
+    in one image or a line on a wrong feature moves the corners off the model's shape, which
+    the size checks allow for up to 10 % and this check does not.
+    """
+    M = ctx.corners_r2_xyz
+    if not np.isfinite(M).all():
+        return float("nan")
+    P = M @ T_r1_from_r2[:3, :3].T + T_r1_from_r2[:3, 3] + shift_xyz
+    rows = slice(1, None, 2) if inner_only else slice(None)
+    cal = ctx.calibration
+    d = [
+        np.linalg.norm(project(C, P[rows]) - uv[rows], axis=1)
+        for C, uv in ((cal.C_left, uv_left), (cal.C_right, uv_right))
+    ]
+    return float(np.max(np.concatenate(d)))
 
 
 _OUTER_LINES = np.array([name.endswith("outer") for name in steps.LINE_NAMES])
@@ -225,28 +292,56 @@ def _reference_points(ro: Line, ri: Line, corners: np.ndarray) -> tuple[np.ndarr
     return pr1, pr2
 
 
+_SIDES = ("left", "right")
+
+
 class _Tracked:
-    """Shared frame-to-frame bookkeeping: reference points per image."""
+    """Shared frame-to-frame bookkeeping: reference points per image (None: not known,
+    the automatic acquisition finds the support)."""
 
     def __init__(self, ctx: VisionContext):
         self.ctx = ctx
-        self.refs = {"left": (ctx.pr1_left, ctx.pr2_left), "right": (ctx.pr1_right, ctx.pr2_right)}
+        self.refs: dict[str, tuple[np.ndarray, np.ndarray] | None] = (
+            {"left": None, "right": None}
+            if ctx.acquisition is Acquisition.AUTO
+            else {"left": (ctx.pr1_left, ctx.pr2_left), "right": (ctx.pr1_right, ctx.pr2_right)}
+        )
 
-    def detect(
-        self, image: np.ndarray, side: str, timer: _Timer, rho_px: float, theta_deg: float
-    ) -> tuple[dict[str, Line], np.ndarray]:
-        """The paper's chain on one image: median, Canny, Hough, recognition, corners."""
+    @staticmethod
+    def hough(
+        image: np.ndarray, timer: _Timer, rho_px: float, theta_deg: float
+    ) -> tuple[list[Line], np.ndarray]:
+        """The paper's chain up to the lines: median, Canny, Hough (and clustering)."""
         med = steps.median_filter(image)
         timer.lap("median")
         edges = steps.canny(med)
         timer.lap("canny")
         lines = steps.cluster_lines(steps.hough_lines(edges, rho_px, theta_deg))
         timer.lap("hough")
-        pr1, pr2 = self.refs[side]
-        found = steps.recognise_support(lines, edges, pr1, pr2)
+        return lines, edges
+
+    def detect(
+        self, image: np.ndarray, side: str, timer: _Timer, rho_px: float, theta_deg: float
+    ) -> tuple[dict[str, Line], np.ndarray]:
+        """The paper's chain on one image: median, Canny, Hough, recognition, corners."""
+        lines, edges = self.hough(image, timer, rho_px, theta_deg)
+        refs = self.refs[side]
+        if refs is None:
+            raise NotRecognisedError("no reference points")
+        found = steps.recognise_support(lines, edges, *refs)
         corners = steps.corner_points(found)
         timer.lap("recognise")
         return found, corners
+
+
+def _best(results: list[SupportMeasurement]) -> int | None:
+    """The index of the ok result nearest the model (None: no ok one)."""
+    ok = [
+        (m.residual_px if np.isfinite(m.residual_px) else 0.0, k)
+        for k, m in enumerate(results)
+        if m.ok
+    ]
+    return min(ok)[1] if ok else None
 
 
 @register("paper")
@@ -256,37 +351,102 @@ class PaperAlgorithm(_Tracked):
     intersections, Eq. 11 triangulation, Eqs. 18–31."""
 
     HOUGH = (0.5, 0.25)  # ρ bin (px), θ bin (°): NOTES.md, near the paper's accuracy
+    # The model check, as a fraction of the bar width in px (pose_from_corners): on the
+    # recorded approach the Hough corners lie a median 4 px (about 0.25 of it) from the
+    # model's (no side-wall model); its gross errors (≥ 40 px, ~0.1 m) are what this stops.
+    MAX_RESIDUAL = 0.3
 
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> SupportMeasurement:
         timer = _Timer()
+        images = {"left": left, "right": right}
+        houghs = {side: self.hough(images[side], timer, *self.HOUGH) for side in _SIDES}
+        if self.refs["left"] is not None and self.refs["right"] is not None:
+            result = self._from_refs(houghs, timer)
+            if result.ok or self.ctx.acquisition is not Acquisition.AUTO:
+                return result
+        # No reference points yet, or lost: the support is looked for in the whole images.
+        return self._acquire(images, houghs, timer)
+
+    def _acquire(
+        self,
+        images: dict[str, np.ndarray],
+        houghs: dict[str, tuple[list[Line], np.ndarray]],
+        timer: _Timer,
+    ) -> SupportMeasurement:
+        """Automatic acquisition: every opening's hypotheses recognised from the Hough lines
+        in each image, every left/right pair checked against the model, the best kept."""
+        ctx = self.ctx
+        per_side: list[list[tuple[dict[str, Line], np.ndarray]]] = []
+        for side in _SIDES:
+            lines, edges = houghs[side]
+            cands = []
+            for opening in acquire.find_openings(images[side]):
+                for pr1, pr2 in acquire.reference_points(opening):
+                    try:
+                        found = steps.recognise_support(lines, edges, pr1, pr2)
+                        corners = steps.corner_points(found)
+                    except NotRecognisedError:
+                        continue
+                    if _in_image(corners, ctx.width_px, ctx.height_px):
+                        cands.append((found, corners))
+            timer.lap("acquire")
+            if not cands:
+                return SupportMeasurement(
+                    MeasurementStatus.NOT_RECOGNISED,
+                    timings_ms=timer.ms,
+                    detail=f"{side}: no support hypothesis",
+                )
+            per_side.append(cands)
+        pairs = [(a, b) for a in per_side[0] for b in per_side[1]]
+        results = [
+            pose_from_corners(ctx, a[1], b[1], False, timer, max_residual=self.MAX_RESIDUAL)
+            for a, b in pairs
+        ]
+        k = _best(results)
+        if k is None:
+            return SupportMeasurement(
+                MeasurementStatus.DEGENERATE,
+                timings_ms=timer.ms,
+                detail=f"none of {len(pairs)} hypotheses passed the model checks",
+            )
+        for side, (found, corners) in zip(_SIDES, pairs[k], strict=True):
+            self.refs[side] = _reference_points(found["right_outer"], found["right_inner"], corners)
+        return results[k]
+
+    def _from_refs(
+        self, houghs: dict[str, tuple[list[Line], np.ndarray]], timer: _Timer
+    ) -> SupportMeasurement:
+        """The paper's recognition from the reference points (the operator's, or tracked)."""
         ctx = self.ctx
         found: dict[str, tuple[dict[str, Line], np.ndarray]] = {}
-        for side, img in (("left", left), ("right", right)):
+        for side in _SIDES:
+            refs = self.refs[side]
+            assert refs is not None
             try:
-                found[side] = self.detect(img, side, timer, *self.HOUGH)
+                lines = steps.recognise_support(*houghs[side], *refs)
+                found[side] = (lines, steps.corner_points(lines))
             except NotRecognisedError as exc:
+                timer.lap("recognise")
                 return SupportMeasurement(
                     MeasurementStatus.NOT_RECOGNISED, timings_ms=timer.ms, detail=f"{side}: {exc}"
                 )
+        timer.lap("recognise")
         uv_l, uv_r = found["left"][1], found["right"][1]
         if not (
             _in_image(uv_l, ctx.width_px, ctx.height_px)
             and _in_image(uv_r, ctx.width_px, ctx.height_px)
         ):
             return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
-        result = pose_from_corners(ctx, uv_l, uv_r, False, timer)
+        result = pose_from_corners(ctx, uv_l, uv_r, False, timer, max_residual=self.MAX_RESIDUAL)
         if result.ok:
-            for side in ("left", "right"):
+            for side in _SIDES:
                 lines, corners = found[side]
                 self.refs[side] = _reference_points(
                     lines["right_outer"], lines["right_inner"], corners
                 )
         return result
-
-
-_SIDES = ("left", "right")
 
 
 @dataclass(frozen=True)
@@ -306,6 +466,9 @@ class SubpixelAlgorithm(_Tracked):
     along the measured normal. Falls back to detection when tracking is lost."""
 
     HOUGH = PaperAlgorithm.HOUGH  # only to start (and restart) the tracking
+    # The model check of every fit, as a fraction of the bar width in px: on the recorded
+    # approach (301 pairs, 4.6 → 1.56 m) the largest residual is 1.2 px (17–50 px bars).
+    MAX_RESIDUAL = 0.1
     ITERATIONS = 1  # per tracked frame; a fresh detection gets two
 
     def __init__(self, ctx: VisionContext):
@@ -316,8 +479,9 @@ class SubpixelAlgorithm(_Tracked):
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> SupportMeasurement:
         timer = _Timer()
-        ctx = self.ctx
         if self.tracks is None:
+            if self.ctx.acquisition is Acquisition.AUTO:
+                return self._acquire((left, right), info, timer)
             found = self._start((left, right), timer)
         else:
             # Both images' lines in one batch, as cheap as one image's. Each image's lines
@@ -328,10 +492,28 @@ class SubpixelAlgorithm(_Tracked):
         if isinstance(found, SupportMeasurement):
             self.tracks = None
             return found
+        result = self._finish(found, info, timer)
+        self._keep(found, result)
+        return result
+
+    def _keep(self, found: _LineTracks, result: SupportMeasurement) -> None:
+        """Track from a frame's lines when its result is ok, else start again."""
+        self.tracks = found if result.ok else None
+        if result.ok:
+            n, c = found.normals, found.offsets
+            for k, side in enumerate(_SIDES):
+                # LINE_NAMES[0] and [1]: the right edge's outer and inner lines.
+                ro, ri = Line(n[k, 0], float(c[k, 0])), Line(n[k, 1], float(c[k, 1]))
+                self.refs[side] = _reference_points(ro, ri, found.corners[k])
+
+    def _finish(
+        self, found: _LineTracks, info: FrameInfo | None, timer: _Timer
+    ) -> SupportMeasurement:
+        """The pose of a stereo pair's refined lines, and its checks."""
+        ctx = self.ctx
         uv_l, uv_r = found.corners
         w, h = ctx.width_px, ctx.height_px
         if not (_in_image(uv_l[1::2], w, h) and _in_image(uv_r[1::2], w, h)):
-            self.tracks = None
             return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
         # At close range the outer corners leave the images while the inner triangle stays.
         inner_only = not (_in_image(uv_l, w, h) and _in_image(uv_r, w, h))
@@ -341,17 +523,67 @@ class SubpixelAlgorithm(_Tracked):
         if light is not None:
             uv_l, uv_r = self._front_face_corners(found, light)
             timer.lap("walls")
-        result = pose_from_corners(
-            ctx, uv_l, uv_r, True, timer, check_bar_widths=True, inner_only=inner_only
+        return pose_from_corners(
+            ctx,
+            uv_l,
+            uv_r,
+            True,
+            timer,
+            check_bar_widths=True,
+            inner_only=inner_only,
+            max_residual=self.MAX_RESIDUAL,
         )
-        self.tracks = found if result.ok else None
-        if result.ok:
-            n, c = found.normals, found.offsets
-            for k, side in enumerate(_SIDES):
-                # LINE_NAMES[0] and [1]: the right edge's outer and inner lines.
-                ro, ri = Line(n[k, 0], float(c[k, 0])), Line(n[k, 1], float(c[k, 1]))
-                self.refs[side] = _reference_points(ro, ri, found.corners[k])
-        return result
+
+    def _acquire(
+        self, images: tuple[np.ndarray, np.ndarray], info: FrameInfo | None, timer: _Timer
+    ) -> SupportMeasurement:
+        """Automatic acquisition: each opening's hypotheses refined in each image (no
+        Hough), every left/right pair's pose checked against the model, the best kept."""
+        ctx = self.ctx
+        per_side: list[list[_LineTracks]] = []
+        for side, img in zip(_SIDES, images, strict=True):
+            cands = []
+            for opening in acquire.find_openings(img):
+                for lines in acquire.hypotheses(opening):
+                    n, c = steps.line_arrays(lines)
+                    corners, parallel = steps.intersect_arrays(n[None], c[None])
+                    if parallel.any() or not _in_image(corners[0], ctx.width_px, ctx.height_px):
+                        continue
+                    one = _LineTracks(n[None], c[None], corners)
+                    refined = self._refine((img,), one, (side,), self.ITERATIONS + 1, timer)
+                    if isinstance(refined, _LineTracks) and _in_image(
+                        refined.corners[0], ctx.width_px, ctx.height_px
+                    ):
+                        cands.append(refined)
+            timer.lap("acquire")
+            if not cands:
+                self.tracks = None
+                return SupportMeasurement(
+                    MeasurementStatus.NOT_RECOGNISED,
+                    timings_ms=timer.ms,
+                    detail=f"{side}: no support hypothesis",
+                )
+            per_side.append(cands)
+        pairs = [
+            _LineTracks(
+                np.concatenate([a.normals, b.normals]),
+                np.concatenate([a.offsets, b.offsets]),
+                np.concatenate([a.corners, b.corners]),
+            )
+            for a in per_side[0]
+            for b in per_side[1]
+        ]
+        results = [self._finish(found, info, timer) for found in pairs]
+        k = _best(results)
+        if k is None:
+            self.tracks = None
+            return SupportMeasurement(
+                MeasurementStatus.DEGENERATE,
+                timings_ms=timer.ms,
+                detail=f"none of {len(pairs)} hypotheses passed the model checks",
+            )
+        self._keep(pairs[k], results[k])
+        return results[k]
 
     def _front_face_corners(
         self, found: _LineTracks, light: Illumination
@@ -359,10 +591,10 @@ class SubpixelAlgorithm(_Tracked):
         """Corners of the front faces' edges: each measured line moved by its visible side
         wall (``vision.walls``), the walls placed from a first triangulation."""
         cal, t = self.ctx.calibration, self.ctx.bar_thickness_m
-        P_seen = triangulate(cal.C_left, cal.C_right, found.corners[0], found.corners[1])
         try:
+            P_seen = triangulate(cal.C_left, cal.C_right, found.corners[0], found.corners[1])
             normal = frames_from_corner_points(P_seen).T_points_from_r2[:3, 0]
-        except DegenerateGeometryError:
+        except (DegenerateGeometryError, np.linalg.LinAlgError):
             return found.corners[0], found.corners[1]
         offsets = np.stack(
             [

@@ -15,12 +15,14 @@ import numpy as np
 from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.pinhole import PinholeCamera, project, projection_matrix
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.config.sensing import Acquisition
 from capturekit.core.mission.scene import SceneState
-from capturekit.core.spatial.frames import FloatArray
+from capturekit.core.spatial.frames import FloatArray, invert_transform
 from capturekit.core.spatial.geometry import (
     panel_root_y,
     support_centre_triangle,
     target_corner_points,
+    target_support_frames,
 )
 from capturekit.vision.algorithms import FrameInfo, VisionContext
 from capturekit.vision.undistort import Undistorter
@@ -71,18 +73,30 @@ def vision_context(
     scenario: Scenario, calibration: StereoCalibration, first: SceneState
 ) -> VisionContext:
     """The algorithms' context: calibration, reference points, support geometry, and the
-    lighting the chaser knows at the first frame (``first``)."""
+    lighting the chaser knows at the first frame (``first``).
+
+    With ``vision.acquisition = "auto"`` no reference points are derived from the truth
+    (NaN): the algorithms find the support in the images."""
     cams, render = scenario.cameras, scenario.render
     P = target_corner_points(scenario.target)
+    T_r2_from_target = invert_transform(target_support_frames(scenario.target).T_points_from_r2)
+    acquisition = scenario.vision.acquisition
+    refs: ReferencePoints = (
+        reference_points(scenario, first)
+        if acquisition is Acquisition.OPERATOR
+        else (np.full(2, np.nan),) * 4
+    )
     return VisionContext(
         calibration,
         cams.width_px,
         cams.height_px,
-        *reference_points(scenario, first),
+        *refs,
         scenario.target.support.bar_thickness,
         support_centre_triangle(scenario.target),
         np.linalg.norm(P[0::2] - P[1::2], axis=1),
         Illumination(sun_direction_r1(scenario, first), render.ambient, render.sun_irradiance),
+        acquisition,
+        P @ T_r2_from_target[:3, :3].T + T_r2_from_target[:3, 3],
     )
 
 

@@ -24,15 +24,26 @@ def scene():
     renderer = Renderer(sc)
     clean = {cam: renderer.render_state(state, cam) for cam in ("base_left", "base_right")}
     T_t = state.bodies["target"]
-    ctx = vision_context(sc, true_calibration(sc), state)
+    # "ctx": the paper's operator click (the tests of its steps); "ctx_auto": the default.
+    ctx = vision_context(operator_scenario(sc), true_calibration(sc), state)
+    ctx_auto = vision_context(sc, true_calibration(sc), state)
     return {
         "scenario": sc,
         "state": state,
         "renderer": renderer,
         "clean": clean,
         "ctx": ctx,
+        "ctx_auto": ctx_auto,
         "T_target": T_t,
     }
+
+
+def operator_scenario(sc):
+    from dataclasses import replace
+
+    from capturekit.core.config.sensing import Acquisition
+
+    return replace(sc, vision=replace(sc.vision, acquisition=Acquisition.OPERATOR))
 
 
 def noisy_pair(scene, seed):

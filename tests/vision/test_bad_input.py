@@ -40,9 +40,10 @@ def _bad_pairs(scene):
     }
 
 
+@pytest.mark.parametrize("acquisition", ["ctx", "ctx_auto"])
 @pytest.mark.parametrize("name", available())
-def test_bad_frames_have_a_status_and_no_pose(scene, name):
-    alg = get_algorithm(name)(scene["ctx"])
+def test_bad_frames_have_a_status_and_no_pose(scene, name, acquisition):
+    alg = get_algorithm(name)(scene[acquisition])
     assert alg.measure(*noisy_pair(scene, 1)).ok  # tracking, when the algorithm tracks
     for kind, (left, right) in _bad_pairs(scene).items():
         m = alg.measure(left, right)
@@ -53,8 +54,9 @@ def test_bad_frames_have_a_status_and_no_pose(scene, name):
     assert alg.measure(*noisy_pair(scene, 2)).ok
 
 
+@pytest.mark.parametrize("acquisition", ["ctx", "ctx_auto"])
 @pytest.mark.parametrize("name", available())
-def test_the_navigation_coasts_through_bad_frames(scene, name):
+def test_the_navigation_coasts_through_bad_frames(scene, name, acquisition):
     """Good frames for 3 s, 3 s of bad ones, good again: the filter fuses only ok poses
     (as ClosedLoopGNC does), keeps its estimate and grows its uncertainty while coasting,
     and fuses again after."""
@@ -67,7 +69,7 @@ def test_the_navigation_coasts_through_bad_frames(scene, name):
         LATENCY,
         GNC_DT,
     )
-    alg = get_algorithm(name)(scene["ctx"])
+    alg = get_algorithm(name)(scene[acquisition])
     bad = list(_bad_pairs(scene).values())
     queue: list[tuple[float, np.ndarray | None]] = []
     fused: list[tuple[float, bool]] = []

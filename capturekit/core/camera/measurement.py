@@ -36,6 +36,9 @@ class SupportMeasurement:
     corners_xyz: FloatArray = field(default_factory=lambda: np.full((6, 3), np.nan))
     timings_ms: dict[str, float] = field(default_factory=dict)
     detail: str = ""
+    # The model check: the largest distance (px, both images) between the measured corners
+    # and the support's model corners placed at the measured pose; NaN when not checked.
+    residual_px: float = float("nan")
 
     @property
     def ok(self) -> bool:

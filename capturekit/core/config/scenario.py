@@ -37,6 +37,7 @@ from capturekit.core.config.mission import (
 )
 from capturekit.core.config.records import Vec3, build, inertia_matrix, param, set_dotted, to_plain
 from capturekit.core.config.sensing import (
+    Acquisition,
     AlbedoConfig,
     CalibrationConfig,
     CameraMount,
@@ -58,6 +59,7 @@ from capturekit.core.config.target import (
 from capturekit.errors import ScenarioError
 
 __all__ = [
+    "Acquisition",
     "AlbedoConfig",
     "ApproachConfig",
     "ArmConfig",

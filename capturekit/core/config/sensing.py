@@ -64,11 +64,21 @@ class OutageConfig:
             )
 
 
+class Acquisition(enum.Enum):
+    """How the first detection (and a restart after a loss) finds the support."""
+
+    AUTO = "auto"  # anywhere in both images, hypotheses verified against the model
+    OPERATOR = "operator"  # the paper's click: Pr1/Pr2 (given, else from the first truth)
+
+
 @dataclass(frozen=True, kw_only=True)
 class VisionConfig:
     rate_hz: float = param(4.0, gt=0.0, le=200.0)
     latency_s: float = param(0.5, ge=0.0, le=10.0, doc="image time to result (Section 6.2.2)")
     outages: tuple[OutageConfig, ...] = param((), doc="closed loop: support out of view")
+    acquisition: Acquisition = param(
+        Acquisition.AUTO, doc='"auto": found in the images; "operator": Pr1/Pr2'
+    )
     # The operator's reference points (Section 4.2.4) in pixels of the first frame; when
     # absent they are derived from the first frame's truth (the operator's click).
     pr1_left: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, left image")

@@ -1,0 +1,67 @@
+"""Automatic acquisition (``vision.acquisition = "auto"``): the support found anywhere in
+the images, hypotheses verified against the model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from capturekit.core.camera.pinhole import PinholeCamera, project, projection_matrix
+from capturekit.core.spatial.geometry import target_corner_points
+from capturekit.vision.acquire import find_openings, hypotheses
+from capturekit.vision.algorithms import get_algorithm
+from tests.vision.conftest import noisy_pair, pose_error, truth_r1_r2
+
+
+def _true_inner_uv(scene, cam):
+    sc, state = scene["scenario"], scene["state"]
+    P = target_corner_points(sc.target)[1::2]
+    T = scene["T_target"]
+    K = PinholeCamera.from_config(sc.cameras).K
+    return project(projection_matrix(K, state.cameras[cam]), P @ T[:3, :3].T + T[:3, 3])
+
+
+def test_the_opening_is_found_without_reference_points(scene):
+    left = noisy_pair(scene, 21)[0]
+    openings = find_openings(left)
+    assert 1 <= len(openings) <= 4
+    truth = _true_inner_uv(scene, "base_left")
+    # The largest opening is the support's: its vertices near the inner corners.
+    d = np.linalg.norm(openings[0].vertices_uv[:, None] - truth[None], axis=2).min(axis=0)
+    assert d.max() < 6.0
+    # Three labellings, each with the six named lines.
+    hyps = hypotheses(openings[0])
+    assert len(hyps) == 3 and all(len(h) == 6 for h in hyps)
+
+
+@pytest.mark.parametrize(
+    ("name", "pos_tol", "att_tol"), [("paper", 0.06, 6.0), ("subpixel", 0.01, 1.5)]
+)
+def test_auto_acquisition_matches_the_operators(scene, name, pos_tol, att_tol):
+    T_true = truth_r1_r2(scene)
+    for seed in range(3):
+        pair = noisy_pair(scene, 30 + seed)
+        m = get_algorithm(name)(scene["ctx_auto"]).measure(*pair)
+        assert m.ok, m.detail
+        dp, da = pose_error(m.T_r1_from_r2, T_true)
+        assert np.abs(dp).max() < pos_tol and np.abs(da).max() < att_tol, (seed, dp, da)
+        assert np.isfinite(m.residual_px)
+    alg = get_algorithm(name)(scene["ctx_auto"])
+    first = alg.measure(*noisy_pair(scene, 40))
+    second = alg.measure(*noisy_pair(scene, 41))
+    assert first.ok and second.ok
+    if name == "subpixel":  # no Hough transform: the openings' lines refined, then tracked
+        assert "acquire" in first.timings_ms and "hough" not in first.timings_ms
+        assert "acquire" not in second.timings_ms
+
+
+@pytest.mark.parametrize("name", ["paper", "subpixel"])
+@pytest.mark.parametrize("shift_px", [0, 12])
+def test_inconsistent_stereo_is_never_a_pose(scene, name, shift_px):
+    """The left image twice (no disparity), or the right image moved across the epipolar
+    lines: every hypothesis fails the model's checks."""
+    left, right = noisy_pair(scene, 50)
+    other = left if shift_px == 0 else np.roll(right, shift_px, axis=0)
+    m = get_algorithm(name)(scene["ctx_auto"]).measure(left, other)
+    assert not m.ok
+    assert np.isnan(m.T_r1_from_r2).all()
