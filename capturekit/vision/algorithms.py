@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from capturekit.core.camera.calibration import StereoCalibration
-from capturekit.core.camera.measurement import MeasurementStatus, SupportMeasurement
+from capturekit.core.camera.measurement import MeasurementStatus, PoseNoise, SupportMeasurement
 from capturekit.core.camera.pinhole import project
 from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.sensing import Acquisition
@@ -132,6 +132,7 @@ def pose_from_corners(
     check_bar_widths: bool = False,
     inner_only: bool = False,
     max_residual: float = float("inf"),
+    noise: PoseNoise | None = None,
 ) -> SupportMeasurement:
     """Triangulation (Eqs. 9–11), frames (Eqs. 18–31) and geometric sanity checks: the
     centre triangle's size always; the bars' widths (outer and inner corners as far apart as
@@ -227,6 +228,11 @@ def pose_from_corners(
         P,
         timer.ms,
         residual_px=residual,
+        covariance=(
+            noise.covariance(frames.T_points_from_r2)
+            if noise is not None
+            else np.full((6, 6), np.nan)
+        ),
     )
 
 
@@ -355,6 +361,7 @@ class PaperAlgorithm(_Tracked):
     # recorded approach the Hough corners lie a median 4 px (about 0.25 of it) from the
     # model's (no side-wall model); its gross errors (≥ 40 px, ~0.1 m) are what this stops.
     MAX_RESIDUAL = 0.3
+    POSE_NOISE: PoseNoise | None = None  # set below, from the viewpoint sweep
 
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
@@ -401,7 +408,9 @@ class PaperAlgorithm(_Tracked):
             per_side.append(cands)
         pairs = [(a, b) for a in per_side[0] for b in per_side[1]]
         results = [
-            pose_from_corners(ctx, a[1], b[1], False, timer, max_residual=self.MAX_RESIDUAL)
+            pose_from_corners(
+                ctx, a[1], b[1], False, timer, max_residual=self.MAX_RESIDUAL, noise=self.POSE_NOISE
+            )
             for a, b in pairs
         ]
         k = _best(results)
@@ -439,7 +448,9 @@ class PaperAlgorithm(_Tracked):
             and _in_image(uv_r, ctx.width_px, ctx.height_px)
         ):
             return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
-        result = pose_from_corners(ctx, uv_l, uv_r, False, timer, max_residual=self.MAX_RESIDUAL)
+        result = pose_from_corners(
+            ctx, uv_l, uv_r, False, timer, max_residual=self.MAX_RESIDUAL, noise=self.POSE_NOISE
+        )
         if result.ok:
             for side in _SIDES:
                 lines, corners = found[side]
@@ -469,6 +480,7 @@ class SubpixelAlgorithm(_Tracked):
     # The model check of every fit, as a fraction of the bar width in px: on the recorded
     # approach (301 pairs, 4.6 → 1.56 m) the largest residual is 1.2 px (17–50 px bars).
     MAX_RESIDUAL = 0.1
+    POSE_NOISE: PoseNoise | None = None  # set below, from the viewpoint sweep
     ITERATIONS = 1  # per tracked frame; a fresh detection gets two
 
     def __init__(self, ctx: VisionContext):
@@ -532,6 +544,7 @@ class SubpixelAlgorithm(_Tracked):
             check_bar_widths=True,
             inner_only=inner_only,
             max_residual=self.MAX_RESIDUAL,
+            noise=self.POSE_NOISE,
         )
 
     def _acquire(

@@ -20,6 +20,31 @@ class MeasurementStatus(enum.Enum):
 
 
 @dataclass(frozen=True)
+class PoseNoise:
+    """An algorithm's 1σ pose errors as functions of the range R (m): depth along the line
+    of sight σ_d · R², across it σ_l · R, the rotation vector's components in Σ_R2 σ_a · R;
+    fitted to the viewpoint sweep (docs/vision.md)."""
+
+    depth_m_per_m2: float
+    lateral_m_per_m: float
+    attitude_rad_per_m: tuple[float, float, float]
+
+    def covariance(self, T_r1_from_r2: FloatArray) -> FloatArray:
+        """6×6 covariance of a pose measured at ``T_r1_from_r2`` (SupportMeasurement's)."""
+        p = np.asarray(T_r1_from_r2, float)[:3, 3]
+        r = float(np.linalg.norm(p))
+        los = p / r
+        P_los = np.outer(los, los)
+        pos = (self.depth_m_per_m2 * r * r) ** 2 * P_los + (self.lateral_m_per_m * r) ** 2 * (
+            np.eye(3) - P_los
+        )
+        C = np.zeros((6, 6))
+        C[:3, :3] = pos
+        C[3:, 3:] = np.diag((np.asarray(self.attitude_rad_per_m) * r) ** 2)
+        return C
+
+
+@dataclass(frozen=True)
 class SupportMeasurement:
     """What an algorithm extracted from one stereo pair.
 
@@ -39,6 +64,9 @@ class SupportMeasurement:
     # The model check: the largest distance (px, both images) between the measured corners
     # and the support's model corners placed at the measured pose; NaN when not checked.
     residual_px: float = float("nan")
+    # 6×6 covariance of the pose of Σ_R2 (``ok`` only, else NaN): position in Σ_R1 (m²),
+    # then the rotation vector of R_trueᵀ R_meas in Σ_R2 (rad²), the navigation's residual.
+    covariance: FloatArray = field(default_factory=lambda: np.full((6, 6), np.nan))
 
     @property
     def ok(self) -> bool:
