@@ -361,7 +361,8 @@ class PaperAlgorithm(_Tracked):
     # recorded approach the Hough corners lie a median 4 px (about 0.25 of it) from the
     # model's (no side-wall model); its gross errors (≥ 40 px, ~0.1 m) are what this stops.
     MAX_RESIDUAL = 0.3
-    POSE_NOISE: PoseNoise | None = None  # set below, from the viewpoint sweep
+    # Fitted to the viewpoint sweep (500 viewpoints, seed 2010, auto acquisition).
+    POSE_NOISE: PoseNoise | None = PoseNoise(4e-3, 0.0, 2e-3, 5e-4, (0.3, 1.2, 1.0))
 
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
@@ -480,7 +481,9 @@ class SubpixelAlgorithm(_Tracked):
     # The model check of every fit, as a fraction of the bar width in px: on the recorded
     # approach (301 pairs, 4.6 → 1.56 m) the largest residual is 1.2 px (17–50 px bars).
     MAX_RESIDUAL = 0.1
-    POSE_NOISE: PoseNoise | None = None  # set below, from the viewpoint sweep
+    # Fitted to the viewpoint sweep (500 viewpoints, seed 2010, auto acquisition): depth
+    # RMS 1.9–8.7 mm from 2 to 7.3 m, lateral 0.4–0.6 mm, attitude per axis ≈ 0.05–0.2° × R.
+    POSE_NOISE: PoseNoise | None = PoseNoise(8e-4, 1e-4, 4e-4, 5e-5, (0.06, 0.2, 0.2))
     ITERATIONS = 1  # per tracked frame; a fresh detection gets two
 
     def __init__(self, ctx: VisionContext):

@@ -115,12 +115,12 @@ def test_pose_error_and_model_covariance():
 def test_pose_noise_covariance_along_the_line_of_sight():
     from capturekit.core.camera.measurement import PoseNoise
 
-    noise = PoseNoise(1e-4, 2e-4, (1e-3, 2e-3, 3e-3))
+    noise = PoseNoise(1e-3, 1e-4, 3e-4, 2e-4, (0.1, 0.2, 0.3))
     p = np.array([3.0, 4.0, 0.0])  # range 5 m
     C = noise.covariance(transform(np.eye(3), p))
     los = p / 5.0
-    assert float(los @ C[:3, :3] @ los) == pytest.approx((1e-4 * 25) ** 2)
+    assert float(los @ C[:3, :3] @ los) == pytest.approx((1e-3 * 5) ** 2 + (1e-4 * 25) ** 2)
     across = np.array([-0.8, 0.6, 0.0])
-    assert float(across @ C[:3, :3] @ across) == pytest.approx((2e-4 * 5) ** 2)
-    assert np.allclose(np.sqrt(np.diag(C)[3:]), [5e-3, 1e-2, 1.5e-2])
+    assert float(across @ C[:3, :3] @ across) == pytest.approx(3e-4**2 + (2e-4 * 5) ** 2)
+    assert np.allclose(np.degrees(np.sqrt(np.diag(C)[3:])), [0.5, 1.0, 1.5])
     assert np.allclose(C, C.T) and np.all(np.linalg.eigvalsh(C) > 0)

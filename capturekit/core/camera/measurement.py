@@ -21,13 +21,16 @@ class MeasurementStatus(enum.Enum):
 
 @dataclass(frozen=True)
 class PoseNoise:
-    """An algorithm's 1σ pose errors as functions of the range R (m): depth along the line
-    of sight σ_d · R², across it σ_l · R, the rotation vector's components in Σ_R2 σ_a · R;
-    fitted to the viewpoint sweep (docs/vision.md)."""
+    """An algorithm's 1σ pose errors as functions of the range R (m): along the line of
+    sight hypot(σ_d1 · R, σ_d2 · R²) (line fitting, and stereo's R²), across it
+    hypot(σ_l0, σ_l1 · R), the rotation vector's components in Σ_R2 σ_a · R; fitted to the
+    viewpoint sweep (docs/vision.md)."""
 
+    depth_m_per_m: float
     depth_m_per_m2: float
+    lateral_m: float
     lateral_m_per_m: float
-    attitude_rad_per_m: tuple[float, float, float]
+    attitude_deg_per_m: tuple[float, float, float]
 
     def covariance(self, T_r1_from_r2: FloatArray) -> FloatArray:
         """6×6 covariance of a pose measured at ``T_r1_from_r2`` (SupportMeasurement's)."""
@@ -35,12 +38,11 @@ class PoseNoise:
         r = float(np.linalg.norm(p))
         los = p / r
         P_los = np.outer(los, los)
-        pos = (self.depth_m_per_m2 * r * r) ** 2 * P_los + (self.lateral_m_per_m * r) ** 2 * (
-            np.eye(3) - P_los
-        )
+        var_d = (self.depth_m_per_m * r) ** 2 + (self.depth_m_per_m2 * r * r) ** 2
+        var_l = self.lateral_m**2 + (self.lateral_m_per_m * r) ** 2
         C = np.zeros((6, 6))
-        C[:3, :3] = pos
-        C[3:, 3:] = np.diag((np.asarray(self.attitude_rad_per_m) * r) ** 2)
+        C[:3, :3] = var_d * P_los + var_l * (np.eye(3) - P_los)
+        C[3:, 3:] = np.diag(np.radians(np.asarray(self.attitude_deg_per_m) * r) ** 2)
         return C
 
 
