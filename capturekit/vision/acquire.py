@@ -22,7 +22,7 @@ import numpy as np
 from capturekit.vision.steps import Line
 
 MIN_HOLE_AREA_PX = 40.0
-MAX_OPENINGS = 4  # per image, largest first
+MAX_HOLES = 3  # per image, largest first (each gives one triangle, or four of a quadrilateral)
 
 
 @dataclass(frozen=True)
@@ -81,8 +81,19 @@ def _bar_width(
     return float(np.median(runs))
 
 
+def _intersection(a: Line, b: Line) -> np.ndarray | None:
+    A = np.vstack([a.n, b.n])
+    if abs(float(np.linalg.det(A))) < 1e-6:
+        return None
+    return np.linalg.solve(A, np.array([a.c, b.c]))
+
+
 def find_openings(image: np.ndarray) -> list[Opening]:
-    """The triangular openings of the bright regions, largest first (see the module doc)."""
+    """The triangular openings of the bright regions, largest first (see the module doc).
+
+    A hole whose outline has four sides is taken too: where the bus is behind the support's
+    apex, the opening is cut by the bus's edge; any three of its sides may be the triangle's.
+    """
     openings: list[Opening] = []
     for mask in _threshold_masks(image):
         contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
@@ -95,40 +106,58 @@ def find_openings(image: np.ndarray) -> list[Opening]:
             if area < MIN_HOLE_AREA_PX:
                 continue
             approx = cv2.approxPolyDP(c, 0.06 * cv2.arcLength(c, True), True).reshape(-1, 2)
-            if len(approx) != 3:
+            if len(approx) not in (3, 4) or not cv2.isContourConvex(approx.reshape(-1, 1, 2)):
                 continue
-            e1, e2 = approx[1] - approx[0], approx[2] - approx[0]
-            tri_area = 0.5 * abs(float(e1[0] * e2[1] - e1[1] * e2[0]))
-            if tri_area <= 0 or not 0.8 < area / tri_area < 1.2:
+            poly_area = float(cv2.contourArea(approx.reshape(-1, 1, 2).astype(np.float32)))
+            if poly_area <= 0 or not 0.8 < area / poly_area < 1.2:
                 continue
-            pts = c.reshape(-1, 2).astype(float)
-            verts = approx.astype(float)
-            centroid = verts.mean(axis=0)
-            lines, widths = [], []
-            for k in range(3):
-                a, b = verts[k], verts[(k + 1) % 3]
-                line = _side_line(pts, a, b)
-                if line is None:
-                    break
-                out = line.n * -np.sign(line.signed_distance(centroid[None])[0])
-                widths.append(_bar_width(mask, line, a, b, out))
-                lines.append(line)
-            if len(lines) != 3:
-                continue
-            wd = np.array(widths)
-            if np.any(wd < 1.0):
-                continue
-            # One bar may run into the panel's grid in the mask: all bars are alike.
-            wd = np.minimum(wd, 1.5 * float(np.median(wd)))
-            openings.append(Opening(verts, (lines[0], lines[1], lines[2]), wd, area))
+            openings += _openings_of(
+                mask, c.reshape(-1, 2).astype(float), approx.astype(float), area
+            )
     openings.sort(key=lambda o: -o.area_px)
-    # The two thresholds often find the same opening: keep one of each.
+    # The two thresholds often find the same opening: keep one of each, of the largest holes.
     unique: list[Opening] = []
+    areas: list[float] = []
     for o in openings:
-        centre = o.vertices_uv.mean(axis=0)
-        if all(np.linalg.norm(centre - u.vertices_uv.mean(axis=0)) > 3.0 for u in unique):
+        if all(np.abs(o.vertices_uv - u.vertices_uv).max() > 3.0 for u in unique):
+            if o.area_px not in areas:
+                if len(areas) == MAX_HOLES:
+                    continue
+                areas.append(o.area_px)
             unique.append(o)
-    return unique[:MAX_OPENINGS]
+    return unique
+
+
+def _openings_of(
+    mask: np.ndarray, contour: np.ndarray, polygon: np.ndarray, area: float
+) -> list[Opening]:
+    """The triangles of a hole's outline: itself, or those of three of its four sides."""
+    m = len(polygon)
+    centroid = polygon.mean(axis=0)
+    sides: list[tuple[Line, float]] = []
+    for k in range(m):
+        a, b = polygon[k], polygon[(k + 1) % m]
+        line = _side_line(contour, a, b)
+        if line is None:
+            return []
+        out = line.n * -np.sign(line.signed_distance(centroid[None])[0])
+        sides.append((line, _bar_width(mask, line, a, b, out)))
+    triples = [(0, 1, 2)] if m == 3 else [tuple(i % 4 for i in range(k, k + 3)) for k in range(4)]
+    found = []
+    for tri in triples:
+        lines = [sides[i][0] for i in tri]
+        wd = np.array([sides[i][1] for i in tri])
+        if np.any(wd < 1.0):
+            continue
+        verts = [_intersection(lines[k - 1], lines[k]) for k in range(3)]
+        if any(v is None for v in verts):
+            continue
+        V = np.array(verts)
+        # Vertex k is where side k - 1 meets side k: side k runs from vertex k to k + 1.
+        # One bar may run into the panel's grid in the mask: all bars are alike.
+        wd = np.minimum(wd, 1.5 * float(np.median(wd)))
+        found.append(Opening(V, (lines[0], lines[1], lines[2]), wd, area))
+    return found
 
 
 def hypotheses(opening: Opening) -> list[dict[str, Line]]:

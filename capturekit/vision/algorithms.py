@@ -586,8 +586,7 @@ class SubpixelAlgorithm(_Tracked):
                 np.concatenate([a.offsets, b.offsets]),
                 np.concatenate([a.corners, b.corners]),
             )
-            for a in per_side[0]
-            for b in per_side[1]
+            for a, b in _plausible_pairs(ctx, per_side[0], per_side[1])
         ]
         results = [self._finish(found, info, timer) for found in pairs]
         k = _best(results)
@@ -685,6 +684,28 @@ class SubpixelAlgorithm(_Tracked):
                     )
         timer.lap("refine")
         return _LineTracks(n, c, corners)
+
+
+def _plausible_pairs(
+    ctx: VisionContext, left: list[_LineTracks], right: list[_LineTracks]
+) -> list[tuple[_LineTracks, _LineTracks]]:
+    """The left × right hypotheses whose inner triangle, triangulated, has the model's
+    side lengths within 25 % (all pairs at once): the full checks run on these only."""
+    M = ctx.corners_r2_xyz[1::2]
+    pairs = [(a, b) for a in left for b in right]
+    if not pairs or not np.isfinite(M).all():
+        return pairs
+    cal = ctx.calibration
+    uv_l = np.concatenate([a.corners[0, 1::2] for a, _ in pairs])
+    uv_r = np.concatenate([b.corners[0, 1::2] for _, b in pairs])
+    try:
+        P = triangulate(cal.C_left, cal.C_right, uv_l, uv_r).reshape(len(pairs), 3, 3)
+    except np.linalg.LinAlgError:
+        return pairs
+    sides = np.linalg.norm(P - P[:, _NEXT_VERTEX], axis=2)
+    model = np.linalg.norm(M - M[_NEXT_VERTEX], axis=1)
+    keep = np.all(np.abs(sides / model - 1.0) < 0.25, axis=1)
+    return [p for p, k in zip(pairs, keep, strict=True) if k]
 
 
 def available() -> list[str]:

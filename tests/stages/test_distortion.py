@@ -45,13 +45,16 @@ def test_calibration_recovers_the_distortion(distorted_run):
     assert max(calib.left_rms_px, calib.right_rms_px, calib.stereo_rms_px) < 0.1
 
 
-def _r2_errors(run):
+def _r2_errors(run, all_ok=True):
+    """R1→R2 position errors of the ok frames, and how many frames were not ok."""
     cols, _ = read_table(run / "measurements.parquet", MEASUREMENTS_SCHEMA)
     truth, _ = read_table(run / "frames.parquet", "capturekit.frames/1")
-    assert set(cols["status"]) == {"ok"}
+    ok = np.asarray(cols["status"]) == "ok"
+    if all_ok:
+        assert ok.all()
     m = np.column_stack([cols[f"r1_r2_position_{c}"] for c in "xyz"])
     t = np.column_stack([truth[f"r1_r2_position_{c}"] for c in "xyz"])
-    return np.linalg.norm(m - t, axis=1)
+    return np.linalg.norm(m - t, axis=1)[ok], int((~ok).sum())
 
 
 def test_measure_undistorts_the_images(distorted_run, tmp_path):
@@ -62,7 +65,7 @@ def test_measure_undistorts_the_images(distorted_run, tmp_path):
     shutil.copytree(src, run)
     res = measure(MeasureConfig(sc, run, "subpixel", quiet=True))
     assert res.frames == res.ok == 5
-    err = _r2_errors(run)
+    err, _ = _r2_errors(run)
     assert err.max() < 0.015, err
     # Without the undistortion (the calibration's lens model dropped) it is clearly worse.
     path = run / "calibration.json"
@@ -71,6 +74,8 @@ def test_measure_undistorts_the_images(distorted_run, tmp_path):
         data["intrinsics"][side]["dist"] = [0.0] * 5
     path.write_text(json.dumps(data))
     measure(MeasureConfig(sc, run, "subpixel", quiet=True))
-    raw = _r2_errors(run)
-    print(f"R1→R2 error, undistorted: max {err.max():.4f} m; not: max {raw.max():.4f} m")
-    assert raw.max() > 2.0 * err.max(), (err, raw)
+    raw, rejected = _r2_errors(run, all_ok=False)
+    worst = raw.max() if raw.size else float("nan")
+    print(f"R1→R2 error, undistorted: max {err.max():.4f} m; not: max {worst:.4f} m")
+    # The distorted corners are either measured clearly worse or fail the model check.
+    assert rejected > 0 or worst > 2.0 * err.max(), (err, raw)
