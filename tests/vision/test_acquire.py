@@ -24,7 +24,8 @@ def _true_inner_uv(scene, cam):
 def test_the_opening_is_found_without_reference_points(scene):
     left = noisy_pair(scene, 21)[0]
     openings = find_openings(left)
-    assert 1 <= len(openings) <= 4
+    # At most three holes, each one triangle (or four of a quadrilateral).
+    assert 1 <= len({o.area_px for o in openings}) <= 3 and len(openings) <= 12
     truth = _true_inner_uv(scene, "base_left")
     # The largest opening is the support's: its vertices near the inner corners.
     d = np.linalg.norm(openings[0].vertices_uv[:, None] - truth[None], axis=2).min(axis=0)
