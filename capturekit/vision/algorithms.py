@@ -371,10 +371,10 @@ class PaperAlgorithm(_Tracked):
         images = {"left": left, "right": right}
         houghs = {side: self.hough(images[side], timer, *self.HOUGH) for side in _SIDES}
         if self.refs["left"] is not None and self.refs["right"] is not None:
-            result = self._from_refs(houghs, timer)
-            if result.ok or self.ctx.acquisition is not Acquisition.AUTO:
-                return result
-        # No reference points yet, or lost: the support is looked for in the whole images.
+            # The paper's tracking of Pr1/Pr2 from the last ok frame, also after a loss
+            # (a search of the whole images on every lost frame would cost ~6× its time).
+            return self._from_refs(houghs, timer)
+        # No reference points yet: the support is looked for in the whole images.
         return self._acquire(images, houghs, timer)
 
     def _acquire(
