@@ -38,6 +38,7 @@ from capturekit.core.config.mission import (
 )
 from capturekit.core.config.records import Vec3, build, inertia_matrix, param, set_dotted, to_plain
 from capturekit.core.config.sensing import (
+    Acquisition,
     AlbedoConfig,
     CalibrationConfig,
     CameraMount,
@@ -59,6 +60,7 @@ from capturekit.core.config.target import (
 from capturekit.errors import ScenarioError
 
 __all__ = [
+    "Acquisition",
     "AlbedoConfig",
     "ApproachConfig",
     "ArmConfig",
