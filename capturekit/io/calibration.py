@@ -121,6 +121,20 @@ def _dist(data: Any, path: Path, key: str) -> FloatArray:
     return d
 
 
+def _full_rank(path: Path, key: str, M: FloatArray) -> None:
+    """A camera matrix that projects: its 3×3 part invertible and well conditioned."""
+    A = M[:3, :3]
+    if not np.linalg.cond(A) < 1e12:
+        raise ArtifactError(f"{path}: key {key}: singular matrix (rank {np.linalg.matrix_rank(A)})")
+
+
+def _rigid(path: Path, key: str, T: FloatArray) -> None:
+    R = T[:3, :3]
+    ok = np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.isclose(np.linalg.det(R), 1.0)
+    if not ok or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise ArtifactError(f"{path}: key {key}: not a rigid transform")
+
+
 def read_calibration(path: Path) -> StereoCalibration:
     """The calibrated pair from calibration.json; ArtifactError if missing or malformed."""
     try:
@@ -141,13 +155,26 @@ def read_calibration(path: Path) -> StereoCalibration:
         # The paper's normalized form (Eqs. 7–8): consumers rely on C[0, 0] = 1.
         if not math.isclose(C[0, 0], 1.0, rel_tol=0.0, abs_tol=1e-9):
             raise ArtifactError(f"{path}: key {key}: expected C[0][0] = 1, got {C[0, 0]!r}")
+    K_left = _matrix(data, path, "intrinsics.left.K", (3, 3))
+    K_right = _matrix(data, path, "intrinsics.right.K", (3, 3))
+    T_left = _matrix(data, path, "extrinsics.T_r1_from_left", (4, 4))
+    T_right = _matrix(data, path, "extrinsics.T_r1_from_right", (4, 4))
+    for key, M in (
+        ("C_L", C_left),
+        ("C_R", C_right),
+        ("intrinsics.left.K", K_left),
+        ("intrinsics.right.K", K_right),
+    ):
+        _full_rank(path, key, M)
+    for key, T in (("extrinsics.T_r1_from_left", T_left), ("extrinsics.T_r1_from_right", T_right)):
+        _rigid(path, key, T)
     return StereoCalibration(
         C_left=C_left,
         C_right=C_right,
-        K_left=_matrix(data, path, "intrinsics.left.K", (3, 3)),
-        K_right=_matrix(data, path, "intrinsics.right.K", (3, 3)),
-        T_r1_from_left=_matrix(data, path, "extrinsics.T_r1_from_left", (4, 4)),
-        T_r1_from_right=_matrix(data, path, "extrinsics.T_r1_from_right", (4, 4)),
+        K_left=K_left,
+        K_right=K_right,
+        T_r1_from_left=T_left,
+        T_r1_from_right=T_right,
         left_rms_px=_number(data, path, "reprojection.left_rms_px"),
         right_rms_px=_number(data, path, "reprojection.right_rms_px"),
         stereo_rms_px=_number(data, path, "reprojection.stereo_rms_px"),

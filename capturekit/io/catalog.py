@@ -56,7 +56,9 @@ def resolve(ref: str) -> Callable[..., Any]:
         raise ArtifactError(f"{ref!r}: expected a 'package.module:function' reference")
     module = importlib.import_module(module_name)
     try:
-        func = getattr(module, attr)
+        func: Any = module
+        for part in attr.split("."):  # "Class.method" names a class's function
+            func = getattr(func, part)
     except AttributeError:
         raise ArtifactError(f"{ref!r}: {module_name} has no {attr!r}") from None
     if not callable(func):
@@ -83,6 +85,7 @@ class Artifact:
     schema: str | None = None
     root: Root = Root.RUN
     required: bool = True
+    columns: str | None = None  # Parquet: a reference to the function giving its ColumnSpecs
 
     @property
     def is_folder(self) -> bool:
@@ -102,6 +105,11 @@ class Artifact:
     def covers(self, relative: str) -> bool:
         """Whether a path relative to the root is this artifact or a file inside it."""
         return relative == self.path or (self.is_folder and relative.startswith(f"{self.path}/"))
+
+    def column_specs(self) -> list[Any] | None:
+        """A Parquet table's columns (``core.mission.truth.ColumnSpec``), imported now;
+        None where the catalog does not fix them (they depend on the scenario)."""
+        return None if self.columns is None else list(resolve(self.columns)())
 
     def write_function(self) -> Callable[..., Any]:
         """The writer, imported now."""
@@ -151,6 +159,7 @@ TRUTH_PARQUET = Artifact(
     "capturekit.io.parquet:write_truth",
     "capturekit.io.parquet:read_truth",
     "capturekit.truth/1",
+    columns="capturekit.core.mission.truth:TruthTrajectory.column_specs",
 )
 TRUTH_BAG = Artifact(
     "truth_bag",
@@ -177,7 +186,14 @@ IMAGES_BAG = Artifact(
     "capturekit.io.rosbag:read_stereo_frames",
 )
 FRAMES_PARQUET = Artifact(
-    "frames", "frames.parquet", _K.PARQUET, "render", _PARQUET_W, _PARQUET_R, "capturekit.frames/1"
+    "frames",
+    "frames.parquet",
+    _K.PARQUET,
+    "render",
+    _PARQUET_W,
+    _PARQUET_R,
+    "capturekit.frames/1",
+    columns="capturekit.stages.render:frame_columns",
 )
 PNG_DIR = Artifact(
     "png",
@@ -196,6 +212,7 @@ MEASUREMENTS_PARQUET = Artifact(
     _PARQUET_W,
     _PARQUET_R,
     "capturekit.measurements/1",
+    columns="capturekit.stages.measure:measurement_columns",
 )
 VISION_BAG = Artifact(
     "vision_bag",

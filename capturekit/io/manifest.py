@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from capturekit.errors import ArtifactError
-from capturekit.io.atomic import atomic_write_bytes
+from capturekit.io.atomic import Staging, atomic_write_bytes
 
 MANIFEST = "manifest.json"
 DEPENDENCIES = (
@@ -42,6 +42,7 @@ def sha256_file(path: Path) -> str:
 
 
 def artifact_checksums(run_dir: Path, names: Iterable[str]) -> dict[str, dict[str, Any]]:
+    # run_dir: the run folder, or a staging folder's ``out`` that mirrors it
     """sha256 and size of each artifact; a folder artifact (a bag) lists each file. A
     Parquet table also gets ``content_sha256``, the hash of its deterministic columns
     (``io.parquet.content_sha256``: wall-clock timing columns left out)."""
@@ -87,13 +88,33 @@ def machine() -> str:
 def read_manifest(run_dir: Path) -> dict[str, Any]:
     """The run's manifest, or an empty one if the folder has none yet."""
     path = run_dir / MANIFEST
-    if not path.exists():
-        return {"stages": {}}
     try:
-        data: dict[str, Any] = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
-    data.setdefault("stages", {})
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        return {"stages": {}}
+    except OSError as exc:
+        raise ArtifactError(f"{path}: unreadable manifest ({exc.strerror or exc})") from None
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ArtifactError(f"{path}: manifest is not UTF-8 (byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ArtifactError(
+            f"{path}: manifest is not JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
+        ) from None
+    if not isinstance(data, dict):
+        raise ArtifactError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    stages = data.setdefault("stages", {})
+    if not isinstance(stages, dict):
+        raise ArtifactError(f"{path}: key stages: expected an object, got {type(stages).__name__}")
+    for name, entry in stages.items():
+        artifacts = entry.get("artifacts", {}) if isinstance(entry, dict) else None
+        if not isinstance(artifacts, dict) or not all(
+            isinstance(v, dict) and isinstance(v.get("sha256"), str) for v in artifacts.values()
+        ):
+            raise ArtifactError(
+                f"{path}: key stages.{name}: expected an object with artifacts and their sha256"
+            )
     return data
 
 
@@ -107,8 +128,12 @@ def record_stage(
     wall_time_s: float,
     artifacts: Iterable[str],
     extra: Mapping[str, Any] | None = None,
+    staging: Staging | None = None,
 ) -> dict[str, Any]:
-    """Add (or replace) one stage's entry in ``manifest.json``, atomically."""
+    """Add (or replace) one stage's entry in ``manifest.json``, atomically. With
+    ``staging``, the artifacts are the staged ones: they are committed into the run folder
+    together with the new manifest (``io.atomic.Staging.commit``)."""
+    names = list(artifacts)
     manifest = read_manifest(run_dir)
     manifest.update(
         {
@@ -120,10 +145,14 @@ def record_stage(
     )
     manifest["stages"][stage] = {
         "wall_time_s": round(wall_time_s, 3),
-        "artifacts": artifact_checksums(run_dir, artifacts),
+        "artifacts": artifact_checksums(staging.out if staging else run_dir, names),
         **(dict(extra) if extra else {}),
     }
-    atomic_write_bytes(run_dir / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
+    text = (json.dumps(manifest, indent=2) + "\n").encode()
+    if staging is None:
+        atomic_write_bytes(run_dir / MANIFEST, text)
+    else:
+        staging.commit(names, run_dir / MANIFEST, text)
     return manifest
 
 

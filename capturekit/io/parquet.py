@@ -68,8 +68,37 @@ def write_table(
         pq.write_table(table, tmp, compression="zstd")
 
 
-def read_table(path: Path, schema_name: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Columns and run metadata of a table written by ``write_table``."""
+def _arrow_type(spec: ColumnSpec) -> pa.DataType:
+    return pa.string() if spec.dtype == "str" else pa.from_numpy_dtype(np.dtype(spec.dtype))
+
+
+def _catalog_specs(schema_name: str) -> list[ColumnSpec] | None:
+    from capturekit.io import catalog  # the catalog names each table's columns
+
+    for a in catalog.CATALOG:
+        if a.schema == schema_name and a.columns is not None:
+            return a.column_specs()
+    return None
+
+
+def check_columns(path: Path, schema: pa.Schema, specs: Sequence[ColumnSpec]) -> None:
+    """Every column of ``specs`` present with its type; ArtifactError naming the first not."""
+    for spec in specs:
+        index = schema.get_field_index(spec.name)
+        if index < 0:
+            raise ArtifactError(f"{path}: missing column {spec.name!r}")
+        found, expected = schema.field(index).type, _arrow_type(spec)
+        if not found.equals(expected) and not (
+            pa.types.is_large_string(found) and spec.dtype == "str"
+        ):
+            raise ArtifactError(f"{path}: column {spec.name!r}: expected {expected}, got {found}")
+
+
+def read_table(
+    path: Path, schema_name: str, specs: Sequence[ColumnSpec] | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Columns and run metadata of a table written by ``write_table``, its columns and
+    types checked against ``specs`` (default: the catalog's for ``schema_name``)."""
     try:
         table = pq.read_table(path)
     except FileNotFoundError:
@@ -77,11 +106,31 @@ def read_table(path: Path, schema_name: str) -> tuple[dict[str, np.ndarray], dic
     except (OSError, pa.ArrowException) as exc:
         raise ArtifactError(f"{path}: not a readable Parquet file ({exc})") from None
     raw = table.schema.metadata or {}
-    found = raw.get(b"capturekit.schema", b"").decode()
+    try:
+        found = raw.get(b"capturekit.schema", b"").decode("utf-8")
+    except UnicodeDecodeError:
+        found = "not UTF-8"
     if found != schema_name:
         raise ArtifactError(f"{path}: expected a {schema_name} table, found {found or 'none'!r}")
-    meta = json.loads(raw.get(b"capturekit.meta", b"{}").decode())
+    try:
+        meta = json.loads(raw.get(b"capturekit.meta", b"{}").decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{path}: metadata capturekit.meta is not JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ArtifactError(f"{path}: metadata capturekit.meta: expected a JSON object")
+    specs = _catalog_specs(schema_name) if specs is None else specs
+    if specs:
+        check_columns(path, table.schema, specs)
     return {name: table.column(name).to_numpy() for name in table.column_names}, meta
+
+
+def check_finite(path: Path, columns: Mapping[str, np.ndarray], names: Sequence[str]) -> None:
+    """ArtifactError naming the first of ``names`` with a NaN or infinite value."""
+    for name in names:
+        values = columns[name]
+        if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+            row = int(np.flatnonzero(~np.isfinite(values))[0])
+            raise ArtifactError(f"{path}: column {name!r}: not finite at row {row}")
 
 
 def write_truth(path: Path, truth: TruthTrajectory, meta: Mapping[str, Any] | None = None) -> None:
@@ -91,10 +140,9 @@ def write_truth(path: Path, truth: TruthTrajectory, meta: Mapping[str, Any] | No
 
 def read_truth(path: Path) -> tuple[TruthTrajectory, dict[str, Any]]:
     """Read ``truth.parquet`` back into a ``TruthTrajectory`` and its run metadata."""
-    columns, meta = read_table(path, TRUTH_SCHEMA)
-    missing = [s.name for s in TruthTrajectory.column_specs() if s.name not in columns]
-    if missing:
-        raise ArtifactError(f"{path}: missing column {missing[0]!r}")
+    specs = TruthTrajectory.column_specs()
+    columns, meta = read_table(path, TRUTH_SCHEMA, specs)
+    check_finite(path, columns, [s.name for s in specs])
     return TruthTrajectory.from_columns(columns), meta
 
 

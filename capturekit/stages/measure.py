@@ -11,6 +11,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -20,13 +21,14 @@ from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.mission.truth import ColumnSpec
 from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
-from capturekit.errors import ArtifactError
+from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration
-from capturekit.io.parquet import read_table, write_table
+from capturekit.io.parquet import check_finite, read_table, write_table
 from capturekit.io.rosbag import POSE_STAMPED, open_bag, pose_stamped, read_stereo_frames
-from capturekit.stages._common import progress, record_stage
+from capturekit.io.verify import guarded
+from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 
 log = logging.getLogger(__name__)
 
@@ -94,24 +96,57 @@ def _pose_columns(T: FloatArray) -> list[float]:
 def measure(config: MeasureConfig) -> MeasureResult:
     """Run one algorithm over the recorded stereo pairs of a run."""
     from capturekit.vision.algorithms import get_algorithm
-    from capturekit.vision.context import frame_info, undistorter, vision_context
+    from capturekit.vision.context import undistorter, vision_context
 
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    images_bag = catalog.IMAGES_BAG.under(run_dir)
+    check_inputs(
+        run_dir,
+        "measure",
+        (catalog.IMAGES_BAG.path, catalog.FRAMES_PARQUET.path, catalog.CALIBRATION_JSON.path),
+    )
     factory = get_algorithm(config.algorithm)
-    frames, _ = read_table(catalog.FRAMES_PARQUET.under(run_dir), FRAMES_SCHEMA)
+    frames_path = catalog.FRAMES_PARQUET.under(run_dir)
+    frames, _ = read_table(frames_path, FRAMES_SCHEMA)
+    check_finite(frames_path, frames, [c for c in frames if not c.startswith("ms_")])
+    if frames["frame"].size == 0:
+        raise ArtifactError(f"{frames_path}: no frames")
     calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))
     undistort = undistorter(sc, calibration)
-    algorithm = factory(vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0)))
+    try:
+        algorithm = factory(
+            vision_context(sc, calibration, scene_state_from_columns(sc, frames, 0))
+        )
+    except TypeError as exc:
+        raise ScenarioError(f"--algorithm {config.algorithm}: not an algorithm ({exc})") from None
+    if not callable(getattr(algorithm, "measure", None)):
+        raise ScenarioError(f"--algorithm {config.algorithm}: not an algorithm (no measure())")
+    with staging(run_dir, "measure") as staged:
+        return _measure(config, algorithm, undistort, frames, images_bag, staged)
+
+
+def _measure(
+    config: MeasureConfig,
+    algorithm: Any,
+    undistort: Any,
+    frames: dict[str, np.ndarray],
+    images_bag: Path,
+    staged: Staging,
+) -> MeasureResult:
+    """The work of ``measure`` once its inputs are checked; outputs go to ``staged``."""
+    from capturekit.vision.context import frame_info
+
+    sc, run_dir = config.scenario, config.run_dir
     n = int(frames["frame"].size)
     latency_ns = round(sc.vision.latency_s * 1e9)
     rows: list[list[object]] = []
     results: list[tuple[int, SupportMeasurement]] = []
     t0 = time.perf_counter()
     with progress(n, f"measure {config.algorithm}", "pair", config.quiet) as bar:
-        for frame in read_stereo_frames(catalog.IMAGES_BAG.under(run_dir)):
+        for frame in guarded(read_stereo_frames(images_bag), images_bag, "images bag"):
             if frame.index >= n or int(frames["stamp_ns"][frame.index]) != frame.stamp_ns:
                 raise ArtifactError(
-                    f"{catalog.IMAGES_BAG.under(run_dir)}: frame {frame.index} "
+                    f"{images_bag}: frame {frame.index} "
                     f"(stamp {frame.stamp_ns} ns) "
                     "does not match frames.parquet"
                 )
@@ -142,7 +177,7 @@ def measure(config: MeasureConfig) -> MeasureResult:
     wall = time.perf_counter() - t0
     if len(rows) != n:
         raise ArtifactError(
-            f"{catalog.IMAGES_BAG.under(run_dir)}: {len(rows)} stereo pairs, "
+            f"{images_bag}: {len(rows)} stereo pairs, "
             f"frames.parquet lists {n}"
         )
     specs = measurement_columns()
@@ -157,8 +192,8 @@ def measure(config: MeasureConfig) -> MeasureResult:
         "algorithm": config.algorithm,
         "latency_s": sc.vision.latency_s,
     }
-    write_table(run_dir / MEASUREMENTS_PARQUET, columns, specs, MEASUREMENTS_SCHEMA, meta)
-    _write_vision_bag(run_dir / VISION_BAG, frames, results)
+    write_table(staged.path(MEASUREMENTS_PARQUET), columns, specs, MEASUREMENTS_SCHEMA, meta)
+    _write_vision_bag(staged.path(VISION_BAG), frames, results)
     ok = sum(1 for _, m in results if m.ok)
     ms = float(np.mean(columns["ms_total"])) if rows else 0.0
     record_stage(
@@ -168,6 +203,7 @@ def measure(config: MeasureConfig) -> MeasureResult:
         wall_time_s=wall,
         artifacts=[MEASUREMENTS_PARQUET, VISION_BAG],
         extra={"algorithm": config.algorithm, "frames": n, "ok": ok, "ms_per_frame": round(ms, 3)},
+        staged=staged,
     )
     log.info(
         "measured %d stereo pairs with %s: %d ok, %.2f ms per pair", n, config.algorithm, ok, ms
