@@ -27,15 +27,45 @@ F = TypeVar("F", bound=Callable[..., Any])
 DEFAULT_RUN = Path("data/runs/paper2010")
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _error(message: str) -> None:
+    click.echo(f"capturekit: error: {_one_line(message)}", err=True)
+
+
 class _Group(click.Group):
-    """Turns capturekit's own errors into one line and exit code 2."""
+    """Turns capturekit's own errors, undecodable or unreadable files and click's usage
+    errors into one line on stderr and exit code 2."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except CaptureKitError as exc:
-            click.echo(f"capturekit: error: {exc}", err=True)
-            ctx.exit(2)
+            _error(str(exc))
+        except UnicodeError as exc:
+            _error(f"a file is not UTF-8 text ({exc})")
+        except OSError as exc:
+            where = exc.filename or "a file"
+            _error(f"{where}: {exc.strerror or exc}")
+        ctx.exit(2)
+
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        kwargs["standalone_mode"] = False
+        try:
+            code = super().main(*args, **kwargs)
+        except click.UsageError as exc:
+            hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+            _error(f"{exc.format_message()}{hint}")
+            sys.exit(exc.exit_code)
+        except click.ClickException as exc:
+            _error(exc.format_message())
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            _error("aborted")
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
 
 
 def _logging(quiet: bool) -> None:
@@ -118,8 +148,19 @@ def _paper_closed_loop(key: str) -> float:
 
 @click.group(cls=_Group)
 @click.version_option(__version__, prog_name="capturekit")
-def main() -> None:
+@click.option(
+    "--no-verify",
+    is_flag=True,
+    help="Use input artifacts without comparing them with the manifest's SHA-256.",
+)
+def main(no_verify: bool) -> None:
     """Rendezvous with and robotic capture of a non-cooperative satellite (Xu et al. 2010)."""
+    import os
+
+    from capturekit.io.verify import NO_VERIFY_ENV
+
+    if no_verify:
+        os.environ[NO_VERIFY_ENV] = "1"  # read by the stages and their child processes
 
 
 @stage_command(main)

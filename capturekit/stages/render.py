@@ -31,8 +31,9 @@ from capturekit.io.rosbag import (
     image_message,
     open_bag,
 )
+from capturekit.io.atomic import die_with_parent
 from capturekit.render.worker import PairResult, init_worker, render_pair
-from capturekit.stages._common import progress, record_stage
+from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +86,12 @@ def frame_columns() -> list[ColumnSpec]:
     ]
 
 
+def _init_child(scenario: Scenario, pooled: bool) -> None:
+    """A render worker: killed with the stage's process, then the renderer set up."""
+    die_with_parent()
+    init_worker(scenario, pooled)
+
+
 def _pairs(
     scenario: Scenario, states: list[SceneState], keep: set[int], workers: int
 ) -> Iterator[PairResult]:
@@ -97,7 +104,7 @@ def _pairs(
     with ProcessPoolExecutor(
         workers,
         mp_context=get_context("spawn"),
-        initializer=init_worker,
+        initializer=_init_child,
         initargs=(scenario, True),
     ) as pool:
         window: deque[Future[PairResult]] = deque()
@@ -113,6 +120,7 @@ def _pairs(
 def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     """Render the base stereo pair at the vision rate: images.bag, frames.parquet, PNGs."""
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    check_inputs(run_dir, "render", (catalog.TRUTH_PARQUET.path,))
     truth, meta = read_truth(catalog.TRUTH_PARQUET.under(run_dir))
     if meta.get("scenario_sha256") not in (None, sc.digest()):
         log.warning(
@@ -139,8 +147,27 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     workers = config.workers or (os.cpu_count() or 1)
     keep = set(config.png_frames)
     t0 = time.perf_counter()
+    with staging(run_dir, "render") as staged:
+        return _render(config, truth, rows, states, stamps, cam, P, keep, workers, t0, staged)
+
+
+def _render(
+    config: RenderImagesConfig,
+    truth: TruthTrajectory,
+    rows: np.ndarray,
+    states: list[SceneState],
+    stamps: np.ndarray,
+    cam: PinholeCamera,
+    P: dict[str, np.ndarray],
+    keep: set[int],
+    workers: int,
+    t0: float,
+    staged: Staging,
+) -> RenderImagesResult:
+    """The work of ``render_images`` once its inputs are checked; outputs to ``staged``."""
+    sc, run_dir, K = config.scenario, config.run_dir, cam.K
     with (
-        open_bag(run_dir / IMAGES_BAG) as bag,
+        open_bag(staged.path(IMAGES_BAG)) as bag,
         progress(len(states), "render", "pair", config.quiet) as bar,
     ):
         add_stereo_topics(bag)
@@ -156,16 +183,15 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
                     camera_info_message(ns, frame_id, cam.width_px, cam.height_px, K, P[side]),
                 )
             if index in keep and clean[0] is not None:
-                png = run_dir / PNG_DIR
-                png.mkdir(exist_ok=True)
-                write_png(png / f"frame{index:05d}_left_clean.png", clean[0])
-                write_png(png / f"frame{index:05d}_left_noisy.png", noisy[0])
+                stem = f"{PNG_DIR}/frame{index:05d}_left"
+                write_png(staged.path(f"{stem}_clean.png"), clean[0])
+                write_png(staged.path(f"{stem}_noisy.png"), noisy[0])
             bar.update(1)
     wall = time.perf_counter() - t0
     columns = {k: v[rows] for k, v in truth.to_columns().items()}
     columns.update(frame=np.arange(rows.size), stamp_ns=stamps, time=truth.time_s[rows])
     write_table(
-        run_dir / FRAMES_PARQUET,
+        staged.path(FRAMES_PARQUET),
         columns,
         frame_columns(),
         FRAMES_SCHEMA,
@@ -189,6 +215,7 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
         wall_time_s=wall,
         artifacts=artifacts,
         extra={"frames": int(rows.size), "workers": workers},
+        staged=staged,
     )
     log.info(
         "rendered %d stereo pairs in %.1f s (%.1f pairs/s, %d workers)",
