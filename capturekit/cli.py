@@ -586,6 +586,15 @@ def _campaign_summary(result: Any) -> str:
     metavar="INDEX",
     help="Run this one run again into DIR/reruns/ and compare it with its recorded row.",
 )
+@click.option(
+    "--run-timeout",
+    "run_timeout_s",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    metavar="SECONDS",
+    help="Wall-clock limit of one run, recorded as status timeout (default: 120 s + 20 s "
+    "per simulated second; 0: none).",
+)
 @click.option("--retry-errors", is_flag=True, help="Run again the runs recorded with an error.")
 @click.option("--no-report", is_flag=True, help="Do not write DIR/report.md at the end.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar, warnings only.")
@@ -598,6 +607,7 @@ def campaign_command(
     workers: int | None,
     overrides: tuple[str, ...],
     rerun: int | None,
+    run_timeout_s: float | None,
     retry_errors: bool,
     no_report: bool,
     quiet: bool,
@@ -638,6 +648,7 @@ def campaign_command(
         retry_errors,
         not no_report,
         quiet,
+        run_timeout_s,
     )
     result = run_campaign(config)
     click.echo(_campaign_summary(result))

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
 from capturekit.errors import CaptureKitError
+from capturekit.io.atomic import die_with_parent
 from capturekit.io.campaign import read_summary_row
 
 MAX_ATTEMPTS = 3
@@ -121,11 +122,17 @@ def _thread_env() -> Iterator[None]:
 
 
 def run_local(
-    tasks: Sequence[TaskT], workers: int, run: Runner[TaskT], on_row: OnRow
+    tasks: Sequence[TaskT],
+    workers: int,
+    run: Runner[TaskT],
+    on_row: OnRow,
+    *,
+    isolate: bool = False,
 ) -> ExecutorInfo:
-    """The tasks in this process (``workers`` 1) or on a pool of spawned processes, each
-    task tried up to ``MAX_ATTEMPTS`` times when its process dies."""
-    if workers <= 1:
+    """The tasks in this process (``workers`` 1 without ``isolate``) or on a pool of
+    spawned processes that die with this one, each task tried up to ``MAX_ATTEMPTS``
+    times when its process dies."""
+    if workers <= 1 and not isolate:
         t0 = time.perf_counter()
         info = ExecutorInfo("local", 1, time.perf_counter() - t0, (probe(warm=run.warm),))
         for task in tasks:
@@ -143,7 +150,9 @@ def run_local(
     with _thread_env():
         while pending:
             t0 = time.perf_counter()
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(
+                max_workers=max(1, workers), mp_context=ctx, initializer=die_with_parent
+            ) as pool:
                 if not probes:
                     probes = tuple(
                         f.result()

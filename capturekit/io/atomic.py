@@ -21,6 +21,7 @@ import os
 import re
 import shutil
 import signal
+import time
 import uuid
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -45,6 +46,19 @@ def fault_point(stage: str, point: str) -> None:
     """SIGKILL this process if ``CAPTUREKIT_KILL_AT`` names ``stage:point`` (tests only)."""
     if os.environ.get(FAULT_ENV) == f"{stage}:{point}":
         os.kill(os.getpid(), signal.SIGKILL)
+
+
+HANG_ENV = "CAPTUREKIT_HANG_AT"
+"""Fault injection for the tests: ``STAGE:POINT`` (e.g. ``campaign:run-1``) makes the
+process sleep for ever at that point (a hung run)."""
+
+
+def hang_point(stage: str, point: str) -> None:
+    """Sleep for ever if ``CAPTUREKIT_HANG_AT`` names ``stage:point`` (tests only)."""
+    if os.environ.get(HANG_ENV) == f"{stage}:{point}":
+        log.warning("%s:%s: hanging (%s)", stage, point, HANG_ENV)
+        while True:
+            time.sleep(1.0)
 
 
 def commit_points(names: Sequence[str]) -> list[str]:

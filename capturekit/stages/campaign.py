@@ -30,6 +30,7 @@ import logging
 import os
 import shutil
 import socket
+import threading
 import time
 import traceback
 from collections.abc import Iterator, Mapping, Sequence
@@ -52,7 +53,7 @@ from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.events import MissionEvents, comparable_events, flatten_events
 from capturekit.errors import CaptureKitError, ScenarioError
 from capturekit.io import catalog
-from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder, hang_point
 from capturekit.io.campaign import (
     BASE_SCENARIO,
     CAMPAIGN_JSON,
@@ -100,6 +101,7 @@ class CampaignConfig:
     retry_errors: bool = False  # run again the runs recorded with an error
     report: bool = True
     quiet: bool = False
+    run_timeout_s: float | None = None  # None: from the mission length; 0: none
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,13 @@ class RunTask:
     part: str
     columns: Columns
     digest: str
+    run_timeout_s: float | None = None  # None: ``default_run_timeout`` of the mission; 0: none
+
+
+def default_run_timeout(duration_s: float) -> float:
+    """Wall-clock limit of one run: 120 s plus 20 s per simulated second (a run of the
+    paper's mission takes ~1 s per simulated second on one core: ample headroom)."""
+    return 120.0 + 20.0 * duration_s
 
 
 # ---- the mission adapter ----------------------------------------------------------
@@ -236,6 +245,43 @@ def _quiet_stages() -> Iterator[None]:
             lg.setLevel(level)
 
 
+def _timeout_row(task: RunTask, limit_s: float) -> dict[str, Any]:
+    return {
+        **_base_row(task),
+        "status": "timeout",
+        "error_type": "RunTimeout",
+        "error_message": f"the run took longer than --run-timeout {limit_s:g} s; "
+        f"rerun: {rerun_command(Path(task.out_dir), task.index)}",
+        "error_traceback": "",
+    }
+
+
+def _watchdog(task: RunTask, limit_s: float) -> threading.Timer | None:
+    """In a worker process: after ``limit_s`` s, record the run as ``timeout`` and end
+    the process (a hung run cannot be stopped otherwise); the executor then finds the
+    part written and counts the run as finished. None in the campaign's own process."""
+    import multiprocessing
+
+    in_worker = multiprocessing.parent_process() is not None or (
+        threading.current_thread() is not threading.main_thread()
+    )
+    if limit_s <= 0 or not in_worker:
+        return None
+
+    def expire() -> None:
+        log.warning("run %d: timed out after %g s", task.index, limit_s)
+        row = _timeout_row(task, limit_s)
+        row["run_wall_time_s"] = limit_s
+        row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+        write_summary_row(Path(task.part), row, task.columns, task.digest)
+        os._exit(3)
+
+    timer = threading.Timer(limit_s, expire)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 def run_task(task: RunTask) -> dict[str, Any]:
     """Run one mission and write its summary part; never raises for the mission's errors.
 
@@ -251,8 +297,14 @@ def run_task(task: RunTask) -> dict[str, Any]:
     t0 = time.perf_counter()
     run_dir = Path(task.run_dir)
     row = _base_row(task)
+    timer: threading.Timer | None = None
     try:
         world = load_scenario(Path(task.scenario_path), (*task.overrides, *task.drift_overrides))
+        limit = task.run_timeout_s
+        timer = _watchdog(
+            task, default_run_timeout(world.simulation.duration_s) if limit is None else limit
+        )
+        hang_point("campaign", f"run-{task.index}")
         chaser = load_scenario(Path(task.scenario_path), task.overrides)
         if run_dir.exists():  # what a killed earlier try left
             shutil.rmtree(run_dir)
@@ -268,6 +320,8 @@ def run_task(task: RunTask) -> dict[str, Any]:
     except Exception as exc:
         log.warning("run %d: %s: %s", task.index, type(exc).__name__, exc)
         row.update(_error_fields(exc))
+    if timer is not None:
+        timer.cancel()
     gc.collect()
     row["run_wall_time_s"] = time.perf_counter() - t0
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
@@ -403,7 +457,9 @@ def _normalise(row: Mapping[str, Any]) -> dict[str, Any]:
     return {k: (list(v) if isinstance(v, tuple | list) else v) for k, v in row.items()}
 
 
-def make_task(prep: Prepared, plan: RunPlan, run_dir: Path, part: Path) -> RunTask:
+def make_task(
+    prep: Prepared, plan: RunPlan, run_dir: Path, part: Path, run_timeout_s: float | None = None
+) -> RunTask:
     return RunTask(
         out_dir=str(prep.out_dir),
         index=plan.index,
@@ -418,6 +474,7 @@ def make_task(prep: Prepared, plan: RunPlan, run_dir: Path, part: Path) -> RunTa
         part=str(part),
         columns=prep.columns,
         digest=prep.digest,
+        run_timeout_s=run_timeout_s,
     )
 
 
@@ -445,7 +502,13 @@ def campaign(config: CampaignConfig) -> CampaignResult:
     todo = [p for p in prep.plans if p.index not in done]
     skipped = len(prep.plans) - len(todo)
     tasks = [
-        make_task(prep, p, run_folder(prep.out_dir, p.index), part_path(prep.out_dir, p.index))
+        make_task(
+            prep,
+            p,
+            run_folder(prep.out_dir, p.index),
+            part_path(prep.out_dir, p.index),
+            config.run_timeout_s,
+        )
         for p in todo
     ]
     log.info(
@@ -456,15 +519,15 @@ def campaign(config: CampaignConfig) -> CampaignResult:
         len(tasks),
         config.executor.value,
     )
-    counts = {"ok": 0, "error": 0}
+    counts = {"ok": 0, "error": 0, "timeout": 0}
     t0 = time.perf_counter()
     with progress(len(tasks), "campaign", "run", config.quiet) as bar:
 
         def on_row(row: dict[str, Any]) -> None:
-            status = "ok" if row.get("status") == "ok" else "error"
+            status = row.get("status") if row.get("status") in counts else "error"
             counts[status] += 1
             bar.update(1)
-            bar.set_postfix(ok=counts["ok"], error=counts["error"], refresh=False)
+            bar.set_postfix(refresh=False, **counts)
 
         runner = Runner(run_task, _lost_run, _WARM)
         if not tasks:
@@ -472,7 +535,9 @@ def campaign(config: CampaignConfig) -> CampaignResult:
         elif config.executor is Executor.DASK:
             info = run_dask(tasks, config.workers, config.scheduler, runner, on_row)
         else:
-            info = run_local(tasks, config.workers, runner, on_row)
+            # a run can time out only in a worker process: a pool even for one worker
+            isolate = config.run_timeout_s != 0
+            info = run_local(tasks, config.workers, runner, on_row, isolate=isolate)
     wall = time.perf_counter() - t0 - info.startup_s
     report = None
     if config.report and finished_runs(prep.out_dir):
@@ -485,7 +550,7 @@ def campaign(config: CampaignConfig) -> CampaignResult:
         skipped,
         len(tasks),
         counts["ok"],
-        counts["error"],
+        counts["error"] + counts["timeout"],
         wall,
         info,
         report,

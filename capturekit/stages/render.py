@@ -31,7 +31,7 @@ from capturekit.io.rosbag import (
     image_message,
     open_bag,
 )
-from capturekit.io.atomic import die_with_parent
+from capturekit.io.atomic import die_with_parent, fault_point
 from capturekit.render.worker import PairResult, init_worker, render_pair
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 
@@ -187,6 +187,7 @@ def _render(
                 write_png(staged.path(f"{stem}_clean.png"), clean[0])
                 write_png(staged.path(f"{stem}_noisy.png"), noisy[0])
             bar.update(1)
+            fault_point("render", "working")  # tests: killed while the workers render
     wall = time.perf_counter() - t0
     columns = {k: v[rows] for k, v in truth.to_columns().items()}
     columns.update(frame=np.arange(rows.size), stamp_ns=stamps, time=truth.time_s[rows])

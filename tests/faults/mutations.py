@@ -80,7 +80,9 @@ def set_value(name: str, column: str, value: float) -> Mutation:
 
 
 def table_meta(name: str, key: bytes, value: bytes) -> Mutation:
-    return _rewrite_table(name, lambda t: t.replace_schema_metadata({**t.schema.metadata, key: value}))
+    return _rewrite_table(
+        name, lambda t: t.replace_schema_metadata({**t.schema.metadata, key: value})
+    )
 
 
 def empty_table(name: str) -> Mutation:

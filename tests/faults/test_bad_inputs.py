@@ -13,7 +13,12 @@ import pytest
 from tests.faults import mutations as mut
 from tests.faults.conftest import SHORT, run_cli, snapshot
 
-CAL, FRAMES, TRUTH, MANIFEST = "calibration.json", "frames.parquet", "truth.parquet", "manifest.json"
+CAL, FRAMES, TRUTH, MANIFEST = (
+    "calibration.json",
+    "frames.parquet",
+    "truth.parquet",
+    "manifest.json",
+)
 MCAP = "images.bag/images.bag.mcap"
 MEASURE = ("measure", "-q", *SHORT)
 RENDER = ("render", "-q", *SHORT)
@@ -54,7 +59,9 @@ CASES: list[Case] = [
     Case("frames-inf", mut.set_value(FRAMES, "base_position_x", float("inf")), MEASURE, True),
     Case("frames-truncated", mut.truncate(FRAMES), MEASURE, True),
     Case("frames-garbage", mut.write_bytes(FRAMES, b"PAR1 not parquet"), MEASURE, True),
-    Case("frames-meta-not-json", mut.table_meta(FRAMES, b"capturekit.meta", b"{oops"), MEASURE, True),
+    Case(
+        "frames-meta-not-json", mut.table_meta(FRAMES, b"capturekit.meta", b"{oops"), MEASURE, True
+    ),
     Case("frames-meta-list", mut.table_meta(FRAMES, b"capturekit.meta", b"[1]"), MEASURE, True),
     Case(
         "frames-schema-other",
@@ -74,7 +81,12 @@ CASES: list[Case] = [
     Case("truth-meta-not-json", mut.table_meta(TRUTH, b"capturekit.meta", b"\xff"), RENDER, True),
     Case("truth-missing", mut.remove(TRUTH), RENDER, True),
     # calibration.json -> measure
-    Case("calibration-singular-K", mut.set_key(CAL, "intrinsics.left.K", [[0] * 3] * 3), MEASURE, True),
+    Case(
+        "calibration-singular-K",
+        mut.set_key(CAL, "intrinsics.left.K", [[0] * 3] * 3),
+        MEASURE,
+        True,
+    ),
     Case(
         "calibration-singular-C",
         mut.set_key(CAL, "C_R", [[1, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1]]),
@@ -87,10 +99,19 @@ CASES: list[Case] = [
     Case("calibration-list", mut.write_bytes(CAL, b"[]"), MEASURE, True),
     Case("calibration-missing-key", mut.delete_key(CAL, "C_L"), MEASURE, True),
     Case("calibration-string", mut.set_key(CAL, "reprojection.left_rms_px", "0.1"), MEASURE, True),
-    Case("calibration-not-normalized", mut.set_key(CAL, "C_L", [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]), MEASURE, True),
+    Case(
+        "calibration-not-normalized",
+        mut.set_key(CAL, "C_L", [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]),
+        MEASURE,
+        True,
+    ),
     Case(
         "calibration-not-rigid",
-        mut.set_key(CAL, "extrinsics.T_r1_from_left", [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+        mut.set_key(
+            CAL,
+            "extrinsics.T_r1_from_left",
+            [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+        ),
         MEASURE,
         True,
     ),
@@ -99,7 +120,12 @@ CASES: list[Case] = [
     Case("images-pixels-flipped", mut.flip_bytes(MCAP), MEASURE),
     Case("images-record-length", mut.mcap_record_length(MCAP), MEASURE, True),
     Case("images-truncated", mut.truncate(MCAP, 0.3), MEASURE, True),
-    Case("images-metadata-garbage", mut.write_bytes("images.bag/metadata.yaml", b": : ["), MEASURE, True),
+    Case(
+        "images-metadata-garbage",
+        mut.write_bytes("images.bag/metadata.yaml", b": : ["),
+        MEASURE,
+        True,
+    ),
     Case("images-stray-file", mut.add_file("images.bag/extra.mcap", b"x"), MEASURE),
     Case("images-missing", mut.remove("images.bag"), MEASURE, True),
     # the command line
@@ -121,8 +147,16 @@ CASES: list[Case] = [
 def _scenario_cases() -> list[Case]:
     return [
         Case("scenario-missing", None, (*MEASURE, "--scenario", "no/such.toml")),
-        Case("scenario-not-toml", mut.write_bytes("bad.toml", b"[[["), (*MEASURE, "--scenario", "@bad.toml")),
-        Case("scenario-not-utf8", mut.write_bytes("bad.toml", b"a = '\xff'"), (*MEASURE, "--scenario", "@bad.toml")),
+        Case(
+            "scenario-not-toml",
+            mut.write_bytes("bad.toml", b"[[["),
+            (*MEASURE, "--scenario", "@bad.toml"),
+        ),
+        Case(
+            "scenario-not-utf8",
+            mut.write_bytes("bad.toml", b"a = '\xff'"),
+            (*MEASURE, "--scenario", "@bad.toml"),
+        ),
     ]
 
 
