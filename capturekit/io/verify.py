@@ -91,7 +91,7 @@ def guarded(items: Iterable[T], path: Path, what: str) -> Iterator[T]:
             return
         except CaptureKitError:
             raise
-        except Exception as exc:  # noqa: BLE001 - any decoder failure is a damaged file
+        except Exception as exc:
             raise ArtifactError(
                 f"{path}: damaged {what} ({type(exc).__name__}: {str(exc)[:120]})".replace(
                     "\n", " "

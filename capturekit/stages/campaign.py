@@ -524,7 +524,8 @@ def campaign(config: CampaignConfig) -> CampaignResult:
     with progress(len(tasks), "campaign", "run", config.quiet) as bar:
 
         def on_row(row: dict[str, Any]) -> None:
-            status = row.get("status") if row.get("status") in counts else "error"
+            status = str(row.get("status"))
+            status = status if status in counts else "error"
             counts[status] += 1
             bar.update(1)
             bar.set_postfix(refresh=False, **counts)

@@ -176,10 +176,7 @@ def _measure(
             bar.update(1)
     wall = time.perf_counter() - t0
     if len(rows) != n:
-        raise ArtifactError(
-            f"{images_bag}: {len(rows)} stereo pairs, "
-            f"frames.parquet lists {n}"
-        )
+        raise ArtifactError(f"{images_bag}: {len(rows)} stereo pairs, frames.parquet lists {n}")
     specs = measurement_columns()
     columns = {
         s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)

@@ -21,7 +21,7 @@ from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.core.mission.vision_frames import scene_at, vision_rows
 from capturekit.errors import ScenarioError
 from capturekit.io import catalog
-from capturekit.io.atomic import ensure_run_folder
+from capturekit.io.atomic import die_with_parent, ensure_run_folder, fault_point
 from capturekit.io.images import write_png
 from capturekit.io.parquet import read_truth, write_table
 from capturekit.io.rosbag import (
@@ -31,7 +31,6 @@ from capturekit.io.rosbag import (
     image_message,
     open_bag,
 )
-from capturekit.io.atomic import die_with_parent, fault_point
 from capturekit.render.worker import PairResult, init_worker, render_pair
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 

@@ -34,7 +34,7 @@ def bad_inputs(base: Path, root: Path) -> None:
             case.mutate(run)
         before = snapshot(run)
         argv = [a.replace("@", f"{run}/") for a in case.argv]
-        if argv[0] in ("measure", "render", "replay"):
+        if "--run" not in argv and argv[0] in ("measure", "render", "replay", "simulate"):
             argv[1:1] = ["--run", str(run)]
         code, err = run_cli(*(["--no-verify"] if no_verify else []), *argv)
         lines = err.strip().splitlines()

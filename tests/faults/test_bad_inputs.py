@@ -141,6 +141,24 @@ CASES: list[Case] = [
     Case("usage-bad-int", None, ("render", "--workers", "many")),
     Case("usage-bad-choice", None, ("replay", "--sensing", "psychic")),
     Case("png-out-of-range", None, (*RENDER, "--png", "0,999")),
+    Case(
+        "simulate-too-many-steps",
+        None,
+        (
+            "simulate",
+            "-q",
+            "--set",
+            "simulation.duration_s=3600",
+            "--set",
+            "simulation.control_rate_hz=5000",
+        ),
+    ),
+    Case("run-folder-is-a-file", None, ("measure", "-q", "--run", "@calibration.json/sub")),
+    Case(
+        "bench-vision-run-folder-is-a-file",
+        None,
+        ("bench", "vision", "-q", "--run", "@calibration.json/sub"),
+    ),
 ]
 
 
@@ -174,7 +192,7 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(
         case.mutate(run_copy)
     before = snapshot(run_copy)
     argv = [a.replace("@", f"{run_copy}/") for a in case.argv]
-    if "--run" not in argv and argv[0] in ("measure", "render", "replay"):
+    if "--run" not in argv and argv[0] in ("measure", "render", "replay", "simulate"):
         argv[1:1] = ["--run", str(run_copy)]
     code, err = run_cli(*(["--no-verify"] if no_verify else []), *argv)
     lines = err.strip().splitlines()
