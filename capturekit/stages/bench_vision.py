@@ -37,7 +37,8 @@ from capturekit.io.manifest import machine
 from capturekit.io.parquet import read_table
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
-from capturekit.stages._common import record_stage
+from capturekit.io.verify import guarded
+from capturekit.stages._common import check_inputs, record_stage
 
 if TYPE_CHECKING:
     from capturekit.vision.algorithms import FrameInfo, VisionContext
@@ -144,7 +145,14 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     from capturekit.vision.algorithms import available, get_algorithm
     from capturekit.vision.context import frame_info, undistorter, vision_context
 
-    sc, run_dir = config.scenario, config.run_dir
+    sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    # before any work: the outputs' folder is writable and the inputs are what was recorded
+    ensure_run_folder(run_dir / BENCH_DIR)
+    check_inputs(
+        run_dir,
+        "bench vision",
+        (catalog.IMAGES_BAG.path, catalog.FRAMES_PARQUET.path, catalog.CALIBRATION_JSON.path),
+    )
     t_start = time.perf_counter()
 
     names = config.algorithms or tuple(available())
@@ -159,7 +167,11 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     undistort = undistorter(sc, calibration)
     pairs = [
         undistort.pair(f.left, f.right)
-        for f in read_stereo_frames(catalog.IMAGES_BAG.under(run_dir))
+        for f in guarded(
+            read_stereo_frames(catalog.IMAGES_BAG.under(run_dir)),
+            catalog.IMAGES_BAG.under(run_dir),
+            "images bag",
+        )
     ]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}

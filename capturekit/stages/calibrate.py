@@ -31,7 +31,7 @@ from capturekit.errors import CaptureKitError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import write_calibration
-from capturekit.stages._common import progress, record_stage
+from capturekit.stages._common import progress, record_stage, staging
 
 if TYPE_CHECKING:
     from capturekit.render.renderer import Renderer
@@ -188,7 +188,6 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
         },
         "errors": errors,
     }
-    write_calibration(run_dir / CALIBRATION_JSON, calib, extra)
     wall = time.perf_counter() - t_start
     log.info(
         "calibrated from %d views: RMS %.3f / %.3f px, stereo %.3f px",
@@ -197,17 +196,20 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
         calib.right_rms_px,
         calib.stereo_rms_px,
     )
-    record_stage(
-        run_dir,
-        "calibrate",
-        scenario,
-        wall_time_s=wall,
-        artifacts=[CALIBRATION_JSON],
-        extra={
-            "views_used": len(views),
-            "left_rms_px": round(calib.left_rms_px, 4),
-            "right_rms_px": round(calib.right_rms_px, 4),
-            "stereo_rms_px": round(calib.stereo_rms_px, 4),
-        },
-    )
+    with staging(run_dir, "calibrate") as staged:
+        write_calibration(staged.path(CALIBRATION_JSON), calib, extra)
+        record_stage(
+            run_dir,
+            "calibrate",
+            scenario,
+            wall_time_s=wall,
+            artifacts=[CALIBRATION_JSON],
+            extra={
+                "views_used": len(views),
+                "left_rms_px": round(calib.left_rms_px, 4),
+                "right_rms_px": round(calib.right_rms_px, 4),
+                "stereo_rms_px": round(calib.stereo_rms_px, 4),
+            },
+            staged=staged,
+        )
     return CalibrateResult(run_dir, calib, len(views), wall, errors)

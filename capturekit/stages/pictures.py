@@ -37,8 +37,9 @@ from capturekit.io.calibration import read_calibration
 from capturekit.io.images import write_png
 from capturekit.io.parquet import read_table
 from capturekit.io.rosbag import StereoFrame, read_stereo_frames
+from capturekit.io.verify import guarded
 from capturekit.report.step_figures import EXACT_PICTURES, picture_path, write_step_pictures
-from capturekit.stages._common import record_stage
+from capturekit.stages._common import check_inputs, record_stage
 from capturekit.vision.context import vision_context
 
 if TYPE_CHECKING:
@@ -97,7 +98,7 @@ def _track_to(bag: Path, stamps: np.ndarray, index: int, algorithm: Algorithm) -
     # A generator: closing it shuts the bag reader now, not when it is collected.
     gen = cast("Generator[StereoFrame, None, None]", read_stereo_frames(bag))
     with contextlib.closing(gen) as pairs:
-        for fr in pairs:
+        for fr in guarded(pairs, bag, "images bag"):
             seen += 1
             if int(stamps[fr.index]) != fr.stamp_ns:
                 raise ArtifactError(
@@ -142,6 +143,11 @@ def step_pictures(config: StepPicturesConfig) -> StepPicturesResult:
     if side not in SIDES:
         raise ScenarioError(f"--side {side}: expected left or right")
     run_dir = ensure_run_folder(config.run_dir)
+    check_inputs(
+        run_dir,
+        "pictures",
+        (catalog.IMAGES_BAG.path, catalog.FRAMES_PARQUET.path, catalog.CALIBRATION_JSON.path),
+    )
     pair, pr1, pr2 = _pair_and_refs(sc, run_dir, index, side)
     image = pair.left if side == "left" else pair.right
     trace = trace_steps(image, pr1, pr2, PaperAlgorithm.HOUGH)

@@ -47,7 +47,7 @@ from capturekit.io.events import write_events
 from capturekit.io.parquet import write_table
 from capturekit.io.rosbag import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
-from capturekit.stages._common import progress, record_stage
+from capturekit.stages._common import check_inputs, progress, record_stage, staging
 
 log = logging.getLogger(__name__)
 
@@ -266,10 +266,8 @@ def replay(config: ReplayConfig) -> ReplayResult:
     sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     if config.sensing is Sensing.VISION:
         get_algorithm(config.algorithm)  # an unknown name fails before any work
+        check_inputs(run_dir, "replay", (catalog.CALIBRATION_JSON.path,))
     duration = sc0.closed_loop.duration_s
-    # The resolved scenario beside the outputs, in replay's own file: scenario.toml is
-    # simulate's and must keep matching truth.parquet after a replay with --set.
-    write_scenario(run_dir / CLOSED_LOOP_SCENARIO_TOML, sc0)
     sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
     t_start = time.perf_counter()
     planner = config.planner or sc.capture.planner
@@ -348,25 +346,35 @@ def replay(config: ReplayConfig) -> ReplayResult:
         "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
         "latency_compensation": events.latency_compensation,
     }
-    write_table(run_dir / CLOSED_LOOP_PARQUET, table, specs, CLOSED_LOOP_SCHEMA, meta)
     sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
     dynamic, statics = tf_tree(sc, sub)
-    write_closed_loop_bag(run_dir / CLOSED_LOOP_BAG, sub, table, dynamic, statics)
-    write_events(run_dir / EVENTS_JSON, events)
-    wall = time.perf_counter() - t_start
-    record_stage(
-        run_dir,
-        "replay",
-        sc0,
-        wall_time_s=wall,
-        artifacts=[CLOSED_LOOP_SCENARIO_TOML, CLOSED_LOOP_PARQUET, CLOSED_LOOP_BAG, EVENTS_JSON],
-        extra={
-            "sensing": config.sensing.value,
-            "algorithm": meta["algorithm"],
-            "latency_compensation": events.latency_compensation,
-            "realtime_factor": events.realtime_factor,
-        },
-    )
+    with staging(run_dir, "replay") as staged:
+        # The resolved scenario beside the outputs, in replay's own file: scenario.toml is
+        # simulate's and must keep matching truth.parquet after a replay with --set.
+        write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
+        write_table(staged.path(CLOSED_LOOP_PARQUET), table, specs, CLOSED_LOOP_SCHEMA, meta)
+        write_closed_loop_bag(staged.path(CLOSED_LOOP_BAG), sub, table, dynamic, statics)
+        write_events(staged.path(EVENTS_JSON), events)
+        wall = time.perf_counter() - t_start
+        record_stage(
+            run_dir,
+            "replay",
+            sc0,
+            wall_time_s=wall,
+            artifacts=[
+                CLOSED_LOOP_SCENARIO_TOML,
+                CLOSED_LOOP_PARQUET,
+                CLOSED_LOOP_BAG,
+                EVENTS_JSON,
+            ],
+            extra={
+                "sensing": config.sensing.value,
+                "algorithm": meta["algorithm"],
+                "latency_compensation": events.latency_compensation,
+                "realtime_factor": events.realtime_factor,
+            },
+            staged=staged,
+        )
     reached = events.reached_desired_pose_s
     log.info(
         "closed loop (%s): desired pose %s, tracking %.1f mm / %.2f° max, %.1f× real time",

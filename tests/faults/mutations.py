@@ -56,7 +56,10 @@ def drop_column(name: str, column: str) -> Mutation:
 
 def rename_column(name: str, column: str) -> Mutation:
     return _rewrite_table(
-        name, lambda t: t.rename_columns([f"{c}_old" if c == column else c for c in t.column_names])
+        name,
+        lambda t: t.rename_columns(
+            [f"{c}_old" if c == column else c for c in t.column_names]
+        ).replace_schema_metadata(t.schema.metadata),
     )
 
 
