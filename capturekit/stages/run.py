@@ -7,11 +7,12 @@ after it has run they are recorded beside its entry in ``manifest.json`` (``inpu
 stage whose recorded inputs equal the current ones and whose recorded artifacts all exist
 with their recorded checksums is skipped ("up to date"); ``force`` runs everything.
 
-Every artifact is written under a temporary name and renamed when complete, and a stage
-records itself only when it has finished, so a stage killed part-way leaves the previous
-artifacts as they were: the next run finds the stage out of date and runs it again (after
-removing the killed writer's temporary files, ``io.atomic.recover_interrupted``). One
-writer per run folder at a time.
+Every stage stages its outputs and commits them with its manifest entry in one journaled
+step (``io.atomic.Staging``), so a stage killed part-way leaves the previous artifacts and
+entry, or the new ones once its journal was written: any next stage finishes or rolls back
+the commit (``io.atomic.recover_run_folder``), and ``run`` also removes the temporaries
+killed writers left in subfolders (``io.atomic.recover_interrupted``). One writer per run
+folder at a time.
 """
 
 from __future__ import annotations

@@ -105,3 +105,18 @@ def test_kill_at_commit_point(
     code, err = run_cli(argv[0], "--run", str(run_copy), *argv[1:])
     assert code == 0, err
     consistent(run_copy)
+
+
+def test_another_stage_finishes_a_killed_commit(run_copy: Path) -> None:
+    """Not only ``run``: any stage recovers what a killed predecessor left."""
+    env = {**os.environ, FAULT_ENV: "measure:journal"}
+    code = "from capturekit.cli import main; main()"
+    argv = [sys.executable, "-c", code, "measure", "--run", str(run_copy), *MEASURE_ARGS[1:]]
+    proc = subprocess.run(argv, env=env, capture_output=True, timeout=120)
+    assert proc.returncode == -signal.SIGKILL
+    assert [p for p in run_copy.iterdir() if p.name.startswith(".staging-measure-")]
+    exit_code, err = run_cli("simulate", "--run", str(run_copy), "-q", *SHORT)
+    assert exit_code == 0, err
+    assert "recovered" in err
+    consistent(run_copy)
+    assert read_manifest(run_copy)["stages"]["measure"]["algorithm"] == "paper"
