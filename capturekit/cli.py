@@ -171,7 +171,7 @@ def simulate(scenario: Scenario, quiet: bool, run_dir: Path) -> None:
 
     result = run_simulate(SimulateConfig(scenario, run_dir, quiet))
     click.echo(
-        f"simulate: {result.steps} steps, {result.truth.time_s[-1]:.2f} s simulated in "
+        f"simulate: {result.steps} steps, {result.end_time_s:.2f} s simulated in "
         f"{result.wall_time_s:.1f} s -> {result.truth_path}, {result.bag_path}"
     )
 

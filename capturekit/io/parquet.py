@@ -6,9 +6,10 @@ Each column's Arrow field carries ``unit`` and ``description`` metadata; the tab
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,43 @@ def arrow_schema(
     return pa.schema(fields, metadata=table_meta)
 
 
+class TableWriter:
+    """Row groups of one table, written as they come (``open_table``)."""
+
+    def __init__(self, writer: pq.ParquetWriter, specs: Sequence[ColumnSpec], schema: pa.Schema):
+        self._writer, self._specs, self._schema = writer, specs, schema
+        self.rows = 0
+
+    def write(self, columns: Mapping[str, np.ndarray]) -> None:
+        """One row group of ``columns`` (the table's columns, any number of rows)."""
+        table = pa.Table.from_arrays(_arrays(columns, self._specs), schema=self._schema)
+        self._writer.write_table(table)
+        self.rows += table.num_rows
+
+
+@contextlib.contextmanager
+def open_table(
+    path: Path,
+    specs: Sequence[ColumnSpec],
+    schema_name: str,
+    meta: Mapping[str, Any] | None = None,
+) -> Iterator[TableWriter]:
+    """A table written in row groups, appearing at ``path`` (atomically) when complete:
+    ``write_table``'s file, streamed, so memory does not grow with the table's length."""
+    schema = arrow_schema(specs, schema_name, meta or {})
+    with atomic_path(path) as tmp, pq.ParquetWriter(tmp, schema, compression="zstd") as w:
+        yield TableWriter(w, specs, schema)
+
+
+def _arrays(columns: Mapping[str, np.ndarray], specs: Sequence[ColumnSpec]) -> list[pa.Array]:
+    return [
+        pa.array([str(v) for v in columns[s.name]], type=pa.string())
+        if s.dtype == "str"
+        else pa.array(np.asarray(columns[s.name], dtype=s.dtype))
+        for s in specs
+    ]
+
+
 def write_table(
     path: Path,
     columns: Mapping[str, np.ndarray],
@@ -57,13 +95,7 @@ def write_table(
 ) -> None:
     """Write columns atomically as Parquet (zstd), in the order of ``specs``."""
     schema = arrow_schema(specs, schema_name, meta or {})
-    arrays = [
-        pa.array([str(v) for v in columns[s.name]], type=pa.string())
-        if s.dtype == "str"
-        else pa.array(np.asarray(columns[s.name], dtype=s.dtype))
-        for s in specs
-    ]
-    table = pa.Table.from_arrays(arrays, schema=schema)
+    table = pa.Table.from_arrays(_arrays(columns, specs), schema=schema)
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 

@@ -185,24 +185,31 @@ def _write_joints_and_tf(
     )
 
 
-def write_truth_bag(
-    path: Path,
-    truth: TruthTrajectory,
-    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
-    static_frames: list[StaticFrame],
-) -> None:
-    """``truth.bag``: R1→R2 and R1→Cap poses, joint states and the TF tree per control step.
+class TruthBagStream:
+    """``truth.bag`` written as it goes (``open_truth_bag``): the messages of
+    ``write_truth_bag``, one block of truth rows at a time."""
 
-    ``tf_frames`` maps a child frame to (parent, positions (n, 3), quats_wxyz (n, 4)).
-    """
-    stamps = np.round(truth.time_s * 1e9).astype(np.int64)
-
-    def fill(bag: BagWriter) -> None:
+    def __init__(self, bag: BagWriter) -> None:
+        self._bag = bag
         bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
         bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
         bag.add(TOPIC_JOINTS, JOINT_STATE)
         bag.add("/tf", TF_MESSAGE)
-        _write_static_tf(bag, int(stamps[0]), static_frames)
+        self._started = False
+
+    def write(
+        self,
+        truth: TruthTrajectory,
+        tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+        static_frames: list[StaticFrame],
+    ) -> None:
+        """The rows of ``truth`` (the next block of the run) and their TF frames; the fixed
+        frames are written with the first block."""
+        bag = self._bag
+        stamps = np.round(truth.time_s * 1e9).astype(np.int64)
+        if not self._started:
+            _write_static_tf(bag, int(stamps[0]), static_frames)
+            self._started = True
         for i, ns in enumerate(stamps.tolist()):
             bag.write(
                 TOPIC_TARGET_POSE,
@@ -216,7 +223,26 @@ def write_truth_bag(
             )
             _write_joints_and_tf(bag, TOPIC_JOINTS, ns, truth, i, tf_frames)
 
-    write_bag(path, fill)
+
+@contextlib.contextmanager
+def open_truth_bag(path: Path) -> Iterator[TruthBagStream]:
+    """A ``truth.bag`` written block by block, appearing at ``path`` when complete."""
+    with open_bag(path) as bag:
+        yield TruthBagStream(bag)
+
+
+def write_truth_bag(
+    path: Path,
+    truth: TruthTrajectory,
+    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+    static_frames: list[StaticFrame],
+) -> None:
+    """``truth.bag``: R1→R2 and R1→Cap poses, joint states and the TF tree per control step.
+
+    ``tf_frames`` maps a child frame to (parent, positions (n, 3), quats_wxyz (n, 4)).
+    """
+    with open_truth_bag(path) as stream:
+        stream.write(truth, tf_frames, static_frames)
 
 
 def write_closed_loop_bag(

@@ -96,6 +96,25 @@ class StepMonitor(Protocol):
     def after_step(self, time_s: float) -> None: ...
 
 
+STREAM_BLOCK_ROWS = 32_768
+"""Rows per block of ``Simulator.run_streamed`` (one Parquet row group each): 164 s at
+200 Hz, so the paper's 75 s run is one block, as ``run`` writes it."""
+
+
+@dataclass(frozen=True)
+class StreamedRun:
+    """What ``Simulator.run_streamed`` returns: the truth went to its sink."""
+
+    wall_time_s: float
+    steps: int
+    end_time_s: float
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.end_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
 @dataclass(frozen=True)
 class SimulationResult:
     truth: TruthTrajectory
@@ -286,6 +305,27 @@ class _RunLog:
     ht: list[list[float]] = field(default_factory=list)
     cmd: list[tuple[float, ...]] = field(default_factory=list)  # base f, τ (body); joints; target
 
+    def take(self, final: bool) -> tuple[FloatArray, ...]:
+        """The rows logged so far as ``stacked`` gives them, and the logs emptied: every
+        row has its command, but for the run's last row (``final``), whose command is zero."""
+        n_cmd = len(self.cmd)
+        out = self.stacked(n_cmd) if final else self._stacked_rows(n_cmd)
+        for rows in (self.qc, self.dqc, self.qt, self.dqt, self.link6, self.hc, self.ht):
+            rows.clear()
+        self.cmd.clear()
+        return out
+
+    def _stacked_rows(self, n: int) -> tuple[FloatArray, ...]:
+        return (
+            np.array(self.qc, dtype=float),
+            np.array(self.dqc, dtype=float),
+            np.array(self.qt, dtype=float),
+            np.array(self.dqt, dtype=float),
+            np.array(self.link6, dtype=float),
+            np.array(self.hc, dtype=float) + np.array(self.ht, dtype=float),
+            np.asarray(self.cmd, dtype=float).reshape(n, 15),
+        )
+
     def stacked(self, n_steps: int) -> tuple[FloatArray, ...]:
         """(qc, dqc, qt, dqt, link6, total momentum, commands) as arrays of n_steps + 1 rows
         (the commands' last row, after the last step, is zero)."""
@@ -411,6 +451,35 @@ class Simulator:
         truth = self._truth(t, *log.stacked(n_steps))
         return SimulationResult(truth=truth, wall_time_s=wall, steps=n_steps)
 
+    def run_streamed(
+        self,
+        sink: Callable[[TruthTrajectory], None],
+        progress: ProgressCallback | None = None,
+        block_rows: int = STREAM_BLOCK_ROWS,
+    ) -> StreamedRun:
+        """``run``, with the truth handed to ``sink`` in blocks of about ``block_rows``
+        rows as it is simulated (the same rows as ``run``'s truth, in order): memory stays
+        flat in the mission's length."""
+        sim = self.scenario.simulation
+        n_steps = round(sim.duration_s * sim.control_rate_hz)
+        check_resources(min(n_steps, block_rows))
+        dt_ctrl = 1.0 / sim.control_rate_hz
+        first_row = [0]
+
+        def flush(log: _RunLog, final: bool) -> None:
+            arrays = log.take(final)
+            rows = arrays[0].shape[0]
+            t = np.arange(first_row[0], first_row[0] + rows, dtype=float) * dt_ctrl
+            sink(self._truth(t, *arrays))
+            first_row[0] += rows
+
+        log = _RunLog()
+        wall = self._hot_loop(n_steps, self._samplers_by_period(), log, progress, flush, block_rows)
+        flush(log, True)
+        if progress is not None:
+            progress(n_steps, n_steps)
+        return StreamedRun(wall_time_s=wall, steps=n_steps, end_time_s=n_steps * dt_ctrl)
+
     def _samplers_by_period(self) -> list[tuple[int, Sampler]]:
         """Each sampler with its period in control steps (its rate must divide the control
         rate)."""
@@ -432,6 +501,8 @@ class Simulator:
         samplers: list[tuple[int, Sampler]],
         log: _RunLog,
         progress: ProgressCallback | None,
+        flush: Callable[[_RunLog, bool], None] | None = None,
+        block_rows: int = 0,
     ) -> float:
         """The hot loop: every control step of the run, logged into ``log``; returns the
         loop's wall time (s).
@@ -546,6 +617,8 @@ class Simulator:
                     tb = np.clip(np.add(torque_b, ff_t), -max_t, max_t).tolist()
             tau_joints_l = np.asarray(tau_joints, dtype=float).tolist()
             log_cmd.append((*fb, *tb, *tau_joints_l, *tau_target_body))
+            if flush is not None and len(log_cmd) >= block_rows:
+                flush(log, False)  # every logged row has its command: hand them on
 
             # External wrench on the chaser, about the base CM, world axes.
             f_c = mat3_vec(R_b, fb)

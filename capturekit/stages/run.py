@@ -27,7 +27,7 @@ from typing import Any
 
 from capturekit import __version__
 from capturekit.core.config.scenario import Scenario
-from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.errors import ArtifactError, RunFolderError, ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder, recover_interrupted
 from capturekit.io.manifest import read_manifest, sha256_file, update_stage
@@ -336,11 +336,14 @@ def run_mission(config: MissionConfig) -> MissionResult:
         raise ScenarioError(
             f"stage {unknown[0]!r}: unknown; expected one of {', '.join(stage_names())}"
         )
+    try:  # before ensure_run_folder's own recovery: run reports what it recovered
+        recovered = tuple(recover_interrupted(config.run_dir))
+    except OSError as exc:
+        raise RunFolderError(f"{config.run_dir}: cannot recover ({exc.strerror or exc})") from None
+    for path in recovered:
+        log.warning("recovered %s, left by an interrupted stage", path)
     run_dir = ensure_run_folder(config.run_dir)
     config = replace(config, run_dir=run_dir)
-    recovered = tuple(recover_interrupted(run_dir))
-    for path in recovered:
-        log.warning("removed %s, left by an interrupted stage", path)
     sums = _Checksums()
     outcomes: list[StageOutcome] = []
     for stage in STAGES:

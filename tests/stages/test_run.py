@@ -177,7 +177,7 @@ def test_a_stage_killed_part_way_leaves_the_artifacts_and_the_next_run_completes
     )
     try:
         deadline = time.monotonic() + 120
-        while not list(run.glob(".images.bag.tmp-*")):
+        while not list(run.glob(".staging-render-*/out/.images.bag.tmp-*")):
             assert proc.poll() is None, "the run ended before rendering started"
             assert time.monotonic() < deadline
             time.sleep(0.01)
@@ -191,7 +191,7 @@ def test_a_stage_killed_part_way_leaves_the_artifacts_and_the_next_run_completes
     for stage, entry in manifest["stages"].items():
         for name, info in entry["artifacts"].items():
             assert sha256_file(run / name) == info["sha256"], (stage, name)
-    assert list(run.glob(".images.bag.tmp-*"))  # the killed writer's staging folder
+    assert list(run.glob(".staging-render-*"))  # the killed writer's staging folder
     # The next run cleans up and completes: simulate and calibrate had finished.
     from capturekit.io.scenario_file import load_scenario
 
@@ -199,8 +199,8 @@ def test_a_stage_killed_part_way_leaves_the_artifacts_and_the_next_run_completes
     result = run_mission(replace(mission_copy, scenario=scenario))
     assert [o.name for o in result.outcomes if not o.ran] == ["simulate", "calibrate"]
     assert ran(result) == ["render", "measure", "replay", "pictures", "bench_vision", "report"]
-    assert any(p.name.startswith(".images.bag.tmp-") for p in result.recovered)
-    assert not list(run.rglob(".*.tmp-*"))
+    assert any(p.name.startswith(".staging-render-") for p in result.recovered)
+    assert not list(run.rglob(".*.tmp-*")) and not list(run.glob(".staging-*"))
     final = read_manifest(run)
     assert final["scenario_sha256"] == scenario.digest()
     assert all(
