@@ -39,3 +39,15 @@ def test_stage_streams_row_groups_with_the_same_content(tmp_path, monkeypatch) -
     assert content_sha256(many.truth_path) == content_sha256(one.truth_path)
     bag = "truth.bag/truth.bag.mcap"  # the same messages in the same order: the same bytes
     assert (tmp_path / "many" / bag).read_bytes() == (tmp_path / "one" / bag).read_bytes()
+
+
+@pytest.mark.slow
+def test_peak_memory_is_flat_in_mission_length(tmp_path) -> None:
+    """75 s against 600 s at 200 Hz: the longer run's peak RSS within 25 % of the shorter's
+    (it was 2.4× before the truth was streamed: 300 MB against 721 MB)."""
+    pytest.importorskip("dartpy")
+    from tests.faults.bench_rss import peak_rss_mb
+
+    short_mb, _ = peak_rss_mb(75.0, tmp_path / "a")
+    long_mb, _ = peak_rss_mb(600.0, tmp_path / "b")
+    assert long_mb < 1.25 * short_mb
