@@ -43,11 +43,12 @@ def test_stage_streams_row_groups_with_the_same_content(tmp_path, monkeypatch) -
 
 @pytest.mark.slow
 def test_peak_memory_is_flat_in_mission_length(tmp_path) -> None:
-    """75 s against 600 s at 200 Hz: the longer run's peak RSS within 25 % of the shorter's
-    (it was 2.4× before the truth was streamed: 300 MB against 721 MB)."""
+    """300 s against 600 s at 200 Hz (both longer than one streamed block of 32,768
+    rows): the longer run's peak RSS within 15 % of the shorter's (before the truth was
+    streamed, 600 s needed 2.4× the 75 s run's: 721 MB against 300 MB)."""
     pytest.importorskip("dartpy")
     from tests.faults.bench_rss import peak_rss_mb
 
-    short_mb, _ = peak_rss_mb(75.0, tmp_path / "a")
+    short_mb, _ = peak_rss_mb(300.0, tmp_path / "a")
     long_mb, _ = peak_rss_mb(600.0, tmp_path / "b")
-    assert long_mb < 1.25 * short_mb
+    assert long_mb < 1.15 * short_mb
