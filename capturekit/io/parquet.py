@@ -184,19 +184,23 @@ def content_sha256(path: Path) -> str:
     (``is_timing_column``). Two runs of the same scenario and seed give the same hash even
     where the files' bytes differ by their timings."""
     try:
-        table = pq.read_table(path)
+        pf = pq.ParquetFile(path)
     except FileNotFoundError:
         raise ArtifactError(f"{path}: not found") from None
     except (OSError, pa.ArrowException) as exc:
         raise ArtifactError(f"{path}: not a readable Parquet file ({exc})") from None
     h = hashlib.sha256()
-    raw = table.schema.metadata or {}
+    raw = pf.schema_arrow.metadata or {}
     for key in (b"capturekit.schema", b"capturekit.meta"):
         h.update(key + b"=" + raw.get(key, b"") + b"\n")
-    for name in table.column_names:
+    # One column at a time: memory stays that of one column, not of the whole table.
+    for name in pf.schema_arrow.names:
         if is_timing_column(name):
             continue
-        column = table.column(name)
+        try:
+            column = pf.read(columns=[name]).column(0)
+        except (OSError, pa.ArrowException) as exc:
+            raise ArtifactError(f"{path}: column {name!r} unreadable ({exc})") from None
         h.update(f"{name}:{column.type}:{len(column)}\n".encode())
         if pa.types.is_string(column.type) or pa.types.is_large_string(column.type):
             for value in column.to_pylist():
