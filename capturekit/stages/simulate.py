@@ -69,8 +69,10 @@ def simulate(config: SimulateConfig) -> SimulateResult:
     scenario, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     t_start = time.perf_counter()
     n_steps = round(scenario.simulation.duration_s * scenario.simulation.control_rate_hz)
-    # before any work: a block of the streamed run fits in memory, its files on the disk
-    check_resources(min(n_steps, STREAM_BLOCK_ROWS))
+    # Before any work. simulate itself streams (its memory is that of one block), but the
+    # stages after it read the truth whole (render, the report): the run must fit in memory
+    # as the unstreamed simulation held it, and its files on the disk.
+    check_resources(n_steps)
     check_disk(run_dir, n_steps)
     with staging(run_dir, "simulate") as staged:
         return _simulate(config, Simulator(scenario), n_steps, STREAM_BLOCK_ROWS, t_start, staged)
