@@ -160,7 +160,18 @@ def main(no_verify: bool) -> None:
     from capturekit.io.verify import NO_VERIFY_ENV
 
     if no_verify:
-        os.environ[NO_VERIFY_ENV] = "1"  # read by the stages and their child processes
+        # Read by the stages and their child processes; restored when the command ends, so
+        # that a command run in-process (tests, notebooks) does not leak it to the next.
+        previous = os.environ.get(NO_VERIFY_ENV)
+        os.environ[NO_VERIFY_ENV] = "1"
+
+        def restore() -> None:
+            if previous is None:
+                os.environ.pop(NO_VERIFY_ENV, None)
+            else:
+                os.environ[NO_VERIFY_ENV] = previous
+
+        click.get_current_context().call_on_close(restore)
 
 
 @stage_command(main)

@@ -203,3 +203,14 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(
 
 def test_at_least_sixty_cases() -> None:
     assert len(PARAMS) >= 60
+
+
+def test_no_verify_ends_with_its_command(run_copy: Path) -> None:
+    """--no-verify skips the SHA-256 check of that command only, also in-process."""
+    mut.flip_bytes(FRAMES, at=0.99, count=1)(run_copy)  # in the footer: still a table?
+    code, err = run_cli("measure", "--run", str(run_copy), *MEASURE[1:])
+    assert code == 2 and "SHA-256 differs" in err
+    from capturekit.io.verify import verification_enabled
+
+    run_cli("--no-verify", "measure", "--run", str(run_copy), *MEASURE[1:])
+    assert verification_enabled()
