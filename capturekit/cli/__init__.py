@@ -27,15 +27,45 @@ F = TypeVar("F", bound=Callable[..., Any])
 DEFAULT_RUN = Path("data/runs/paper2010")
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _error(message: str) -> None:
+    click.echo(f"capturekit: error: {_one_line(message)}", err=True)
+
+
 class _Group(click.Group):
-    """Turns capturekit's own errors into one line and exit code 2."""
+    """Turns capturekit's own errors, undecodable or unreadable files and click's usage
+    errors into one line on stderr and exit code 2."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except CaptureKitError as exc:
-            click.echo(f"capturekit: error: {exc}", err=True)
-            ctx.exit(2)
+            _error(str(exc))
+        except UnicodeError as exc:
+            _error(f"a file is not UTF-8 text ({exc})")
+        except OSError as exc:
+            where = exc.filename or "a file"
+            _error(f"{where}: {exc.strerror or exc}")
+        ctx.exit(2)
+
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        kwargs["standalone_mode"] = False
+        try:
+            code = super().main(*args, **kwargs)
+        except click.UsageError as exc:
+            hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+            _error(f"{exc.format_message()}{hint}")
+            sys.exit(exc.exit_code)
+        except click.ClickException as exc:
+            _error(exc.format_message())
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            _error("aborted")
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
 
 
 def _logging(quiet: bool) -> None:
@@ -121,8 +151,30 @@ def _paper_closed_loop(key: str) -> float:
 
 @click.group(cls=_Group)
 @click.version_option(__version__, prog_name="capturekit")
-def main() -> None:
+@click.option(
+    "--no-verify",
+    is_flag=True,
+    help="Use input artifacts without comparing them with the manifest's SHA-256.",
+)
+def main(no_verify: bool) -> None:
     """Rendezvous with and robotic capture of a non-cooperative satellite (Xu et al. 2010)."""
+    import os
+
+    from capturekit.io.verify import NO_VERIFY_ENV
+
+    if no_verify:
+        # Read by the stages and their child processes; restored when the command ends, so
+        # that a command run in-process (tests, notebooks) does not leak it to the next.
+        previous = os.environ.get(NO_VERIFY_ENV)
+        os.environ[NO_VERIFY_ENV] = "1"
+
+        def restore() -> None:
+            if previous is None:
+                os.environ.pop(NO_VERIFY_ENV, None)
+            else:
+                os.environ[NO_VERIFY_ENV] = previous
+
+        click.get_current_context().call_on_close(restore)
 
 
 @stage_command(main)
@@ -133,7 +185,7 @@ def simulate(scenario: Scenario, quiet: bool, run_dir: Path) -> None:
 
     result = run_simulate(SimulateConfig(scenario, run_dir, quiet))
     click.echo(
-        f"simulate: {result.steps} steps, {result.truth.time_s[-1]:.2f} s simulated in "
+        f"simulate: {result.steps} steps, {result.end_time_s:.2f} s simulated in "
         f"{result.wall_time_s:.1f} s -> {result.truth_path}, {result.bag_path}"
     )
 

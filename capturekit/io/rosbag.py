@@ -259,28 +259,33 @@ def add_frames_topics(
     _write_static_tf(bag, ns, static_frames, descriptions)
 
 
-def write_truth_bag(
-    path: Path,
-    truth: TruthTrajectory,
-    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
-    static_frames: list[StaticFrame],
-    *,
-    epoch_ns: int = 0,
-    descriptions: Mapping[str, str] | None = None,
-) -> None:
-    """``truth``: R1→R2 and R1→Cap poses, joint states and the TF tree per control step,
-    the robots' URDF (``descriptions``: ``/robot_description`` …).
+class TruthBagStream:
+    """``truth.bag`` written as it goes (``open_truth_bag``): the messages of
+    ``write_truth_bag``, one block of truth rows at a time."""
 
-    ``tf_frames`` maps a child frame to (parent, positions (n, 3), quats_wxyz (n, 4)).
-    """
-    mission_ns = np.round(truth.time_s * 1e9).astype(np.int64)
-
-    def fill(bag: BagWriter) -> None:
+    def __init__(self, bag: BagWriter, descriptions: Mapping[str, str] | None = None) -> None:
+        self._bag = bag
+        self._descriptions = descriptions
         bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
         bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
         bag.add(TOPIC_JOINTS, JOINT_STATE)
         bag.add("/tf", TF_MESSAGE)
-        _write_static_tf(bag, bag.stamp(int(mission_ns[0])), static_frames, descriptions)
+        self._started = False
+
+    def write(
+        self,
+        truth: TruthTrajectory,
+        tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+        static_frames: list[StaticFrame],
+    ) -> None:
+        """The rows of ``truth`` (the next block of the run) and their TF frames; the fixed
+        frames and the robots' descriptions are written with the first block."""
+        bag = self._bag
+        mission_ns = np.round(truth.time_s * 1e9).astype(np.int64)
+        if not self._started:
+            first = bag.stamp(int(mission_ns[0]))
+            _write_static_tf(bag, first, static_frames, self._descriptions)
+            self._started = True
         for i, t_ns in enumerate(mission_ns.tolist()):
             ns = bag.stamp(t_ns)
             bag.write(
@@ -295,7 +300,34 @@ def write_truth_bag(
             )
             _write_joints_and_tf(bag, ns, truth, i, tf_frames)
 
-    write_bag(path, fill, epoch_ns)
+
+@contextlib.contextmanager
+def open_truth_bag(
+    path: Path, *, epoch_ns: int = 0, descriptions: Mapping[str, str] | None = None
+) -> Iterator[TruthBagStream]:
+    """A ``truth.bag`` written block by block, appearing at ``path`` when complete; stamps
+    are ``epoch_ns`` plus mission time, ``descriptions`` the robots' URDF
+    (``/robot_description`` …)."""
+    with open_bag(path, epoch_ns) as bag:
+        yield TruthBagStream(bag, descriptions)
+
+
+def write_truth_bag(
+    path: Path,
+    truth: TruthTrajectory,
+    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+    static_frames: list[StaticFrame],
+    *,
+    epoch_ns: int = 0,
+    descriptions: Mapping[str, str] | None = None,
+) -> None:
+    """``truth``: R1→R2 and R1→Cap poses, joint states and the TF tree per control step,
+    the robots' URDF (``descriptions``: ``/robot_description`` …).
+
+    ``tf_frames`` maps a child frame to (parent, positions (n, 3), quats_wxyz (n, 4)).
+    """
+    with open_truth_bag(path, epoch_ns=epoch_ns, descriptions=descriptions) as stream:
+        stream.write(truth, tf_frames, static_frames)
 
 
 def pose_with_covariance_stamped(

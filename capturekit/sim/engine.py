@@ -96,6 +96,25 @@ class StepMonitor(Protocol):
     def after_step(self, time_s: float) -> None: ...
 
 
+STREAM_BLOCK_ROWS = 32_768
+"""Rows per block of ``Simulator.run_streamed`` (one Parquet row group each): 164 s at
+200 Hz, so the paper's 75 s run is one block, as ``run`` writes it."""
+
+
+@dataclass(frozen=True)
+class StreamedRun:
+    """What ``Simulator.run_streamed`` returns: the truth went to its sink."""
+
+    wall_time_s: float
+    steps: int
+    end_time_s: float
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.end_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
 @dataclass(frozen=True)
 class SimulationResult:
     truth: TruthTrajectory
@@ -240,6 +259,39 @@ def _add_impulse(
     ]
 
 
+BYTES_PER_STEP = 6_100
+"""Peak memory per control step of a simulation: the run log, the truth table and its
+writers. Measured: ``/usr/bin/time -v capturekit simulate`` at 200 Hz, 20 s against 80 s,
+235 MB against 308 MB of peak RSS, 73 MB for 12,000 steps."""
+MEMORY_SHARE = 0.8
+"""The share of the machine's available memory one simulation may plan to use."""
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux), or None where unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_resources(n_steps: int, available: int | None = None) -> None:
+    """ScenarioError before any work where ``n_steps`` control steps would need more
+    memory than the machine has available (each key is in range, their product is not)."""
+    available = available_memory_bytes() if available is None else available
+    need = n_steps * BYTES_PER_STEP
+    if available is not None and need > MEMORY_SHARE * available:
+        raise ScenarioError(
+            f"simulation.duration_s × simulation.control_rate_hz: {n_steps:,} control steps "
+            f"need about {need / 1e9:.1f} GB, more than {MEMORY_SHARE:.0%} of the "
+            f"{available / 1e9:.1f} GB available; shorten the run or lower the rate"
+        )
+
+
 @dataclass
 class _RunLog:
     """The hot loop's per-row logs (lists, appended to in place), stacked once at the end."""
@@ -252,6 +304,27 @@ class _RunLog:
     hc: list[list[float]] = field(default_factory=list)
     ht: list[list[float]] = field(default_factory=list)
     cmd: list[tuple[float, ...]] = field(default_factory=list)  # base f, τ (body); joints; target
+
+    def take(self, final: bool) -> tuple[FloatArray, ...]:
+        """The rows logged so far as ``stacked`` gives them, and the logs emptied: every
+        row has its command, but for the run's last row (``final``), whose command is zero."""
+        n_cmd = len(self.cmd)
+        out = self.stacked(n_cmd) if final else self._stacked_rows(n_cmd)
+        for rows in (self.qc, self.dqc, self.qt, self.dqt, self.link6, self.hc, self.ht):
+            rows.clear()
+        self.cmd.clear()
+        return out
+
+    def _stacked_rows(self, n: int) -> tuple[FloatArray, ...]:
+        return (
+            np.array(self.qc, dtype=float),
+            np.array(self.dqc, dtype=float),
+            np.array(self.qt, dtype=float),
+            np.array(self.dqt, dtype=float),
+            np.array(self.link6, dtype=float),
+            np.array(self.hc, dtype=float) + np.array(self.ht, dtype=float),
+            np.asarray(self.cmd, dtype=float).reshape(n, 15),
+        )
 
     def stacked(self, n_steps: int) -> tuple[FloatArray, ...]:
         """(qc, dqc, qt, dqt, link6, total momentum, commands) as arrays of n_steps + 1 rows
@@ -367,6 +440,7 @@ class Simulator:
         """Step to the scenario's duration; one truth row per control step."""
         sim = self.scenario.simulation
         n_steps = round(sim.duration_s * sim.control_rate_hz)
+        check_resources(n_steps)
         samplers = self._samplers_by_period()
         log = _RunLog()
         wall = self._hot_loop(n_steps, samplers, log, progress)
@@ -376,6 +450,35 @@ class Simulator:
         t = np.arange(n_steps + 1, dtype=float) * dt_ctrl
         truth = self._truth(t, *log.stacked(n_steps))
         return SimulationResult(truth=truth, wall_time_s=wall, steps=n_steps)
+
+    def run_streamed(
+        self,
+        sink: Callable[[TruthTrajectory], None],
+        progress: ProgressCallback | None = None,
+        block_rows: int = STREAM_BLOCK_ROWS,
+    ) -> StreamedRun:
+        """``run``, with the truth handed to ``sink`` in blocks of about ``block_rows``
+        rows as it is simulated (the same rows as ``run``'s truth, in order): memory stays
+        flat in the mission's length."""
+        sim = self.scenario.simulation
+        n_steps = round(sim.duration_s * sim.control_rate_hz)
+        check_resources(min(n_steps, block_rows))
+        dt_ctrl = 1.0 / sim.control_rate_hz
+        first_row = [0]
+
+        def flush(log: _RunLog, final: bool) -> None:
+            arrays = log.take(final)
+            rows = arrays[0].shape[0]
+            t = np.arange(first_row[0], first_row[0] + rows, dtype=float) * dt_ctrl
+            sink(self._truth(t, *arrays))
+            first_row[0] += rows
+
+        log = _RunLog()
+        wall = self._hot_loop(n_steps, self._samplers_by_period(), log, progress, flush, block_rows)
+        flush(log, True)
+        if progress is not None:
+            progress(n_steps, n_steps)
+        return StreamedRun(wall_time_s=wall, steps=n_steps, end_time_s=n_steps * dt_ctrl)
 
     def _samplers_by_period(self) -> list[tuple[int, Sampler]]:
         """Each sampler with its period in control steps (its rate must divide the control
@@ -398,6 +501,8 @@ class Simulator:
         samplers: list[tuple[int, Sampler]],
         log: _RunLog,
         progress: ProgressCallback | None,
+        flush: Callable[[_RunLog, bool], None] | None = None,
+        block_rows: int = 0,
     ) -> float:
         """The hot loop: every control step of the run, logged into ``log``; returns the
         loop's wall time (s).
@@ -512,6 +617,8 @@ class Simulator:
                     tb = np.clip(np.add(torque_b, ff_t), -max_t, max_t).tolist()
             tau_joints_l = np.asarray(tau_joints, dtype=float).tolist()
             log_cmd.append((*fb, *tb, *tau_joints_l, *tau_target_body))
+            if flush is not None and len(log_cmd) >= block_rows:
+                flush(log, False)  # every logged row has its command: hand them on
 
             # External wrench on the chaser, about the base CM, world axes.
             f_c = mat3_vec(R_b, fb)

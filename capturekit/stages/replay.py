@@ -49,7 +49,7 @@ from capturekit.io.parquet import write_table
 from capturekit.io.rosbag import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
 from capturekit.io.urdf import robot_descriptions
-from capturekit.stages._common import progress, record_stage
+from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 
 log = logging.getLogger(__name__)
 
@@ -349,10 +349,8 @@ def replay(config: ReplayConfig) -> ReplayResult:
     sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     if config.sensing is Sensing.VISION:
         get_algorithm(config.algorithm)  # an unknown name fails before any work
+        check_inputs(run_dir, "replay", (catalog.CALIBRATION_JSON.path,))
     duration = sc0.closed_loop.duration_s
-    # The resolved scenario beside the outputs, in replay's own file: scenario.toml is
-    # simulate's and must keep matching truth.parquet after a replay with --set.
-    write_scenario(run_dir / CLOSED_LOOP_SCENARIO_TOML, sc0)
     sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
     t_start = time.perf_counter()
     planner = config.planner or sc.capture.planner
@@ -368,20 +366,63 @@ def replay(config: ReplayConfig) -> ReplayResult:
     table, specs, ks, errors = _tabulate(sc, loop, cols)
     times = (loop_wall, duration)
     events = _mission_events(config, sc, loop.gnc, table, errors, loop.holder, planner, times)
+    sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
+    with staging(run_dir, "replay") as staged:
+        _write_outputs(config, sc0, sc, loop, staged, (table, specs, sub, events))
+        wall = time.perf_counter() - t_start
+        record_stage(
+            run_dir,
+            "replay",
+            sc0,
+            wall_time_s=wall,
+            artifacts=[
+                CLOSED_LOOP_SCENARIO_TOML,
+                CLOSED_LOOP_PARQUET,
+                CLOSED_LOOP_BAG,
+                EVENTS_JSON,
+            ],
+            extra={
+                "sensing": config.sensing.value,
+                "algorithm": _algorithm(config),
+                "latency_compensation": events.latency_compensation,
+                "realtime_factor": events.realtime_factor,
+            },
+            staged=staged,
+        )
+    _log_outcome(config, events)
+    return ReplayResult(run_dir, events, wall)
+
+
+def _algorithm(config: ReplayConfig) -> str | None:
+    return config.algorithm if config.sensing is Sensing.VISION else None
+
+
+def _write_outputs(
+    config: ReplayConfig,
+    sc0: Scenario,
+    sc: Scenario,
+    loop: _Loop,
+    staged: Staging,
+    outputs: tuple[dict[str, np.ndarray], list[ColumnSpec], TruthTrajectory, MissionEvents],
+) -> None:
+    """replay's artifacts into the staging folder: its resolved scenario (in its own file:
+    scenario.toml is simulate's and must keep matching truth.parquet after a replay with
+    --set), the table, the bag and the events."""
+    table, specs, sub, events = outputs
+    write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
     meta = {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc0.digest(),
         "seed": sc.seed,
         "sensing": config.sensing.value,
-        "algorithm": config.algorithm if config.sensing is Sensing.VISION else None,
+        "algorithm": _algorithm(config),
         "latency_compensation": events.latency_compensation,
         "epoch_utc": sc.simulation.epoch_utc,
     }
-    write_table(run_dir / CLOSED_LOOP_PARQUET, table, specs, CLOSED_LOOP_SCHEMA, meta)
-    sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
+    write_table(staged.path(CLOSED_LOOP_PARQUET), table, specs, CLOSED_LOOP_SCHEMA, meta)
     dynamic, statics = tf_tree(sc, sub)
     write_closed_loop_bag(
-        run_dir / CLOSED_LOOP_BAG,
+        staged.path(CLOSED_LOOP_BAG),
         sub,
         table,
         dynamic,
@@ -391,23 +432,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
         epoch_ns=sc.simulation.epoch_ns,
         descriptions=robot_descriptions(sc),
     )
-    write_events(run_dir / EVENTS_JSON, events)
-    wall = time.perf_counter() - t_start
-    record_stage(
-        run_dir,
-        "replay",
-        sc0,
-        wall_time_s=wall,
-        artifacts=[CLOSED_LOOP_SCENARIO_TOML, CLOSED_LOOP_PARQUET, CLOSED_LOOP_BAG, EVENTS_JSON],
-        extra={
-            "sensing": config.sensing.value,
-            "algorithm": meta["algorithm"],
-            "latency_compensation": events.latency_compensation,
-            "realtime_factor": events.realtime_factor,
-        },
-    )
-    _log_outcome(config, events)
-    return ReplayResult(run_dir, events, wall)
+    write_events(staged.path(EVENTS_JSON), events)
 
 
 def _log_outcome(config: ReplayConfig, events: MissionEvents) -> None:

@@ -7,11 +7,12 @@ after it has run they are recorded beside its entry in ``manifest.json`` (``inpu
 stage whose recorded inputs equal the current ones and whose recorded artifacts all exist
 with their recorded checksums is skipped ("up to date"); ``force`` runs everything.
 
-Every artifact is written under a temporary name and renamed when complete, and a stage
-records itself only when it has finished, so a stage killed part-way leaves the previous
-artifacts as they were: the next run finds the stage out of date and runs it again (after
-removing the killed writer's temporary files, ``io.atomic.recover_interrupted``). One
-writer per run folder at a time.
+Every stage stages its outputs and commits them with its manifest entry in one journaled
+step (``io.atomic.Staging``), so a stage killed part-way leaves the previous artifacts and
+entry, or the new ones once its journal was written: any next stage finishes or rolls back
+the commit (``io.atomic.recover_run_folder``), and ``run`` also removes the temporaries
+killed writers left in subfolders (``io.atomic.recover_interrupted``). One writer per run
+folder at a time.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Any
 
 from capturekit import __version__
 from capturekit.core.config.scenario import Scenario
-from capturekit.errors import ArtifactError, ScenarioError
+from capturekit.errors import ArtifactError, RunFolderError, ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder, recover_interrupted
 from capturekit.io.manifest import read_manifest, sha256_file, update_stage
@@ -335,11 +336,14 @@ def run_mission(config: MissionConfig) -> MissionResult:
         raise ScenarioError(
             f"stage {unknown[0]!r}: unknown; expected one of {', '.join(stage_names())}"
         )
+    try:  # before ensure_run_folder's own recovery: run reports what it recovered
+        recovered = tuple(recover_interrupted(config.run_dir))
+    except OSError as exc:
+        raise RunFolderError(f"{config.run_dir}: cannot recover ({exc.strerror or exc})") from None
+    for path in recovered:
+        log.warning("recovered %s, left by an interrupted stage", path)
     run_dir = ensure_run_folder(config.run_dir)
     config = replace(config, run_dir=run_dir)
-    recovered = tuple(recover_interrupted(run_dir))
-    for path in recovered:
-        log.warning("removed %s, left by an interrupted stage", path)
     sums = _Checksums()
     outcomes: list[StageOutcome] = []
     for stage in STAGES:

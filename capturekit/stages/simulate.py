@@ -3,20 +3,23 @@
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.tf_tree import tf_tree
 from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.errors import ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
-from capturekit.io.parquet import write_truth
-from capturekit.io.rosbag import write_truth_bag
+from capturekit.io.parquet import TRUTH_SCHEMA, open_table, read_truth
+from capturekit.io.rosbag import open_truth_bag
 from capturekit.io.scenario_file import write_scenario
 from capturekit.io.urdf import robot_descriptions, write_urdf
-from capturekit.stages._common import progress, record_stage
+from capturekit.stages._common import Staging, progress, record_stage, staging
 
 log = logging.getLogger(__name__)
 
@@ -39,10 +42,15 @@ class SimulateConfig:
 @dataclass(frozen=True)
 class SimulateResult:
     run_dir: Path
-    truth: TruthTrajectory
+    end_time_s: float
     steps: int
     wall_time_s: float
     loop_realtime_factor: float
+
+    @property
+    def truth(self) -> TruthTrajectory:
+        """The truth, read back from ``truth.parquet`` (the stage streams it there)."""
+        return read_truth(self.truth_path)[0]
 
     @property
     def truth_path(self) -> Path:
@@ -55,21 +63,35 @@ class SimulateResult:
 
 def simulate(config: SimulateConfig) -> SimulateResult:
     """Run the ground-truth approach and write truth.parquet, truth.bag and the manifest."""
-    from capturekit.sim.engine import Simulator  # dartpy: heavy, imported only here
+    from capturekit.sim.engine import (  # dartpy: heavy, imported only here
+        STREAM_BLOCK_ROWS,
+        Simulator,
+        check_resources,
+    )
 
     scenario, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     t_start = time.perf_counter()
-    write_scenario(run_dir / SCENARIO_TOML, scenario)
-    sim = Simulator(scenario)
     n_steps = round(scenario.simulation.duration_s * scenario.simulation.control_rate_hz)
-    with progress(n_steps, "simulate", "step", config.quiet) as bar:
-        result = sim.run(progress=lambda k, n: bar.update(k - bar.n))
-    log.info(
-        "simulated %.1f s in %.2f s of wall time (%.1f× real time)",
-        result.truth.time_s[-1],
-        result.wall_time_s,
-        result.realtime_factor,
-    )
+    # Before any work. simulate itself streams (its memory is that of one block), but the
+    # stages after it read the truth whole (render, the report): the run must fit in memory
+    # as the unstreamed simulation held it, and its files on the disk.
+    check_resources(n_steps)
+    check_disk(run_dir, n_steps)
+    with staging(run_dir, "simulate") as staged:
+        return _simulate(config, Simulator(scenario), n_steps, STREAM_BLOCK_ROWS, t_start, staged)
+
+
+def _simulate(
+    config: SimulateConfig,
+    sim: Any,
+    n_steps: int,
+    block_rows: int,
+    t_start: float,
+    staged: Staging,
+) -> SimulateResult:
+    """The run of ``simulate``; its outputs are written to ``staged``."""
+    scenario, run_dir = config.scenario, config.run_dir
+    write_scenario(staged.path(SCENARIO_TOML), scenario)
     meta = {
         "scenario": scenario.scenario.name,
         "scenario_sha256": scenario.digest(),
@@ -77,18 +99,35 @@ def simulate(config: SimulateConfig) -> SimulateResult:
         "control_rate_hz": scenario.simulation.control_rate_hz,
         "epoch_utc": scenario.simulation.epoch_utc,
     }
-    write_truth(run_dir / TRUTH_PARQUET, result.truth, meta)
-    dynamic, statics = tf_tree(scenario, result.truth)
     descriptions = robot_descriptions(scenario)
-    write_urdf(run_dir / CHASER_URDF, descriptions["/robot_description"])
-    write_urdf(run_dir / TARGET_URDF, descriptions["/target_description"])
-    write_truth_bag(
-        run_dir / TRUTH_BAG,
-        result.truth,
-        dynamic,
-        statics,
-        epoch_ns=scenario.simulation.epoch_ns,
-        descriptions=descriptions,
+    write_urdf(staged.path(CHASER_URDF), descriptions["/robot_description"])
+    write_urdf(staged.path(TARGET_URDF), descriptions["/target_description"])
+    # The truth streams to truth.parquet (a row group per block) and truth.bag as it is
+    # simulated: memory stays flat in the mission's length.
+    with (
+        open_table(
+            staged.path(TRUTH_PARQUET), TruthTrajectory.column_specs(), TRUTH_SCHEMA, meta
+        ) as table,
+        open_truth_bag(
+            staged.path(TRUTH_BAG),
+            epoch_ns=scenario.simulation.epoch_ns,
+            descriptions=descriptions,
+        ) as bag,
+        progress(n_steps, "simulate", "step", config.quiet) as bar,
+    ):
+
+        def sink(block: TruthTrajectory) -> None:
+            table.write(block.to_columns())
+            bag.write(block, *tf_tree(scenario, block))
+
+        result = sim.run_streamed(
+            sink, progress=lambda k, n: bar.update(k - bar.n), block_rows=block_rows
+        )
+    log.info(
+        "simulated %.1f s in %.2f s of wall time (%.1f× real time)",
+        result.end_time_s,
+        result.wall_time_s,
+        result.realtime_factor,
     )
     wall = time.perf_counter() - t_start
     record_stage(
@@ -98,5 +137,23 @@ def simulate(config: SimulateConfig) -> SimulateResult:
         wall_time_s=wall,
         artifacts=[SCENARIO_TOML, TRUTH_PARQUET, TRUTH_BAG, CHASER_URDF, TARGET_URDF],
         extra={"steps": result.steps, "loop_realtime_factor": round(result.realtime_factor, 2)},
+        staged=staged,
     )
-    return SimulateResult(run_dir, result.truth, result.steps, wall, result.realtime_factor)
+    return SimulateResult(run_dir, result.end_time_s, result.steps, wall, result.realtime_factor)
+
+
+BYTES_PER_STEP_ON_DISK = 1_700
+"""truth.parquet and truth.bag per control step. Measured: the folder of a 600 s run at
+200 Hz (120,000 steps) holds 190 MB (``du -sh``)."""
+
+
+def check_disk(run_dir: Path, n_steps: int) -> None:
+    """ScenarioError before any work where the run's files would not fit on the disk."""
+    need = n_steps * BYTES_PER_STEP_ON_DISK
+    free = shutil.disk_usage(run_dir).free
+    if need > free:
+        raise ScenarioError(
+            f"simulation.duration_s × simulation.control_rate_hz: {n_steps:,} control steps "
+            f"write about {need / 1e9:.1f} GB, more than the {free / 1e9:.1f} GB free in "
+            f"{run_dir}; shorten the run or lower the rate"
+        )
