@@ -30,7 +30,7 @@ def test_measure_does_not_create_a_missing_run_folder(tmp_path):
     out = run_cli(["measure", "-q", "--run", str(missing)], tmp_path)
     assert out.returncode == 2
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
-    assert "frames.parquet: not found" in out.stderr
+    assert f"{missing}/" in out.stderr and "not found" in out.stderr
     assert not missing.exists()
 
 

@@ -107,8 +107,16 @@ def measure(config: MeasureConfig) -> MeasureResult:
     )
     factory = get_algorithm(config.algorithm)
     frames_path = catalog.FRAMES_PARQUET.under(run_dir)
-    frames, _ = read_table(frames_path, FRAMES_SCHEMA)
-    check_finite(frames_path, frames, [c for c in frames if not c.startswith("ms_")])
+    frames, frames_meta = read_table(frames_path, FRAMES_SCHEMA)
+    # A recording imported without a ground-truth topic has NaN truth columns by design;
+    # anywhere else a non-finite value is a damaged table.
+    no_truth = frames_meta.get("recording") is not None and frames_meta.get("truth") is None
+    checked = (
+        ["frame", "stamp_ns", "time"]
+        if no_truth
+        else [c for c in frames if not c.startswith("ms_")]
+    )
+    check_finite(frames_path, frames, checked)
     if frames["frame"].size == 0:
         raise ArtifactError(f"{frames_path}: no frames")
     calibration = read_calibration(catalog.CALIBRATION_JSON.under(run_dir))

@@ -19,7 +19,7 @@ CAL, FRAMES, TRUTH, MANIFEST = (
     "truth.parquet",
     "manifest.json",
 )
-MCAP = "images.bag/images.bag.mcap"
+MCAP = "images/images_0.mcap"
 MEASURE = ("measure", "-q", *SHORT)
 RENDER = ("render", "-q", *SHORT)
 
@@ -116,18 +116,18 @@ CASES: list[Case] = [
         True,
     ),
     Case("calibration-missing", mut.remove(CAL), MEASURE, True),
-    # images.bag -> measure
+    # images/ -> measure
     Case("images-pixels-flipped", mut.flip_bytes(MCAP), MEASURE),
     Case("images-record-length", mut.mcap_record_length(MCAP), MEASURE, True),
     Case("images-truncated", mut.truncate(MCAP, 0.3), MEASURE, True),
     Case(
         "images-metadata-garbage",
-        mut.write_bytes("images.bag/metadata.yaml", b": : ["),
+        mut.write_bytes("images/metadata.yaml", b": : ["),
         MEASURE,
         True,
     ),
-    Case("images-stray-file", mut.add_file("images.bag/extra.mcap", b"x"), MEASURE),
-    Case("images-missing", mut.remove("images.bag"), MEASURE, True),
+    Case("images-stray-file", mut.add_file("images/extra.mcap", b"x"), MEASURE),
+    Case("images-missing", mut.remove("images"), MEASURE, True),
     # the command line
     Case("algorithm-not-a-class", None, (*MEASURE, "--algorithm", "builtins:dict")),
     Case("algorithm-not-callable", None, (*MEASURE, "--algorithm", "math:pi")),

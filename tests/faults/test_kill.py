@@ -19,9 +19,9 @@ from capturekit.io.atomic import FAULT_ENV, commit_points, recover_run_folder
 from capturekit.io.manifest import read_manifest, sha256_file
 from tests.faults.conftest import SHORT, run_cli
 
-MEASURE_OUTPUTS = ["measurements.parquet", "vision.bag"]
+MEASURE_OUTPUTS = ["measurements.parquet", "vision"]
 RENDER_OUTPUTS = [
-    "images.bag",
+    "images",
     "frames.parquet",
     "png/frame00000_left_clean.png",
     "png/frame00000_left_noisy.png",
@@ -29,7 +29,7 @@ RENDER_OUTPUTS = [
 MEASURE_ARGS = ("measure", "-q", *SHORT, "--algorithm", "paper")
 RENDER_ARGS = ("render", "-q", *SHORT, "--set", "scenario.seed=7", "--png", "0", "--workers", "2")
 # render's points take ~10 s each: two in the default suite, the others marked slow
-_FAST_RENDER = ("staged", "rename:images.bag")
+_FAST_RENDER = ("staged", "rename:images")
 MATRIX = [
     pytest.param("measure", p, MEASURE_ARGS, id=f"measure-{p}")
     for p in commit_points(MEASURE_OUTPUTS)

@@ -37,7 +37,7 @@ def test_stage_streams_row_groups_with_the_same_content(tmp_path, monkeypatch) -
     assert pq.ParquetFile(many.truth_path).num_row_groups == 4
     assert pq.ParquetFile(one.truth_path).num_row_groups == 1
     assert content_sha256(many.truth_path) == content_sha256(one.truth_path)
-    bag = "truth.bag/truth.bag.mcap"  # the same messages in the same order: the same bytes
+    bag = "truth/truth_0.mcap"  # the same messages in the same order: the same bytes
     assert (tmp_path / "many" / bag).read_bytes() == (tmp_path / "one" / bag).read_bytes()
 
 

@@ -57,8 +57,10 @@ def _r2_errors(run, all_ok=True):
     return np.linalg.norm(m - t, axis=1)[ok], int((~ok).sum())
 
 
-def test_measure_undistorts_the_images(distorted_run, tmp_path):
+def test_measure_undistorts_the_images(distorted_run, tmp_path, monkeypatch):
     import shutil
+
+    from capturekit.io.verify import NO_VERIFY_ENV
 
     sc, src = distorted_run
     run = tmp_path / "run"
@@ -73,6 +75,8 @@ def test_measure_undistorts_the_images(distorted_run, tmp_path):
     for side in ("left", "right"):
         data["intrinsics"][side]["dist"] = [0.0] * 5
     path.write_text(json.dumps(data))
+    # The calibration is edited on purpose: its checksum no longer matches the manifest.
+    monkeypatch.setenv(NO_VERIFY_ENV, "1")
     measure(MeasureConfig(sc, run, "subpixel", quiet=True))
     raw, rejected = _r2_errors(run, all_ok=False)
     worst = raw.max() if raw.size else float("nan")
