@@ -16,8 +16,6 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -29,7 +27,6 @@ from capturekit.core.gnc.control import (
     ChaserController,
     JointHold,
     Navigator,
-    NavState,
     RigidState,
     StraightLineGuidance,
     TargetController,
@@ -39,307 +36,37 @@ from capturekit.core.gnc.control import (
 from capturekit.core.mission.truth import TruthTrajectory
 from capturekit.core.spatial.frames import (
     FloatArray,
-    Mat3,
     Vec3,
-    cross3,
     cross_vec3,
     invert_transform,
     mat3_array,
-    mat3_from_rotvec,
     mat3_t_vec,
     mat3_tuple,
     mat3_vec,
     quat_wxyz_from_rotation,
-    rotation_from_euler_zyx_deg,
-    transform,
 )
 from capturekit.core.spatial.geometry import target_support_frames
 from capturekit.errors import ScenarioError
-from capturekit.sim.models import Models, build_models, free_joint_positions
+from capturekit.sim import momentum
+from capturekit.sim.hooks import ArmServo, ProgressCallback, Sampler, StepMonitor
+from capturekit.sim.initial_state import set_initial_state
+from capturekit.sim.models import Models, build_models
+from capturekit.sim.momentum import (
+    add_impulse,
+    free_joint_rotation,
+    project_rigid_body,
+    rigid_state,
+    spatial_momentum_about_origin,
+)
+from capturekit.sim.records import RunLog, SimulationResult, StreamedRun
+from capturekit.sim.resources import check_resources
 
 log = logging.getLogger(__name__)
-
-ProgressCallback = Callable[[int, int], None]
-
-
-class Sampler(Protocol):
-    """A sensor sampled from the truth at its own rate (e.g. the cameras in the loop).
-
-    ``sample`` gets the DART positions of both skeletons (root rotation vector, root
-    position, then the joints) before the GNC instant at the same step.
-    """
-
-    rate_hz: float
-
-    def sample(self, time_s: float, chaser_q: FloatArray, target_q: FloatArray) -> None: ...
-
-
-class ArmServo(Protocol):
-    """The arm's controller in the loop (``sim.arm_control.ArmController``)."""
-
-    def on_nav(self, nav: NavState) -> None:
-        """Each GNC step's navigation state."""
-        ...
-
-    def torques(self, time_s: float, q: FloatArray, dq: FloatArray) -> FloatArray:
-        """Joint torques (6,) from the chaser's 12 positions and velocities."""
-        ...
-
-    def base_feedforward(self) -> tuple[FloatArray, FloatArray]:
-        """(force, torque) to add to the base command, base axes."""
-        ...
-
-
-class StepMonitor(Protocol):
-    """Called after every DART step (``sim.contacts.ContactMonitor``)."""
-
-    def after_step(self, time_s: float) -> None: ...
 
 
 STREAM_BLOCK_ROWS = 32_768
 """Rows per block of ``Simulator.run_streamed`` (one Parquet row group each): 164 s at
 200 Hz, so the paper's 75 s run is one block, as ``run`` writes it."""
-
-
-@dataclass(frozen=True)
-class StreamedRun:
-    """What ``Simulator.run_streamed`` returns: the truth went to its sink."""
-
-    wall_time_s: float
-    steps: int
-    end_time_s: float
-
-    @property
-    def realtime_factor(self) -> float:
-        """Simulated seconds per wall-clock second."""
-        return self.end_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
-
-
-@dataclass(frozen=True)
-class SimulationResult:
-    truth: TruthTrajectory
-    wall_time_s: float
-    steps: int
-
-    @property
-    def realtime_factor(self) -> float:
-        """Simulated seconds per wall-clock second."""
-        span = float(self.truth.time_s[-1] - self.truth.time_s[0])
-        return span / self.wall_time_s if self.wall_time_s > 0 else float("inf")
-
-
-def _spatial_momentum_about_origin(
-    M: FloatArray, dq: FloatArray, root_position: FloatArray
-) -> FloatArray:
-    """[L about Σ_O2's origin; P] of a skeleton from its root rows of M·q̇."""
-    g = M[:6] @ dq  # [L about the root origin; P], world axes
-    return np.concatenate([g[:3] + cross3(root_position, g[3:]), g[3:]])
-
-
-def _project_root_twist(
-    M: FloatArray, dq: FloatArray, root_position: Sequence[float], h_world: Sequence[float]
-) -> FloatArray:
-    """Root twist changed so that the skeleton's momentum about the origin is ``h_world``.
-
-    Solves M[:6, :6] Δ = e for the root twist change Δ, e the momentum residual about the
-    root origin. M[:6, :6] is the locked system's spatial inertia about the root origin,
-
-        [[I_o, m[r]×], [m[r]×ᵀ, m·1]],   r = CM − root origin,  I_o = I_c − m[r]×²,
-
-    whose inverse is closed-form: Δω = I_c⁻¹ (e_L − r × e_P), Δv = e_P / m + r × Δω. That
-    needs one symmetric 3×3 inverse (cofactors, on plain floats) instead of a 6×6 LU, and is
-    the same solve: ~5 µs a call against ~9 µs for np.linalg.solve and its array plumbing.
-    """
-    g = (M[:6] @ dq).tolist()  # [L about the root origin; P], world axes
-    # I_o, and the first moment c = m·r from the top-right block m[r]×.
-    rows = M[:3, :6].tolist()
-    (i00, i01, i02, _, _, cy), (_, i11, i12, cz, _, _), (_, _, i22, _, cx, _) = rows
-    m = M[3, 3]
-    px, py, pz = root_position
-    hlx, hly, hlz, hpx, hpy, hpz = h_world
-    # Residual e = [h_L − p × h_P (about the root origin); h_P] − g.
-    ex = hpx - g[3]
-    ey = hpy - g[4]
-    ez = hpz - g[5]
-    bx = hlx - (py * hpz - pz * hpy) - g[0] - (cy * ez - cz * ey) / m
-    by = hly - (pz * hpx - px * hpz) - g[1] - (cz * ex - cx * ez) / m
-    bz = hlz - (px * hpy - py * hpx) - g[2] - (cx * ey - cy * ex) / m
-    # I_c = I_o − ((c·c)·1 − c cᵀ) / m, the locked inertia about the CM.
-    a00 = i00 - (cy * cy + cz * cz) / m
-    a11 = i11 - (cx * cx + cz * cz) / m
-    a22 = i22 - (cx * cx + cy * cy) / m
-    a01 = i01 + cx * cy / m
-    a02 = i02 + cx * cz / m
-    a12 = i12 + cy * cz / m
-    k00 = a11 * a22 - a12 * a12
-    k01 = a02 * a12 - a01 * a22
-    k02 = a01 * a12 - a02 * a11
-    k11 = a00 * a22 - a02 * a02
-    k12 = a01 * a02 - a00 * a12
-    k22 = a00 * a11 - a01 * a01
-    det = a00 * k00 + a01 * k01 + a02 * k02
-    wx = (k00 * bx + k01 * by + k02 * bz) / det
-    wy = (k01 * bx + k11 * by + k12 * bz) / det
-    wz = (k02 * bx + k12 * by + k22 * bz) / det
-    out = dq.copy()
-    d = out[:6].tolist()
-    out[:6] = (
-        d[0] + wx,
-        d[1] + wy,
-        d[2] + wz,
-        d[3] + (ex + cy * wz - cz * wy) / m,
-        d[4] + (ey + cz * wx - cx * wz) / m,
-        d[5] + (ez + cx * wy - cy * wx) / m,
-    )
-    return out
-
-
-def _project_rigid_body(
-    R_o2_from_base: Mat3,
-    inertia_body_inv: Mat3,
-    mass: float,
-    position: Sequence[float],
-    h_world: Sequence[float],
-) -> list[float]:
-    """Twist of a single rigid body (origin at its CM) with momentum ``h_world``."""
-    hl = h_world[:3]
-    hp = h_world[3:]
-    p_x_hp = cross_vec3(position, hp)
-    L_cm = (hl[0] - p_x_hp[0], hl[1] - p_x_hp[1], hl[2] - p_x_hp[2])
-    omega = mat3_vec(R_o2_from_base, mat3_vec(inertia_body_inv, mat3_t_vec(R_o2_from_base, L_cm)))
-    return [*omega, hp[0] / mass, hp[1] / mass, hp[2] / mass]
-
-
-def _free_joint_rotation(rotvec: Sequence[float]) -> Mat3:
-    """The body rotation DART derives from FreeJoint positions (``math::expMapRot``).
-
-    Replaces ``getWorldTransform().rotation()`` in the loop (~3 µs a call, twice a step).
-    Below θ = 1e-3 DART uses I + [r]× + ½[r]×², off the exact map by up to θ³/6 ≈ 2e-10;
-    that branch is kept so that the loop sees the same frames as DART's bodies.
-    """
-    x, y, z = rotvec
-    if x * x + y * y + z * z >= 1e-6:  # θ ≥ 1e-3: Rodrigues, as DART (to rounding)
-        return mat3_from_rotvec(rotvec)
-    hx, hy, hz = 0.5 * x, 0.5 * y, 0.5 * z
-    xy, xz, yz = hx * y, hx * z, hy * z
-    return (
-        1.0 - hy * y - hz * z, xy - z, xz + y,
-        xy + z, 1.0 - hx * x - hz * z, yz - x,
-        xz - y, yz + x, 1.0 - hx * x - hy * y,
-    )  # fmt: skip
-
-
-def _rigid_state(
-    positions: FloatArray, velocities: FloatArray, R_o2_from_body: FloatArray | None = None
-) -> RigidState:
-    """State of a FreeJoint body; its rotation from the positions unless given."""
-    if R_o2_from_body is None:
-        R_o2_from_body = Rotation.from_rotvec(positions[:3]).as_matrix()
-    return RigidState(
-        R_o2_from_body=R_o2_from_body,
-        position_xyz=positions[3:6].copy(),
-        velocity_xyz=velocities[3:6].copy(),
-        omega_xyz=velocities[:3].copy(),
-    )
-
-
-def _add_impulse(
-    h: list[float], dt: float, torque: Vec3, force: Vec3, position: Sequence[float]
-) -> list[float]:
-    """h + dt·[τ + p × f; f]: a wrench (τ about p, f) over dt, as momentum about the origin."""
-    px, py, pz = position
-    fx, fy, fz = force
-    return [
-        h[0] + dt * (torque[0] + (py * fz - pz * fy)),
-        h[1] + dt * (torque[1] + (pz * fx - px * fz)),
-        h[2] + dt * (torque[2] + (px * fy - py * fx)),
-        h[3] + dt * fx,
-        h[4] + dt * fy,
-        h[5] + dt * fz,
-    ]
-
-
-BYTES_PER_STEP = 6_100
-"""Peak memory per control step of a simulation: the run log, the truth table and its
-writers. Measured: ``/usr/bin/time -v capturekit simulate`` at 200 Hz, 20 s against 80 s,
-235 MB against 308 MB of peak RSS, 73 MB for 12,000 steps."""
-MEMORY_SHARE = 0.8
-"""The share of the machine's available memory one simulation may plan to use."""
-
-
-def available_memory_bytes() -> int | None:
-    """MemAvailable of /proc/meminfo (Linux), or None where unknown."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-def check_resources(n_steps: int, available: int | None = None) -> None:
-    """ScenarioError before any work where ``n_steps`` control steps would need more
-    memory than the machine has available (each key is in range, their product is not)."""
-    available = available_memory_bytes() if available is None else available
-    need = n_steps * BYTES_PER_STEP
-    if available is not None and need > MEMORY_SHARE * available:
-        raise ScenarioError(
-            f"simulation.duration_s × simulation.control_rate_hz: {n_steps:,} control steps "
-            f"need about {need / 1e9:.1f} GB, more than {MEMORY_SHARE:.0%} of the "
-            f"{available / 1e9:.1f} GB available; shorten the run or lower the rate"
-        )
-
-
-@dataclass
-class _RunLog:
-    """The hot loop's per-row logs (lists, appended to in place), stacked once at the end."""
-
-    qc: list[FloatArray] = field(default_factory=list)
-    dqc: list[FloatArray] = field(default_factory=list)
-    qt: list[list[float]] = field(default_factory=list)
-    dqt: list[list[float]] = field(default_factory=list)
-    link6: list[FloatArray] = field(default_factory=list)
-    hc: list[list[float]] = field(default_factory=list)
-    ht: list[list[float]] = field(default_factory=list)
-    cmd: list[tuple[float, ...]] = field(default_factory=list)  # base f, τ (body); joints; target
-
-    def take(self, final: bool) -> tuple[FloatArray, ...]:
-        """The rows logged so far as ``stacked`` gives them, and the logs emptied: every
-        row has its command, but for the run's last row (``final``), whose command is zero."""
-        n_cmd = len(self.cmd)
-        out = self.stacked(n_cmd) if final else self._stacked_rows(n_cmd)
-        for rows in (self.qc, self.dqc, self.qt, self.dqt, self.link6, self.hc, self.ht):
-            rows.clear()
-        self.cmd.clear()
-        return out
-
-    def _stacked_rows(self, n: int) -> tuple[FloatArray, ...]:
-        return (
-            np.array(self.qc, dtype=float),
-            np.array(self.dqc, dtype=float),
-            np.array(self.qt, dtype=float),
-            np.array(self.dqt, dtype=float),
-            np.array(self.link6, dtype=float),
-            np.array(self.hc, dtype=float) + np.array(self.ht, dtype=float),
-            np.asarray(self.cmd, dtype=float).reshape(n, 15),
-        )
-
-    def stacked(self, n_steps: int) -> tuple[FloatArray, ...]:
-        """(qc, dqc, qt, dqt, link6, total momentum, commands) as arrays of n_steps + 1 rows
-        (the commands' last row, after the last step, is zero)."""
-        cmd_rows = np.zeros((n_steps + 1, 6 + 6 + 3))
-        cmd_rows[:n_steps] = np.asarray(self.cmd, dtype=float).reshape(n_steps, 15)
-        return (
-            np.array(self.qc, dtype=float),
-            np.array(self.dqc, dtype=float),
-            np.array(self.qt, dtype=float),
-            np.array(self.dqt, dtype=float),
-            np.array(self.link6, dtype=float),
-            np.array(self.hc, dtype=float) + np.array(self.ht, dtype=float),
-            cmd_rows,
-        )
 
 
 class Simulator:
@@ -364,7 +91,7 @@ class Simulator:
         self.scenario = scenario
         self.samplers = list(samplers)
         self.models: Models = build_models(scenario)
-        self._set_initial_state()
+        set_initial_state(scenario, self.models)
         m = self.models
         frames = target_support_frames(scenario.target)
         self.T_target_from_r2 = frames.T_points_from_r2
@@ -404,36 +131,12 @@ class Simulator:
         target_I = m.target_body.getInertia().getMoment()
         self.target_controller = TargetController(scenario.target, target_I)
 
-    def _set_initial_state(self) -> None:
-        sc, m = self.scenario, self.models
-        ci, ti = sc.chaser.initial, sc.target.initial
-        q = np.zeros(12)
-        q[:6] = free_joint_positions(
-            transform(rotation_from_euler_zyx_deg(ci.attitude_deg).as_matrix(), ci.position)
-        )
-        q[6:] = np.radians(sc.chaser.arm.initial_joint_angles_deg)
-        m.chaser.setPositions(q)
-        omega = np.radians(ci.rate_deg_s)
-        # Eq. 45 gives the velocity of the chaser's CM: the base moves so that, with the arm
-        # rigid and the base turning at ω, the system CM has that velocity.
-        com_offset = m.chaser.getCOM() - np.asarray(ci.position, dtype=float)
-        dq = np.zeros(12)
-        dq[:3] = omega
-        dq[3:6] = np.asarray(ci.velocity, dtype=float) - cross3(omega, com_offset)
-        m.chaser.setVelocities(dq)
-        m.target.setPositions(
-            free_joint_positions(
-                transform(rotation_from_euler_zyx_deg(ti.attitude_deg).as_matrix(), ti.position)
-            )
-        )
-        m.target.setVelocities(np.concatenate([np.radians(ti.rate_deg_s), ti.velocity]))
-
     def states(self) -> tuple[RigidState, RigidState]:
         """Current truth of the base and the target."""
         m = self.models
         return (
-            _rigid_state(m.chaser.getPositions(), m.chaser.getVelocities()),
-            _rigid_state(m.target.getPositions(), m.target.getVelocities()),
+            rigid_state(m.chaser.getPositions(), m.chaser.getVelocities()),
+            rigid_state(m.target.getPositions(), m.target.getVelocities()),
         )
 
     def run(self, progress: ProgressCallback | None = None) -> SimulationResult:
@@ -442,7 +145,7 @@ class Simulator:
         n_steps = round(sim.duration_s * sim.control_rate_hz)
         check_resources(n_steps)
         samplers = self._samplers_by_period()
-        log = _RunLog()
+        log = RunLog()
         wall = self._hot_loop(n_steps, samplers, log, progress)
         if progress is not None:
             progress(n_steps, n_steps)
@@ -466,14 +169,14 @@ class Simulator:
         dt_ctrl = 1.0 / sim.control_rate_hz
         first_row = [0]
 
-        def flush(log: _RunLog, final: bool) -> None:
+        def flush(log: RunLog, final: bool) -> None:
             arrays = log.take(final)
             rows = arrays[0].shape[0]
             t = np.arange(first_row[0], first_row[0] + rows, dtype=float) * dt_ctrl
             sink(self._truth(t, *arrays))
             first_row[0] += rows
 
-        log = _RunLog()
+        log = RunLog()
         wall = self._hot_loop(n_steps, self._samplers_by_period(), log, progress, flush, block_rows)
         flush(log, True)
         if progress is not None:
@@ -499,9 +202,9 @@ class Simulator:
         self,
         n_steps: int,
         samplers: list[tuple[int, Sampler]],
-        log: _RunLog,
+        log: RunLog,
         progress: ProgressCallback | None,
-        flush: Callable[[_RunLog, bool], None] | None = None,
+        flush: Callable[[RunLog, bool], None] | None = None,
         block_rows: int = 0,
     ) -> float:
         """The hot loop: every control step of the run, logged into ``log``; returns the
@@ -537,7 +240,7 @@ class Simulator:
         set_chaser_f, set_target_f = chaser.setForces, target.setForces
         set_chaser_dq, set_target_dq = chaser.setVelocities, target.setVelocities
         link6_transform = m.links[5].getTransform  # = getWorldTransform, at half the cost
-        project_root_twist = _project_root_twist  # the module's, so tests can replace it
+        project_root_twist = momentum.project_root_twist  # looked up here: tests replace it
         joint_torques = self.joint_hold.torques
         arm, monitor = self.arm_controller, self.contact_monitor
         last_contacts = m.world.getLastCollisionResult
@@ -549,12 +252,12 @@ class Simulator:
 
         qc, dqc = chaser_q(), chaser_dq()
         qt_l, dqt_l = target_q().tolist(), target.getVelocities().tolist()
-        h_c = _spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
-        h_t = _spatial_momentum_about_origin(
+        h_c = spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
+        h_t = spatial_momentum_about_origin(
             target.getMassMatrix(), np.array(dqt_l), np.array(qt_l[3:6])
         ).tolist()
         qc_l = qc.tolist()
-        R_t = _free_joint_rotation(qt_l[:3])
+        R_t = free_joint_rotation(qt_l[:3])
         force_b: Sequence[float] = [0.0, 0.0, 0.0]
         torque_b: Sequence[float] = [0.0, 0.0, 0.0]
         tau_target_body: list[float] = [0.0, 0.0, 0.0]
@@ -563,7 +266,7 @@ class Simulator:
         step_wrench: list[tuple[Sequence[float], Sequence[float]]] = []
         t_wall = time.perf_counter()
         for k in range(n_rows):
-            R_b = _free_joint_rotation(qc_l[:3])
+            R_b = free_joint_rotation(qc_l[:3])
             log_qc.append(qc)
             log_dqc.append(dqc)
             log_qt.append(qt_l)
@@ -582,8 +285,8 @@ class Simulator:
                 # turns a rounding-level change of its input into ~1e-9 N of command. At
                 # 1 step in 20 the slower calls cost ~1 µs a step.
                 R_b_dart = m.base.getWorldTransform().rotation()
-                base_state = _rigid_state(qc, dqc, R_b_dart)
-                target_state = _rigid_state(np.array(qt_l), np.array(dqt_l))
+                base_state = rigid_state(qc, dqc, R_b_dart)
+                target_state = rigid_state(np.array(qt_l), np.array(dqt_l))
                 nav = self.navigator.update(k * dt_ctrl, base_state, target_state)
                 cmd = self.controller.command(nav)
                 if arm is not None:
@@ -643,24 +346,24 @@ class Simulator:
                 set_target_f(gen_t)
                 # Momentum changes by the external impulse, about Σ_O2's origin; the base
                 # moves little in one step, so the lever arm is that at the step's start.
-                h_c = _add_impulse(h_c, dt, tau_c, f_c, qc_l[3:6])
-                h_t = _add_impulse(h_t, dt, tau_t, f_t, qt_l[3:6])
+                h_c = add_impulse(h_c, dt, tau_c, f_c, qc_l[3:6])
+                h_t = add_impulse(h_t, dt, tau_t, f_t, qt_l[3:6])
                 world_step()
                 qc = chaser_q()
                 qc_l, qt_l = qc.tolist(), target_q().tolist()
-                R_t = _free_joint_rotation(qt_l[:3])
+                R_t = free_joint_rotation(qt_l[:3])
                 if last_contacts().getNumContacts() or n_constraints():
                     # DART's constraint solver exchanged impulses between the two (contact,
                     # or the gripper's weld): its momenta are the new reference.
                     dqc = chaser_dq()
                     dqt_l = target.getVelocities().tolist()
-                    h_c = _spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
-                    h_t = _spatial_momentum_about_origin(
+                    h_c = spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
+                    h_t = spatial_momentum_about_origin(
                         target.getMassMatrix(), np.array(dqt_l), np.array(qt_l[3:6])
                     ).tolist()
                 else:
                     dqc = project_root_twist(chaser_M(), chaser_dq(), qc_l[3:6], h_c)
-                    dqt_l = _project_rigid_body(R_t, target_I_inv, m_target, qt_l[3:6], h_t)
+                    dqt_l = project_rigid_body(R_t, target_I_inv, m_target, qt_l[3:6], h_t)
                     set_chaser_dq(dqc)
                     set_target_dq(dqt_l)
                 if monitor is not None:

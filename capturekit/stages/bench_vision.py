@@ -41,7 +41,7 @@ from capturekit.io.verify import guarded
 from capturekit.stages._common import check_inputs, record_stage
 
 if TYPE_CHECKING:
-    from capturekit.vision.algorithms import FrameInfo, VisionContext
+    from capturekit.vision.interface import FrameInfo, VisionContext
     from capturekit.vision.sweep import BinScore
 
 log = logging.getLogger(__name__)

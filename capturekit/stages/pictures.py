@@ -45,7 +45,7 @@ from capturekit.vision.context import vision_context
 if TYPE_CHECKING:
     from collections.abc import Generator
 
-    from capturekit.vision.algorithms import Algorithm
+    from capturekit.vision.interface import Algorithm
 
 log = logging.getLogger(__name__)
 

@@ -1,11 +1,11 @@
 """Vision in the closed loop: the stereo pair rendered and measured at each vision instant.
 
 ``VisionSource`` composes the render layer (``render.worker``: the offline stage's images)
-and the vision layer (``vision.algorithms`` and ``vision.context``: the offline stage's
-context, undistortion and per-frame knowledge), so it lives here, above both; the
-delivery after the latency is ``sim.sensors.DelayedSource``'s. Pairs render in worker
-processes while the simulation runs on; they are measured in image order in this
-process, since the algorithms track from frame to frame. ``recorded_source`` reads a
+and the vision layer (``vision.algorithms``, ``vision.interface`` and ``vision.context``:
+the offline stage's context, undistortion and per-frame knowledge), so it lives here,
+above both; the delivery after the latency is ``sim.sensors.DelayedSource``'s. Pairs
+render in worker processes while the simulation runs on; they are measured in image order
+in this process, since the algorithms track from frame to frame. ``recorded_source`` reads a
 recorded run's tables for ``sim.sensors.RecordedSource``.
 """
 
@@ -33,7 +33,7 @@ from capturekit.io.parquet import read_table
 from capturekit.sim.sensors import DelayedSource, RecordedSource, VisionSample, recorded_errors
 
 if TYPE_CHECKING:
-    from capturekit.vision.algorithms import Algorithm
+    from capturekit.vision.interface import Algorithm
 
 log = logging.getLogger(__name__)
 

@@ -63,11 +63,8 @@ class SimulateResult:
 
 def simulate(config: SimulateConfig) -> SimulateResult:
     """Run the ground-truth approach and write truth.parquet, truth.bag and the manifest."""
-    from capturekit.sim.engine import (  # dartpy: heavy, imported only here
-        STREAM_BLOCK_ROWS,
-        Simulator,
-        check_resources,
-    )
+    from capturekit.sim.engine import STREAM_BLOCK_ROWS, Simulator  # dartpy: heavy, only here
+    from capturekit.sim.resources import check_resources
 
     scenario, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     t_start = time.perf_counter()

@@ -9,67 +9,22 @@ name a class as ``--algorithm package.module:ClassName`` without editing capture
 from __future__ import annotations
 
 import importlib
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
-from typing import Protocol
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.measurement import MeasurementStatus, PoseNoise, SupportMeasurement
-from capturekit.core.camera.pinhole import project
 from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.sensing import Acquisition
-from capturekit.core.spatial.frames import FloatArray
 from capturekit.core.target.support import frames_from_corner_points
 from capturekit.errors import CaptureKitError, DegenerateGeometryError, ScenarioError
 from capturekit.vision import acquire, steps
+from capturekit.vision.interface import Algorithm, FrameInfo, VisionContext
+from capturekit.vision.pose import NEXT_VERTEX, Timer, in_image, pose_from_corners
 from capturekit.vision.refine import check_edge_points, refine_line_arrays
 from capturekit.vision.steps import Line, NotRecognisedError
 from capturekit.vision.walls import Illumination, front_face_offsets
-
-
-@dataclass(frozen=True)
-class VisionContext:
-    """What an algorithm knows before the first frame."""
-
-    calibration: StereoCalibration
-    width_px: int
-    height_px: int
-    # Operator's reference points (Section 4.2.4), left and right image: Pr1 inside the
-    # triangle, Pr2 on the panel.
-    pr1_left: FloatArray
-    pr2_left: FloatArray
-    pr1_right: FloatArray
-    pr2_right: FloatArray
-    bar_thickness_m: float
-    centre_triangle_xyz: FloatArray  # Q1, Q2, Q3 in the target body frame (size check)
-    # |P1P2|, |P3P4|, |P5P6|: the outer-to-inner corner distances of the true frame (check).
-    corner_pair_distances_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
-    # The lighting the chaser knows at the first frame (None: no side-wall correction).
-    illumination: Illumination | None = None
-    # "auto": the support is found in the images (vision.acquire), Pr1/Pr2 unused.
-    acquisition: Acquisition = Acquisition.OPERATOR
-    # The model check: P1–P6 of the support's model in Σ_R2 (NaN: no check).
-    corners_r2_xyz: FloatArray = field(default_factory=lambda: np.full((6, 3), np.nan))
-
-
-@dataclass(frozen=True)
-class FrameInfo:
-    """What the chaser knows at an image's time besides the images: the Sun's direction in
-    Σ_R1 (from its attitude determination and the ephemeris)."""
-
-    sun_direction_r1: FloatArray | None = None
-
-
-class Algorithm(Protocol):
-    """One stereo pair in, one measurement out; may track state between frames."""
-
-    def measure(
-        self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
-    ) -> SupportMeasurement: ...
-
 
 AlgorithmFactory = Callable[[VisionContext], Algorithm]
 REGISTRY: dict[str, AlgorithmFactory] = {}
@@ -99,189 +54,7 @@ def get_algorithm(name: str) -> AlgorithmFactory:
     raise ScenarioError(f"--algorithm {name}: unknown (registered: {', '.join(sorted(REGISTRY))})")
 
 
-class _Timer:
-    def __init__(self) -> None:
-        self.ms: dict[str, float] = {}
-        self._t = time.perf_counter()
-
-    def lap(self, step: str) -> None:
-        now = time.perf_counter()
-        self.ms[step] = self.ms.get(step, 0.0) + (now - self._t) * 1e3
-        self._t = now
-
-
-def _in_image(uv: np.ndarray, w: int, h: int, margin: float = 2.0) -> bool:
-    """All points more than ``margin`` px inside the image (False if any is NaN)."""
-    # Bounds of the (6, 2) points against the limits: the same test as comparing every
-    # point, in four scalar comparisons (a NaN makes min and max NaN, and fails them).
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
-    return bool(
-        lo[0] > margin and hi[0] < w - 1 - margin and lo[1] > margin and hi[1] < h - 1 - margin
-    )
-
-
-_NEXT_VERTEX = [1, 2, 0]  # np.roll(Q, -1, axis=0) as an index
-
-
-def pose_from_corners(
-    ctx: VisionContext,
-    uv_left: np.ndarray,
-    uv_right: np.ndarray,
-    thickness_correction: bool,
-    timer: _Timer,
-    check_bar_widths: bool = False,
-    inner_only: bool = False,
-    max_residual: float = float("inf"),
-    noise: PoseNoise | None = None,
-) -> SupportMeasurement:
-    """Triangulation (Eqs. 9–11), frames (Eqs. 18–31) and geometric sanity checks: the
-    centre triangle's size always; the bars' widths (outer and inner corners as far apart as
-    on the true frame, within 50 %) on request — the paper's method as published has only
-    the first, and its Hough lines miss the second often (docs/vision.md).
-
-    ``inner_only``: the outer corners are outside the images (close range); they are
-    rebuilt from the inner triangle and the support's known bar width.
-
-    ``max_residual``: the model check (``_model_residual``), when the context has the
-    model's corners: a pose whose corners lie farther from the model's than this fraction
-    of the bars' width in the images (the median outer-to-inner corner distance, px) is
-    ``degenerate``. A line on a wrong edge moves corners by about a bar width; noise moves
-    them by a fraction of a pixel, at any range.
-    """
-    cal = ctx.calibration
-    try:
-        P = triangulate(cal.C_left, cal.C_right, uv_left, uv_right)
-    except np.linalg.LinAlgError:
-        return SupportMeasurement(
-            MeasurementStatus.DEGENERATE, timings_ms=timer.ms, detail="no stereo depth"
-        )
-    front = np.zeros(3)  # the front faces' offset from the centre plane
-    if inner_only:
-        P = outer_from_inner(P, ctx.corner_pair_distances_m)
-    timer.lap("triangulate")
-    try:
-        frames = frames_from_corner_points(P)
-        if thickness_correction:
-            # The cameras see the bars' front faces, half a thickness in front of the centre
-            # plane on which P1–P6 are defined: move the points back along the normal.
-            shift = 0.5 * ctx.bar_thickness_m * frames.T_points_from_r2[:3, 0]
-            P = P + shift[None, :]
-            front = -shift
-            # One shift of all six points moves both frames by it and turns neither: the
-            # frames of the moved points, without computing Eqs. 18–31 again.
-            frames = frames.translated(shift)
-    except DegenerateGeometryError as exc:
-        return SupportMeasurement(
-            MeasurementStatus.DEGENERATE, timings_ms=timer.ms, detail=str(exc)
-        )
-    # Never a wrong pose: the reconstructed centre triangle must have the support's size.
-    Q = frames.centre_triangle_xyz
-    Q_true = ctx.centre_triangle_xyz
-    sides = np.linalg.norm(Q - Q[_NEXT_VERTEX], axis=1)
-    sides_true = np.linalg.norm(Q_true - Q_true[_NEXT_VERTEX], axis=1)
-    worst = float(np.max(np.abs(sides / sides_true - 1.0)))
-    # … and its bars their width: outer and inner corners as far apart as on the frame.
-    pairs = np.linalg.norm(P[0::2] - P[1::2], axis=1)
-    pair_error = np.abs(pairs / ctx.corner_pair_distances_m - 1.0)
-    worst_pair = float(np.max(pair_error)) if np.isfinite(pair_error).all() else 0.0
-    residual = _model_residual(ctx, frames.T_points_from_r2, front, uv_left, uv_right, inner_only)
-    bar_px = float(
-        np.median(
-            np.linalg.norm(
-                np.concatenate([uv_left[0::2] - uv_left[1::2], uv_right[0::2] - uv_right[1::2]]),
-                axis=1,
-            )
-        )
-    )
-    timer.lap("frames")
-    if residual > max_residual * bar_px:
-        return SupportMeasurement(
-            MeasurementStatus.DEGENERATE,
-            corners_left_uv=uv_left,
-            corners_right_uv=uv_right,
-            timings_ms=timer.ms,
-            detail=f"corners {residual:.1f} px from the model's",
-            residual_px=residual,
-        )
-    if check_bar_widths and worst_pair > 0.5:
-        return SupportMeasurement(
-            MeasurementStatus.DEGENERATE,
-            corners_left_uv=uv_left,
-            corners_right_uv=uv_right,
-            timings_ms=timer.ms,
-            detail=f"bar widths off by {worst_pair:.0%}",
-        )
-    if worst > 0.1:
-        return SupportMeasurement(
-            MeasurementStatus.DEGENERATE,
-            corners_left_uv=uv_left,
-            corners_right_uv=uv_right,
-            timings_ms=timer.ms,
-            detail=f"triangle sides off by {worst:.0%}",
-        )
-    return SupportMeasurement(
-        MeasurementStatus.OK,
-        frames.T_points_from_r2,
-        frames.T_points_from_cap,
-        uv_left,
-        uv_right,
-        P,
-        timer.ms,
-        residual_px=residual,
-        covariance=(
-            noise.covariance(frames.T_points_from_r2)
-            if noise is not None
-            else np.full((6, 6), np.nan)
-        ),
-    )
-
-
-def _model_residual(
-    ctx: VisionContext,
-    T_r1_from_r2: FloatArray,
-    shift_xyz: FloatArray,
-    uv_left: np.ndarray,
-    uv_right: np.ndarray,
-    inner_only: bool,
-) -> float:
-    """Largest pixel distance between the measured corners and the model's, placed at the
-    measured pose and moved as the measured points were (``shift_xyz``: the front faces).
-
-    Eqs. 18–31 build the pose from a few midpoints and differences of P1–P6; a wrong edge
-    in one image or a line on a wrong feature moves the corners off the model's shape, which
-    the size checks allow for up to 10 % and this check does not.
-    """
-    M = ctx.corners_r2_xyz
-    if not np.isfinite(M).all():
-        return float("nan")
-    P = M @ T_r1_from_r2[:3, :3].T + T_r1_from_r2[:3, 3] + shift_xyz
-    rows = slice(1, None, 2) if inner_only else slice(None)
-    cal = ctx.calibration
-    d = [
-        np.linalg.norm(project(C, P[rows]) - uv[rows], axis=1)
-        for C, uv in ((cal.C_left, uv_left), (cal.C_right, uv_right))
-    ]
-    return float(np.max(np.concatenate(d)))
-
-
 _OUTER_LINES = np.array([name.endswith("outer") for name in steps.LINE_NAMES])
-
-
-def outer_from_inner(P: np.ndarray, pair_distances_m: np.ndarray) -> np.ndarray:
-    """P1–P6 with the outer corners P1, P3, P5 rebuilt from the inner ones P2, P4, P6.
-
-    The inner, centre-line and outer triangles of a frame of bars of constant width are
-    parallel offsets of one another: each outer corner lies on the inner triangle's outward
-    angle bisector, at the known outer-to-inner distance w / sin(α/2).
-    """
-    inner = P[1::2]
-    out = P.copy()
-    for k in range(3):
-        e1 = inner[(k + 1) % 3] - inner[k]
-        e2 = inner[(k + 2) % 3] - inner[k]
-        bisector = e1 / np.linalg.norm(e1) + e2 / np.linalg.norm(e2)
-        out[2 * k] = inner[k] - pair_distances_m[k] * bisector / np.linalg.norm(bisector)
-    return out
 
 
 def _reference_points(ro: Line, ri: Line, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -315,7 +88,7 @@ class _Tracked:
 
     @staticmethod
     def hough(
-        image: np.ndarray, timer: _Timer, rho_px: float, theta_deg: float
+        image: np.ndarray, timer: Timer, rho_px: float, theta_deg: float
     ) -> tuple[list[Line], np.ndarray]:
         """The paper's chain up to the lines: median, Canny, Hough (and clustering)."""
         med = steps.median_filter(image)
@@ -327,7 +100,7 @@ class _Tracked:
         return lines, edges
 
     def detect(
-        self, image: np.ndarray, side: str, timer: _Timer, rho_px: float, theta_deg: float
+        self, image: np.ndarray, side: str, timer: Timer, rho_px: float, theta_deg: float
     ) -> tuple[dict[str, Line], np.ndarray]:
         """The paper's chain on one image: median, Canny, Hough, recognition, corners."""
         lines, edges = self.hough(image, timer, rho_px, theta_deg)
@@ -367,7 +140,7 @@ class PaperAlgorithm(_Tracked):
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> SupportMeasurement:
-        timer = _Timer()
+        timer = Timer()
         images = {"left": left, "right": right}
         houghs = {side: self.hough(images[side], timer, *self.HOUGH) for side in _SIDES}
         if self.refs["left"] is not None and self.refs["right"] is not None:
@@ -381,7 +154,7 @@ class PaperAlgorithm(_Tracked):
         self,
         images: dict[str, np.ndarray],
         houghs: dict[str, tuple[list[Line], np.ndarray]],
-        timer: _Timer,
+        timer: Timer,
     ) -> SupportMeasurement:
         """Automatic acquisition: every opening's hypotheses recognised from the Hough lines
         in each image, every left/right pair checked against the model, the best kept."""
@@ -397,7 +170,7 @@ class PaperAlgorithm(_Tracked):
                         corners = steps.corner_points(found)
                     except NotRecognisedError:
                         continue
-                    if _in_image(corners, ctx.width_px, ctx.height_px):
+                    if in_image(corners, ctx.width_px, ctx.height_px):
                         cands.append((found, corners))
             timer.lap("acquire")
             if not cands:
@@ -426,7 +199,7 @@ class PaperAlgorithm(_Tracked):
         return results[k]
 
     def _from_refs(
-        self, houghs: dict[str, tuple[list[Line], np.ndarray]], timer: _Timer
+        self, houghs: dict[str, tuple[list[Line], np.ndarray]], timer: Timer
     ) -> SupportMeasurement:
         """The paper's recognition from the reference points (the operator's, or tracked)."""
         ctx = self.ctx
@@ -445,8 +218,8 @@ class PaperAlgorithm(_Tracked):
         timer.lap("recognise")
         uv_l, uv_r = found["left"][1], found["right"][1]
         if not (
-            _in_image(uv_l, ctx.width_px, ctx.height_px)
-            and _in_image(uv_r, ctx.width_px, ctx.height_px)
+            in_image(uv_l, ctx.width_px, ctx.height_px)
+            and in_image(uv_r, ctx.width_px, ctx.height_px)
         ):
             return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
         result = pose_from_corners(
@@ -493,7 +266,7 @@ class SubpixelAlgorithm(_Tracked):
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> SupportMeasurement:
-        timer = _Timer()
+        timer = Timer()
         if self.tracks is None:
             if self.ctx.acquisition is Acquisition.AUTO:
                 return self._acquire((left, right), info, timer)
@@ -502,7 +275,7 @@ class SubpixelAlgorithm(_Tracked):
             # Both images' lines in one batch, as cheap as one image's. Each image's lines
             # are checked as if one image after the other was refined (the same outcome and
             # message), and the last frame's corners need no new check: they passed
-            # _in_image at its end.
+            # in_image at its end.
             found = self._refine((left, right), self.tracks, _SIDES, self.ITERATIONS, timer)
         if isinstance(found, SupportMeasurement):
             self.tracks = None
@@ -522,16 +295,16 @@ class SubpixelAlgorithm(_Tracked):
                 self.refs[side] = _reference_points(ro, ri, found.corners[k])
 
     def _finish(
-        self, found: _LineTracks, info: FrameInfo | None, timer: _Timer
+        self, found: _LineTracks, info: FrameInfo | None, timer: Timer
     ) -> SupportMeasurement:
         """The pose of a stereo pair's refined lines, and its checks."""
         ctx = self.ctx
         uv_l, uv_r = found.corners
         w, h = ctx.width_px, ctx.height_px
-        if not (_in_image(uv_l[1::2], w, h) and _in_image(uv_r[1::2], w, h)):
+        if not (in_image(uv_l[1::2], w, h) and in_image(uv_r[1::2], w, h)):
             return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
         # At close range the outer corners leave the images while the inner triangle stays.
-        inner_only = not (_in_image(uv_l, w, h) and _in_image(uv_r, w, h))
+        inner_only = not (in_image(uv_l, w, h) and in_image(uv_r, w, h))
         light = ctx.illumination
         if light is not None and info is not None and info.sun_direction_r1 is not None:
             light = replace(light, sun_direction_r1=np.asarray(info.sun_direction_r1, float))
@@ -551,7 +324,7 @@ class SubpixelAlgorithm(_Tracked):
         )
 
     def _acquire(
-        self, images: tuple[np.ndarray, np.ndarray], info: FrameInfo | None, timer: _Timer
+        self, images: tuple[np.ndarray, np.ndarray], info: FrameInfo | None, timer: Timer
     ) -> SupportMeasurement:
         """Automatic acquisition: each opening's hypotheses refined in each image (no
         Hough), every left/right pair's pose checked against the model, the best kept."""
@@ -563,11 +336,11 @@ class SubpixelAlgorithm(_Tracked):
                 for lines in acquire.hypotheses(opening):
                     n, c = steps.line_arrays(lines)
                     corners, parallel = steps.intersect_arrays(n[None], c[None])
-                    if parallel.any() or not _in_image(corners[0], ctx.width_px, ctx.height_px):
+                    if parallel.any() or not in_image(corners[0], ctx.width_px, ctx.height_px):
                         continue
                     one = _LineTracks(n[None], c[None], corners)
                     refined = self._refine((img,), one, (side,), self.ITERATIONS + 1, timer)
-                    if isinstance(refined, _LineTracks) and _in_image(
+                    if isinstance(refined, _LineTracks) and in_image(
                         refined.corners[0], ctx.width_px, ctx.height_px
                     ):
                         cands.append(refined)
@@ -625,7 +398,7 @@ class SubpixelAlgorithm(_Tracked):
         return corners[0], corners[1]
 
     def _start(
-        self, images: tuple[np.ndarray, np.ndarray], timer: _Timer
+        self, images: tuple[np.ndarray, np.ndarray], timer: Timer
     ) -> _LineTracks | SupportMeasurement:
         """The paper's detection and two refinements, one image after the other."""
         ctx = self.ctx
@@ -637,7 +410,7 @@ class SubpixelAlgorithm(_Tracked):
                 return SupportMeasurement(
                     MeasurementStatus.NOT_RECOGNISED, timings_ms=timer.ms, detail=f"{side}: {exc}"
                 )
-            if not _in_image(corners, ctx.width_px, ctx.height_px):
+            if not in_image(corners, ctx.width_px, ctx.height_px):
                 return SupportMeasurement(MeasurementStatus.OUT_OF_VIEW, timings_ms=timer.ms)
             n, c = steps.line_arrays(lines)
             one = _LineTracks(n[None], c[None], corners[None])
@@ -657,7 +430,7 @@ class SubpixelAlgorithm(_Tracked):
         tracks: _LineTracks,
         sides: tuple[str, ...],
         iterations: int,
-        timer: _Timer,
+        timer: Timer,
     ) -> _LineTracks | SupportMeasurement:
         """Refine the lines of each image ``iterations`` times, and intersect them."""
         n, c, corners = tracks.normals, tracks.offsets, tracks.corners
@@ -702,8 +475,8 @@ def _plausible_pairs(
         P = triangulate(cal.C_left, cal.C_right, uv_l, uv_r).reshape(len(pairs), 3, 3)
     except np.linalg.LinAlgError:
         return pairs
-    sides = np.linalg.norm(P - P[:, _NEXT_VERTEX], axis=2)
-    model = np.linalg.norm(M - M[_NEXT_VERTEX], axis=1)
+    sides = np.linalg.norm(P - P[:, NEXT_VERTEX], axis=2)
+    model = np.linalg.norm(M - M[NEXT_VERTEX], axis=1)
     keep = np.all(np.abs(sides / model - 1.0) < 0.25, axis=1)
     return [p for p, k in zip(pairs, keep, strict=True) if k]
 

@@ -24,7 +24,7 @@ from capturekit.core.spatial.geometry import (
     target_corner_points,
     target_support_frames,
 )
-from capturekit.vision.algorithms import FrameInfo, VisionContext
+from capturekit.vision.interface import FrameInfo, VisionContext
 from capturekit.vision.undistort import Undistorter
 from capturekit.vision.walls import Illumination
 

@@ -66,7 +66,7 @@ def test_recovery_rolls_forward_with_journal(tmp_path: Path) -> None:
 
 def test_resource_guard_refuses_absurd_step_counts() -> None:
     pytest.importorskip("dartpy")
-    from capturekit.sim.engine import check_resources
+    from capturekit.sim.resources import check_resources
 
     check_resources(720_000, available=23 * 10**9)  # 3600 s at 200 Hz: fits
     with pytest.raises(ScenarioError, match="simulation.duration_s × simulation.control_rate"):

@@ -121,11 +121,11 @@ def test_momentum_conserved_under_joint_torques_alone():
 def test_projection_does_not_distort_the_joint_motion(monkeypatch):
     """Against a 20× finer reference, the projected chaser is no further off than DART alone
     (the difference is DART's own O(h) integration error)."""
-    import capturekit.sim.engine as engine
+    import capturekit.sim.momentum as momentum
 
     _, ref = run_free_floating(5.0, substeps=20)
     _, projected = run_free_floating(5.0)
-    monkeypatch.setattr(engine, "_project_root_twist", lambda M, dq, p, h: dq)
+    monkeypatch.setattr(momentum, "project_root_twist", lambda M, dq, p, h: dq)
     _, plain = run_free_floating(5.0)
     err_proj = np.abs(projected.truth.joint_angles_rad - ref.truth.joint_angles_rad).max()
     err_plain = np.abs(plain.truth.joint_angles_rad - ref.truth.joint_angles_rad).max()

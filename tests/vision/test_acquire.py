@@ -71,19 +71,20 @@ def test_inconsistent_stereo_is_never_a_pose(scene, name, shift_px):
 def test_the_model_check_rejects_a_corner_off_the_model(scene):
     """Every fit (acquisition and tracking) goes through the model check: one corner moved
     by a third of a bar width (a line on a wrong edge) makes the pose degenerate."""
-    from capturekit.vision.algorithms import SubpixelAlgorithm, _Timer, pose_from_corners
+    from capturekit.vision.algorithms import SubpixelAlgorithm
+    from capturekit.vision.pose import Timer, pose_from_corners
 
     ctx = scene["ctx_auto"]
     m = get_algorithm("subpixel")(ctx).measure(*noisy_pair(scene, 60))
     assert m.ok and m.residual_px < 1.0
     uv_l, uv_r = m.corners_left_uv.copy(), m.corners_right_uv.copy()
     again = pose_from_corners(
-        ctx, uv_l, uv_r, False, _Timer(), max_residual=SubpixelAlgorithm.MAX_RESIDUAL
+        ctx, uv_l, uv_r, False, Timer(), max_residual=SubpixelAlgorithm.MAX_RESIDUAL
     )
     bar_px = float(np.linalg.norm(uv_l[0] - uv_l[1]))
     uv_l[0] += (uv_l[0] - uv_l[1]) / bar_px * (bar_px / 3.0)  # P1 outward
     moved = pose_from_corners(
-        ctx, uv_l, uv_r, False, _Timer(), max_residual=SubpixelAlgorithm.MAX_RESIDUAL
+        ctx, uv_l, uv_r, False, Timer(), max_residual=SubpixelAlgorithm.MAX_RESIDUAL
     )
     assert not moved.ok and "from the model" in moved.detail, moved.detail
     assert np.isnan(moved.T_r1_from_r2).all()

@@ -135,7 +135,7 @@ def test_side_wall_correction_removes_the_thickness_bias(scene):
 def test_outer_corners_rebuilt_from_the_inner_triangle(scene):
     from capturekit.core.spatial.frames import transform_from_pose
     from capturekit.core.spatial.geometry import target_corner_points
-    from capturekit.vision.algorithms import outer_from_inner
+    from capturekit.vision.pose import outer_from_inner
 
     P = target_corner_points(scene["scenario"].target)
     T = transform_from_pose([1.0, -2.0, 3.0], [30.0, -20.0, 70.0])
