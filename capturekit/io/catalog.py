@@ -262,7 +262,7 @@ CLOSED_LOOP_BAG = Artifact(
     "closed_loop",
     _K.ROSBAG2,
     "replay",
-    "capturekit.io.rosbag:write_closed_loop_bag",
+    "capturekit.io.rosbag_closed_loop:write_closed_loop_bag",
     "capturekit.io.rosbag:read_pose_series",
 )
 EVENTS_JSON = Artifact(

@@ -11,7 +11,7 @@ readers here subtract to give mission time back.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,35 +26,27 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from capturekit.core.mission.tf_tree import StaticFrame
 from capturekit.core.mission.truth import TruthTrajectory
 from capturekit.errors import ArtifactError
 from capturekit.io.atomic import atomic_path
-
-TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
-_T = TYPESTORE.types
-POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
-POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
-WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
-FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
-STRING = "std_msgs/msg/String"
-VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
-IMU = "sensor_msgs/msg/Imu"
-JOINT_STATE = "sensor_msgs/msg/JointState"
-TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+from capturekit.io.ros_messages import (
+    CAMERA_INFO,
+    IMAGE,
+    JOINT_STATE,
+    POSE_STAMPED,
+    STRING,
+    TF_MESSAGE,
+    TYPES,
+    TYPESTORE,
+    header,
+    pose_stamped,
+    transform_stamped,
+)
 
 TOPIC_TARGET_POSE = "/truth/target_pose"
 TOPIC_CAPTURE_POSE = "/truth/capture_pose"
-TOPIC_NAV_POSE = "/nav/target_pose"
-TOPIC_VISION_POSE = "/vision/target_pose"
-TOPIC_THRUST_WRENCH = "/thrusters/wrench"  # what the thrusters gave, mean over the step
-TOPIC_THRUST_COMMAND = "/thrusters/command"  # the wrench asked of them
-TOPIC_THRUSTER_ON_MS = "/thrusters/on_ms"  # each thruster's on-time in the step
-TOPIC_NAV_ERROR_POSITION = "/nav/error/position"  # estimate − truth, m, R1 axes
-TOPIC_NAV_ERROR_ATTITUDE = "/nav/error/attitude"  # rotation vector of R_est R_truthᵀ, deg
-TOPIC_GYRO = "/imu/gyro"  # the rate gyro of the base (sensor_msgs/Imu, rates only)
 TOPIC_JOINTS = "/joint_states"
 TOPIC_ROBOT_DESCRIPTION = "/robot_description"  # the chaser's URDF (latched)
 TOPIC_TARGET_DESCRIPTION = "/target_description"  # the target's URDF (latched)
@@ -71,42 +63,6 @@ _LATCHED = Qos(
     QosTime(0, 0),
     False,
 )
-
-
-def _stamp(ns: int) -> Any:
-    return _T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def _header(ns: int, frame_id: str) -> Any:
-    return _T["std_msgs/msg/Header"](stamp=_stamp(ns), frame_id=frame_id)
-
-
-def _pose(p: np.ndarray, q_wxyz: np.ndarray) -> Any:
-    return _T["geometry_msgs/msg/Pose"](
-        position=_T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
-        orientation=_T["geometry_msgs/msg/Quaternion"](
-            x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0])
-        ),
-    )
-
-
-def pose_stamped(ns: int, frame_id: str, p: np.ndarray, q_wxyz: np.ndarray) -> Any:
-    return _T[POSE_STAMPED](header=_header(ns, frame_id), pose=_pose(p, q_wxyz))
-
-
-def transform_stamped(ns: int, parent: str, child: str, p: np.ndarray, q_wxyz: np.ndarray) -> Any:
-    return _T["geometry_msgs/msg/TransformStamped"](
-        header=_header(ns, parent),
-        child_frame_id=child,
-        transform=_T["geometry_msgs/msg/Transform"](
-            translation=_T["geometry_msgs/msg/Vector3"](
-                x=float(p[0]), y=float(p[1]), z=float(p[2])
-            ),
-            rotation=_T["geometry_msgs/msg/Quaternion"](
-                x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0])
-            ),
-        ),
-    )
 
 
 EPOCH_KEY = "capturekit.epoch_ns"
@@ -185,7 +141,7 @@ def write_bag(path: Path, fill: Any, epoch_ns: int = 0) -> None:
         fill(bag)
 
 
-def _write_static_tf(
+def write_static_tf(
     bag: BagWriter,
     ns: int,
     static_frames: list[StaticFrame],
@@ -197,7 +153,7 @@ def _write_static_tf(
     bag.write(
         "/tf_static",
         ns,
-        _T[TF_MESSAGE](
+        TYPES[TF_MESSAGE](
             transforms=[
                 transform_stamped(ns, s.parent, s.child, s.position_xyz, s.quat_wxyz)
                 for s in static_frames
@@ -206,7 +162,7 @@ def _write_static_tf(
     )
     for topic, urdf in (descriptions or {}).items():
         bag.add(topic, STRING, latched=True)
-        bag.write(topic, ns, _T[STRING](data=urdf))
+        bag.write(topic, ns, TYPES[STRING](data=urdf))
 
 
 def write_frames_tf(
@@ -222,10 +178,10 @@ def write_frames_tf(
         transform_stamped(ns, parent, child, p[i], q[i])
         for child, (parent, p, q) in tf_frames.items()
     ]
-    bag.write("/tf", ns, _T[TF_MESSAGE](transforms=transforms + (extra or [])))
+    bag.write("/tf", ns, TYPES[TF_MESSAGE](transforms=transforms + (extra or [])))
 
 
-def _write_joints_and_tf(
+def write_joints_and_tf(
     bag: BagWriter,
     ns: int,
     truth: TruthTrajectory,
@@ -237,8 +193,8 @@ def _write_joints_and_tf(
     bag.write(
         TOPIC_JOINTS,
         ns,
-        _T[JOINT_STATE](
-            header=_header(ns, ""),
+        TYPES[JOINT_STATE](
+            header=header(ns, ""),
             name=JOINT_NAMES,
             position=truth.joint_angles_rad[i].copy(),
             velocity=truth.joint_rates_rad_s[i].copy(),
@@ -256,7 +212,7 @@ def add_frames_topics(
 ) -> None:
     """``/tf`` and the latched ``/tf_static`` of a bag without joint states (images.bag)."""
     bag.add("/tf", TF_MESSAGE)
-    _write_static_tf(bag, ns, static_frames, descriptions)
+    write_static_tf(bag, ns, static_frames, descriptions)
 
 
 class TruthBagStream:
@@ -284,7 +240,7 @@ class TruthBagStream:
         mission_ns = np.round(truth.time_s * 1e9).astype(np.int64)
         if not self._started:
             first = bag.stamp(int(mission_ns[0]))
-            _write_static_tf(bag, first, static_frames, self._descriptions)
+            write_static_tf(bag, first, static_frames, self._descriptions)
             self._started = True
         for i, t_ns in enumerate(mission_ns.tolist()):
             ns = bag.stamp(t_ns)
@@ -298,7 +254,7 @@ class TruthBagStream:
                 ns,
                 pose_stamped(ns, "r1", truth.r1_cap_position_xyz[i], truth.r1_cap_quat_wxyz[i]),
             )
-            _write_joints_and_tf(bag, ns, truth, i, tf_frames)
+            write_joints_and_tf(bag, ns, truth, i, tf_frames)
 
 
 @contextlib.contextmanager
@@ -328,150 +284,6 @@ def write_truth_bag(
     """
     with open_truth_bag(path, epoch_ns=epoch_ns, descriptions=descriptions) as stream:
         stream.write(truth, tf_frames, static_frames)
-
-
-def pose_with_covariance_stamped(
-    ns: int, frame_id: str, p: np.ndarray, q_wxyz: np.ndarray, covariance_6x6: np.ndarray
-) -> Any:
-    """geometry_msgs/PoseWithCovarianceStamped; ``covariance_6x6`` over (x, y, z, rx, ry, rz)."""
-    return _T[POSE_WITH_COVARIANCE_STAMPED](
-        header=_header(ns, frame_id),
-        pose=_T["geometry_msgs/msg/PoseWithCovariance"](
-            pose=_pose(p, q_wxyz),
-            covariance=np.ascontiguousarray(covariance_6x6, dtype=float).reshape(36),
-        ),
-    )
-
-
-def imu_rates(ns: int, frame_id: str, rate_xyz: np.ndarray, variance: float) -> Any:
-    """sensor_msgs/Imu of a rate gyro: angular velocity only (REP 145: orientation and
-    acceleration marked unknown with covariance[0] = -1)."""
-    unknown = np.zeros(9)
-    unknown[0] = -1.0
-    return _T[IMU](
-        header=_header(ns, frame_id),
-        orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=unknown.copy(),
-        angular_velocity=_vector3(rate_xyz),
-        angular_velocity_covariance=(np.eye(3) * variance).reshape(9),
-        linear_acceleration=_vector3(np.zeros(3)),
-        linear_acceleration_covariance=unknown.copy(),
-    )
-
-
-def _vector3(v: np.ndarray) -> Any:
-    return _T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
-
-
-def write_closed_loop_bag(
-    path: Path,
-    truth: TruthTrajectory,
-    table: Mapping[str, np.ndarray],
-    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
-    static_frames: list[StaticFrame],
-    *,
-    vision_covariance: Callable[[np.ndarray], np.ndarray] | None = None,
-    gyro_variance_rad2_s2: float | None = None,
-    epoch_ns: int = 0,
-    descriptions: Mapping[str, str] | None = None,
-) -> None:
-    """``closed_loop``: truth, navigation estimate and vision poses of Σ_R2 in Σ_R1, the
-    thrusters, joint states and TF (truth, and the estimate as ``r2_est``), from the
-    closed-loop table's rows and their truth.
-
-    ``/nav/target_pose`` and ``/vision/target_pose`` (stamped at the image time) are
-    PoseWithCovarianceStamped: the filter's 1σ columns squared on the diagonal, and
-    ``vision_covariance(T_r1_from_r2)`` (the filter's R) for the measurements; without it
-    the vision covariance is zero ("unknown" is not representable). The attitude block is in
-    the filter's error coordinates (Σ_R2 axes). ``/imu/gyro`` carries the gyro's readings
-    (table columns ``gyro_rate_*``) with ``gyro_variance_rad2_s2`` on the diagonal;
-    ``/nav/error/position`` (m) and ``/nav/error/attitude`` (deg) the tracking errors of
-    the estimate (``err_*``), for plots.
-    """
-    mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
-    gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
-    n_thr = sum(1 for k in table if k.startswith("thruster_on_ms_"))
-
-    def col3(prefix: str, i: int) -> np.ndarray:
-        return np.array([table[f"{prefix}_{c}"][i] for c in "xyz"], float)
-
-    def pose_at(prefix: str, i: int) -> tuple[np.ndarray, np.ndarray] | None:
-        p = col3(f"{prefix}_position", i)
-        q = np.array([table[f"{prefix}_quat_{c}"][i] for c in "wxyz"], float)
-        return (p, q) if np.all(np.isfinite(p)) and np.all(np.isfinite(q)) else None
-
-    def fill(bag: BagWriter) -> None:
-        bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
-        bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
-        bag.add(TOPIC_NAV_POSE, POSE_WITH_COVARIANCE_STAMPED)
-        bag.add(TOPIC_VISION_POSE, POSE_WITH_COVARIANCE_STAMPED)
-        bag.add(TOPIC_THRUST_WRENCH, WRENCH_STAMPED)
-        bag.add(TOPIC_THRUST_COMMAND, WRENCH_STAMPED)
-        bag.add(TOPIC_THRUSTER_ON_MS, FLOAT64_ARRAY)
-        bag.add(TOPIC_NAV_ERROR_POSITION, VECTOR3_STAMPED)
-        bag.add(TOPIC_NAV_ERROR_ATTITUDE, VECTOR3_STAMPED)
-        gyro = "gyro_rate_x" in table
-        if gyro:
-            bag.add(TOPIC_GYRO, IMU)
-        bag.add(TOPIC_JOINTS, JOINT_STATE)
-        bag.add("/tf", TF_MESSAGE)
-        first = bag.stamp(int(mission_ns[0])) if mission_ns.size else bag.stamp(0)
-        _write_static_tf(bag, first, static_frames, descriptions)
-        layout = _T["std_msgs/msg/MultiArrayLayout"](
-            dim=[
-                _T["std_msgs/msg/MultiArrayDimension"](label="thruster", size=n_thr, stride=n_thr)
-            ],
-            data_offset=0,
-        )
-        vision: list[tuple[int, Any]] = []
-        for i, t_ns in enumerate(mission_ns.tolist()):
-            ns = bag.stamp(t_ns)
-            for topic, prefix in ((TOPIC_TARGET_POSE, "r1_r2"), (TOPIC_CAPTURE_POSE, "r1_cap")):
-                pq_ = pose_at(prefix, i)
-                if pq_ is not None:
-                    bag.write(topic, ns, pose_stamped(ns, "r1", *pq_))
-            est = pose_at("est_r1_r2", i)
-            if est is not None:
-                std = np.concatenate([col3("std_position", i), col3("std_attitude", i)])
-                cov = np.diag(np.where(np.isfinite(std), std, 0.0) ** 2)
-                bag.write(TOPIC_NAV_POSE, ns, pose_with_covariance_stamped(ns, "r1", *est, cov))
-                for topic, name in (
-                    (TOPIC_NAV_ERROR_POSITION, "err_position"),
-                    (TOPIC_NAV_ERROR_ATTITUDE, "err_attitude"),
-                ):
-                    vector = _vector3(col3(name, i))
-                    msg = _T[VECTOR3_STAMPED](header=_header(ns, "r1"), vector=vector)
-                    bag.write(topic, ns, msg)
-            meas = pose_at("meas_r1_r2", i)
-            if meas is not None:
-                # Stamped with the image time (the measurement's validity), written in
-                # stamp order after the loop.
-                img_ns = bag.stamp(round(float(table["meas_time"][i]) * 1e9))
-                T = np.eye(4)
-                T[:3, 3] = meas[0]
-                R = np.zeros((6, 6)) if vision_covariance is None else vision_covariance(T)
-                vision.append((img_ns, pose_with_covariance_stamped(img_ns, "r1", *meas, R)))
-            for topic, kind in ((TOPIC_THRUST_WRENCH, "thrust"), (TOPIC_THRUST_COMMAND, "cmd")):
-                wrench = _T["geometry_msgs/msg/Wrench"](
-                    force=_vector3(col3(f"{kind}_force", i)),
-                    torque=_vector3(col3(f"{kind}_torque", i)),
-                )
-                bag.write(topic, ns, _T[WRENCH_STAMPED](header=_header(ns, "base"), wrench=wrench))
-            on_ms = [float(table[f"thruster_on_ms_{k:02d}"][i]) for k in range(1, n_thr + 1)]
-            bag.write(
-                TOPIC_THRUSTER_ON_MS,
-                ns,
-                _T[FLOAT64_ARRAY](layout=layout, data=np.asarray(on_ms, dtype=float)),
-            )
-            # The estimate as a frame beside the true r2, in the same /tf message.
-            extra = [transform_stamped(ns, "r1", "r2_est", *est)] if est is not None else []
-            if gyro:
-                bag.write(TOPIC_GYRO, ns, imu_rates(ns, "base", col3("gyro_rate", i), gyro_var))
-            _write_joints_and_tf(bag, ns, truth, i, tf_frames, extra)
-        for ns, msg in sorted(vision, key=lambda v: v[0]):
-            bag.write(TOPIC_VISION_POSE, ns, msg)
-
-    write_bag(path, fill, epoch_ns)
 
 
 @dataclass(frozen=True)
@@ -551,48 +363,10 @@ def read_joint_states(path: Path, topic: str = TOPIC_JOINTS) -> tuple[np.ndarray
 
 
 # ---- camera images -----------------------------------------------------------------
-IMAGE = "sensor_msgs/msg/Image"
-CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 STEREO_TOPICS = {
     "left": ("/camera/left/image_raw", "/camera/left/camera_info"),
     "right": ("/camera/right/image_raw", "/camera/right/camera_info"),
 }
-
-
-def image_message(ns: int, frame_id: str, image: np.ndarray) -> Any:
-    """sensor_msgs/Image, mono8, of a (height, width) uint8 array."""
-    h, w = image.shape
-    return _T[IMAGE](
-        header=_header(ns, frame_id),
-        height=h,
-        width=w,
-        encoding="mono8",
-        is_bigendian=0,
-        step=w,
-        data=np.ascontiguousarray(image).reshape(-1),
-    )
-
-
-def camera_info_message(
-    ns: int, frame_id: str, width: int, height: int, K: np.ndarray, P: np.ndarray
-) -> Any:
-    """sensor_msgs/CameraInfo of an undistorted pinhole camera (plumb_bob, D = 0)."""
-    roi = _T["sensor_msgs/msg/RegionOfInterest"](
-        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-    )
-    return _T[CAMERA_INFO](
-        header=_header(ns, frame_id),
-        height=height,
-        width=width,
-        distortion_model="plumb_bob",
-        d=np.zeros(5),
-        k=np.asarray(K, float).reshape(-1),
-        r=np.eye(3).reshape(-1),
-        p=np.asarray(P, float).reshape(-1),
-        binning_x=0,
-        binning_y=0,
-        roi=roi,
-    )
 
 
 def add_stereo_topics(bag: BagWriter) -> None:

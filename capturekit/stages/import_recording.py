@@ -20,6 +20,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -42,14 +43,15 @@ from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration, write_calibration
 from capturekit.io.parquet import write_table
-from capturekit.io.recording import CameraInfo, RecordedPose, Recording, StereoTopics
-from capturekit.io.rosbag import (
-    STEREO_TOPICS,
-    add_stereo_topics,
-    camera_info_message,
-    image_message,
-    open_bag,
+from capturekit.io.recording import (
+    CameraInfo,
+    RecordedPair,
+    RecordedPose,
+    Recording,
+    StereoTopics,
 )
+from capturekit.io.ros_messages import camera_info_message, image_message
+from capturekit.io.rosbag import STEREO_TOPICS, add_stereo_topics, open_bag
 from capturekit.io.scenario_file import write_scenario
 from capturekit.stages._common import progress, record_stage
 
@@ -181,71 +183,75 @@ def _iso(epoch_ns: int) -> str:
     return f"{text}.{frac:09d}Z" if frac else f"{text}Z"
 
 
-def import_recording(config: ImportConfig) -> ImportResult:
-    """Bring a stereo recording into a run folder: images, frames.parquet, calibration.json."""
-    sc = config.scenario
-    t0 = time.perf_counter()
-    with Recording(config.recording, config.topics) as rec:
-        infos = rec.camera_info()
-        if config.calibration is not None:
-            calib = read_calibration(config.calibration)
-            source = {"source": "file", "file": str(config.calibration)}
-        elif infos is not None:
-            calib = _calibration_from_info(sc, *infos)
-            source = {"source": "camera_info", "recording": str(config.recording)}
-        else:
-            raise ArtifactError(
-                f"{config.recording}: no calibration: give --camera-info LEFT,RIGHT "
-                "or --calibration FILE"
-            )
-        poses = rec.poses()
-        if config.topics.truth_pose is not None and len(poses) < 2:
-            raise ArtifactError(
-                f"{config.recording}: {config.topics.truth_pose}: fewer than 2 poses"
-            )
-        run_dir = ensure_run_folder(config.run_dir)
-        cams = sc.cameras
-        P_left = np.hstack([calib.K_left, np.zeros((3, 1))])
-        P_right = np.hstack(
-            [calib.K_right, np.array([[-calib.K_right[0, 0] * calib.baseline_m], [0.0], [0.0]])]
+def _choose_calibration(
+    config: ImportConfig, infos: tuple[CameraInfo, CameraInfo] | None
+) -> tuple[StereoCalibration, dict[str, str]]:
+    """The calibration file given, else the recording's camera_info: (calibration, its
+    provenance)."""
+    if config.calibration is not None:
+        calib = read_calibration(config.calibration)
+        return calib, {"source": "file", "file": str(config.calibration)}
+    if infos is not None:
+        calib = _calibration_from_info(config.scenario, *infos)
+        return calib, {"source": "camera_info", "recording": str(config.recording)}
+    raise ArtifactError(
+        f"{config.recording}: no calibration: give --camera-info LEFT,RIGHT or --calibration FILE"
+    )
+
+
+def _check_image_size(config: ImportConfig, pair: RecordedPair) -> None:
+    cams = config.scenario.cameras
+    h, w = pair.left.shape
+    if (w, h) != (cams.width_px, cams.height_px) or pair.right.shape != (h, w):
+        raise ArtifactError(
+            f"{config.recording}: images of {w}×{h} px, the scenario's cameras "
+            f"are {cams.width_px}×{cams.height_px} (--set cameras.width_px={w} "
+            f"--set cameras.height_px={h})"
         )
-        stamps: list[int] = []
-        epoch_ns: int | None = None
-        skew_ns = round(config.max_skew_ms * 1e6)
-        pairs = rec.pairs(skew_ns)
-        first = next(pairs, None)
-        if first is None:
-            raise ArtifactError(
-                f"{config.recording}: no stereo pair on {config.topics.left} and "
-                f"{config.topics.right} within {config.max_skew_ms} ms"
-            )
-        epoch_ns = first.stamp_ns
-        with (
-            open_bag(run_dir / IMAGES_BAG, epoch_ns) as bag,
-            progress(rec.count(config.topics.left), "import", "pair", config.quiet) as bar,
-        ):
-            add_stereo_topics(bag)
-            for p in itertools.chain([first], pairs):
-                h, w = p.left.shape
-                if (w, h) != (cams.width_px, cams.height_px) or p.right.shape != (h, w):
-                    raise ArtifactError(
-                        f"{config.recording}: images of {w}×{h} px, the scenario's cameras "
-                        f"are {cams.width_px}×{cams.height_px} (--set cameras.width_px={w} "
-                        f"--set cameras.height_px={h})"
-                    )
-                ns = p.stamp_ns  # the recording's own stamps: epoch + mission time
-                for side, img, P in (("left", p.left, P_left), ("right", p.right, P_right)):
-                    image_topic, info_topic = STEREO_TOPICS[side]
-                    frame_id = camera_frame_id(f"base_{side}")
-                    bag.write(image_topic, ns, image_message(ns, frame_id, img))
-                    K = calib.K_left if side == "left" else calib.K_right
-                    bag.write(info_topic, ns, camera_info_message(ns, frame_id, w, h, K, P))
-                stamps.append(ns)
-                bar.update(1)
-    epoch_utc = _iso(epoch_ns)
-    stamps_ns = np.asarray(stamps, dtype=np.int64)
-    columns = _frame_table(sc, stamps_ns, epoch_ns, poses)
-    meta = {
+
+
+def _write_images_bag(
+    config: ImportConfig, rec: Recording, run_dir: Path, calib: StereoCalibration
+) -> tuple[list[int], int]:
+    """The recording's stereo pairs as the run's images bag, with their camera_info:
+    (the pairs' stamps in ns, the epoch: the first pair's stamp)."""
+    P_left = np.hstack([calib.K_left, np.zeros((3, 1))])
+    P_right = np.hstack(
+        [calib.K_right, np.array([[-calib.K_right[0, 0] * calib.baseline_m], [0.0], [0.0]])]
+    )
+    stamps: list[int] = []
+    skew_ns = round(config.max_skew_ms * 1e6)
+    pairs = rec.pairs(skew_ns)
+    first = next(pairs, None)
+    if first is None:
+        raise ArtifactError(
+            f"{config.recording}: no stereo pair on {config.topics.left} and "
+            f"{config.topics.right} within {config.max_skew_ms} ms"
+        )
+    epoch_ns = first.stamp_ns
+    with (
+        open_bag(run_dir / IMAGES_BAG, epoch_ns) as bag,
+        progress(rec.count(config.topics.left), "import", "pair", config.quiet) as bar,
+    ):
+        add_stereo_topics(bag)
+        for p in itertools.chain([first], pairs):
+            _check_image_size(config, p)
+            h, w = p.left.shape
+            ns = p.stamp_ns  # the recording's own stamps: epoch + mission time
+            for side, img, P in (("left", p.left, P_left), ("right", p.right, P_right)):
+                image_topic, info_topic = STEREO_TOPICS[side]
+                frame_id = camera_frame_id(f"base_{side}")
+                bag.write(image_topic, ns, image_message(ns, frame_id, img))
+                K = calib.K_left if side == "left" else calib.K_right
+                bag.write(info_topic, ns, camera_info_message(ns, frame_id, w, h, K, P))
+            stamps.append(ns)
+            bar.update(1)
+    return stamps, epoch_ns
+
+
+def _frames_meta(config: ImportConfig, stamps_ns: np.ndarray, epoch_utc: str) -> dict[str, Any]:
+    sc = config.scenario
+    return {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc.digest(),
         "seed": sc.seed,
@@ -256,16 +262,16 @@ def import_recording(config: ImportConfig) -> ImportResult:
         "recording": str(config.recording),
         "truth": config.topics.truth_pose,
     }
-    write_table(
-        run_dir / FRAMES_PARQUET, columns, frame_columns(), catalog.FRAMES_PARQUET.schema_id, meta
-    )
-    write_calibration(run_dir / CALIBRATION_JSON, calib, {"provenance": source})
-    write_scenario(run_dir / SCENARIO_TOML, sc)  # what report renders the scene with
-    wall = time.perf_counter() - t0
-    # The artifacts are those of render, calibrate and simulate (the scenario alone), so
-    # they are recorded as theirs, with where they came from: measure, bench vision and
-    # report read them as such.
-    imported = {"imported_from": str(config.recording), "pairs": int(stamps_ns.size)}
+
+
+def _record_stages(
+    config: ImportConfig, run_dir: Path, pairs: int, wall: float, source: dict[str, str]
+) -> None:
+    """The artifacts are those of render, calibrate and simulate (the scenario alone), so
+    they are recorded as theirs, with where they came from: measure, bench vision and
+    report read them as such."""
+    sc = config.scenario
+    imported = {"imported_from": str(config.recording), "pairs": pairs}
     record_stage(
         run_dir,
         "render",
@@ -280,5 +286,31 @@ def import_recording(config: ImportConfig) -> ImportResult:
     record_stage(
         run_dir, "simulate", sc, wall_time_s=0.0, artifacts=[SCENARIO_TOML], extra=imported
     )
+
+
+def import_recording(config: ImportConfig) -> ImportResult:
+    """Bring a stereo recording into a run folder: images, frames.parquet, calibration.json."""
+    sc = config.scenario
+    t0 = time.perf_counter()
+    with Recording(config.recording, config.topics) as rec:
+        calib, source = _choose_calibration(config, rec.camera_info())
+        poses = rec.poses()
+        if config.topics.truth_pose is not None and len(poses) < 2:
+            raise ArtifactError(
+                f"{config.recording}: {config.topics.truth_pose}: fewer than 2 poses"
+            )
+        run_dir = ensure_run_folder(config.run_dir)
+        stamps, epoch_ns = _write_images_bag(config, rec, run_dir, calib)
+    epoch_utc = _iso(epoch_ns)
+    stamps_ns = np.asarray(stamps, dtype=np.int64)
+    columns = _frame_table(sc, stamps_ns, epoch_ns, poses)
+    meta = _frames_meta(config, stamps_ns, epoch_utc)
+    write_table(
+        run_dir / FRAMES_PARQUET, columns, frame_columns(), catalog.FRAMES_PARQUET.schema_id, meta
+    )
+    write_calibration(run_dir / CALIBRATION_JSON, calib, {"provenance": source})
+    write_scenario(run_dir / SCENARIO_TOML, sc)  # what report renders the scene with
+    wall = time.perf_counter() - t0
+    _record_stages(config, run_dir, int(stamps_ns.size), wall, source)
     log.info("imported %d stereo pairs from %s", stamps_ns.size, config.recording)
     return ImportResult(run_dir, int(stamps_ns.size), bool(poses), epoch_utc, wall)

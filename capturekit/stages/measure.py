@@ -26,7 +26,8 @@ from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration
 from capturekit.io.parquet import check_finite, read_table, write_table
-from capturekit.io.rosbag import POSE_STAMPED, open_bag, pose_stamped, read_stereo_frames
+from capturekit.io.ros_messages import POSE_STAMPED, pose_stamped
+from capturekit.io.rosbag import open_bag, read_stereo_frames
 from capturekit.io.verify import guarded
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 

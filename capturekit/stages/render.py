@@ -26,12 +26,11 @@ from capturekit.io import catalog
 from capturekit.io.atomic import die_with_parent, ensure_run_folder, fault_point
 from capturekit.io.images import write_png
 from capturekit.io.parquet import read_truth, write_table
+from capturekit.io.ros_messages import camera_info_message, image_message
 from capturekit.io.rosbag import (
     STEREO_TOPICS,
     add_frames_topics,
     add_stereo_topics,
-    camera_info_message,
-    image_message,
     open_bag,
     write_frames_tf,
 )

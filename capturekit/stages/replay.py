@@ -46,7 +46,7 @@ from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.events import write_events
 from capturekit.io.parquet import write_table
-from capturekit.io.rosbag import write_closed_loop_bag
+from capturekit.io.rosbag_closed_loop import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
 from capturekit.io.urdf import robot_descriptions
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging

@@ -4,10 +4,10 @@ from rosbags.rosbag2 import Reader
 
 from capturekit.core.mission.tf_tree import StaticFrame
 from capturekit.errors import ArtifactError
+from capturekit.io.ros_messages import TYPESTORE
 from capturekit.io.rosbag import (
     TOPIC_CAPTURE_POSE,
     TOPIC_TARGET_POSE,
-    TYPESTORE,
     read_joint_states,
     read_pose_series,
     write_truth_bag,

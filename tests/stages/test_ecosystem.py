@@ -143,7 +143,8 @@ def test_the_foxglove_layout_names_what_the_bags_hold(tmp_path):
     """Every topic and plotted message path of docs/foxglove-layout.json is in the bags."""
     import json
 
-    from capturekit.io.rosbag import STEREO_TOPICS, TYPESTORE
+    from capturekit.io.ros_messages import TYPESTORE
+    from capturekit.io.rosbag import STEREO_TOPICS
     from capturekit.stages.replay import ReplayConfig, Sensing, replay
 
     layout = json.loads((Path(__file__).parents[2] / "docs" / "foxglove-layout.json").read_text())

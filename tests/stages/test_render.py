@@ -11,10 +11,9 @@ from capturekit.core.mission.vision_frames import scene_at
 from capturekit.errors import ArtifactError
 from capturekit.io.images import read_png
 from capturekit.io.parquet import read_table
+from capturekit.io.ros_messages import TYPESTORE, image_message
 from capturekit.io.rosbag import (
-    TYPESTORE,
     add_stereo_topics,
-    image_message,
     open_bag,
     read_stereo_frames,
     storage_file,

@@ -249,7 +249,7 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     assert columns["meas_accepted"].sum() == events["measurements"]["accepted"]
     # The covariances: the filter's 1σ columns squared on the diagonal, the filter's R.
     from capturekit.core.gnc.navigation import vision_measurement_covariance
-    from capturekit.io.rosbag import TYPESTORE
+    from capturekit.io.ros_messages import TYPESTORE
 
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if c.topic.endswith("target_pose")]

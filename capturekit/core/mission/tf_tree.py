@@ -2,7 +2,8 @@
 
 o2 → base → link1 … link6 → ee, o2 → target → r2 / cap, base → r1 → cameras (their
 optical frames, ``camera_base_left_optical_frame`` …). The stage
-``simulate`` writes it to truth.bag, ``replay`` to closed_loop.bag (through ``io.rosbag``).
+``simulate`` writes it to truth.bag, ``replay`` to closed_loop.bag (through ``io.rosbag``
+and ``io.rosbag_closed_loop``).
 """
 
 from __future__ import annotations

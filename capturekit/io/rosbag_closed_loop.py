@@ -1,0 +1,208 @@
+"""``closed_loop``: the rosbag2 folder of a closed-loop run (``replay``), from the
+closed-loop table's rows and their truth.
+
+Per control step: the truth and the navigation estimate of Σ_R2 in Σ_R1, the estimate's
+tracking errors, the thrusters, the gyro, joint states and TF; the vision measurements
+stamped at their image time, after the steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from capturekit.core.mission.tf_tree import StaticFrame
+from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.io.ros_messages import (
+    FLOAT64_ARRAY,
+    IMU,
+    JOINT_STATE,
+    POSE_STAMPED,
+    POSE_WITH_COVARIANCE_STAMPED,
+    TF_MESSAGE,
+    TYPES,
+    VECTOR3_STAMPED,
+    WRENCH_STAMPED,
+    header,
+    imu_rates,
+    pose_stamped,
+    pose_with_covariance_stamped,
+    transform_stamped,
+    vector3,
+)
+from capturekit.io.rosbag import (
+    TOPIC_CAPTURE_POSE,
+    TOPIC_JOINTS,
+    TOPIC_TARGET_POSE,
+    BagWriter,
+    write_bag,
+    write_joints_and_tf,
+    write_static_tf,
+)
+
+TOPIC_NAV_POSE = "/nav/target_pose"
+TOPIC_VISION_POSE = "/vision/target_pose"
+TOPIC_THRUST_WRENCH = "/thrusters/wrench"  # what the thrusters gave, mean over the step
+TOPIC_THRUST_COMMAND = "/thrusters/command"  # the wrench asked of them
+TOPIC_THRUSTER_ON_MS = "/thrusters/on_ms"  # each thruster's on-time in the step
+TOPIC_NAV_ERROR_POSITION = "/nav/error/position"  # estimate − truth, m, R1 axes
+TOPIC_NAV_ERROR_ATTITUDE = "/nav/error/attitude"  # rotation vector of R_est R_truthᵀ, deg
+TOPIC_GYRO = "/imu/gyro"  # the rate gyro of the base (sensor_msgs/Imu, rates only)
+
+Table = Mapping[str, np.ndarray]
+Pose = tuple[np.ndarray, np.ndarray]
+
+
+def _col3(table: Table, prefix: str, i: int) -> np.ndarray:
+    return np.array([table[f"{prefix}_{c}"][i] for c in "xyz"], float)
+
+
+def _pose_at(table: Table, prefix: str, i: int) -> Pose | None:
+    """Row ``i``'s pose of ``prefix`` (position, quat_wxyz); None where not finite."""
+    p = _col3(table, f"{prefix}_position", i)
+    q = np.array([table[f"{prefix}_quat_{c}"][i] for c in "wxyz"], float)
+    return (p, q) if np.all(np.isfinite(p)) and np.all(np.isfinite(q)) else None
+
+
+def _add_topics(bag: BagWriter, gyro: bool) -> None:
+    bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
+    bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
+    bag.add(TOPIC_NAV_POSE, POSE_WITH_COVARIANCE_STAMPED)
+    bag.add(TOPIC_VISION_POSE, POSE_WITH_COVARIANCE_STAMPED)
+    bag.add(TOPIC_THRUST_WRENCH, WRENCH_STAMPED)
+    bag.add(TOPIC_THRUST_COMMAND, WRENCH_STAMPED)
+    bag.add(TOPIC_THRUSTER_ON_MS, FLOAT64_ARRAY)
+    bag.add(TOPIC_NAV_ERROR_POSITION, VECTOR3_STAMPED)
+    bag.add(TOPIC_NAV_ERROR_ATTITUDE, VECTOR3_STAMPED)
+    if gyro:
+        bag.add(TOPIC_GYRO, IMU)
+    bag.add(TOPIC_JOINTS, JOINT_STATE)
+    bag.add("/tf", TF_MESSAGE)
+
+
+def _write_truth_poses(bag: BagWriter, ns: int, table: Table, i: int) -> None:
+    for topic, prefix in ((TOPIC_TARGET_POSE, "r1_r2"), (TOPIC_CAPTURE_POSE, "r1_cap")):
+        pq_ = _pose_at(table, prefix, i)
+        if pq_ is not None:
+            bag.write(topic, ns, pose_stamped(ns, "r1", *pq_))
+
+
+def _write_estimate(bag: BagWriter, ns: int, table: Table, i: int) -> Pose | None:
+    """The navigation estimate of row ``i`` with its 1σ covariance, and its tracking
+    errors; the estimate, or None where there is none."""
+    est = _pose_at(table, "est_r1_r2", i)
+    if est is not None:
+        std = np.concatenate([_col3(table, "std_position", i), _col3(table, "std_attitude", i)])
+        cov = np.diag(np.where(np.isfinite(std), std, 0.0) ** 2)
+        bag.write(TOPIC_NAV_POSE, ns, pose_with_covariance_stamped(ns, "r1", *est, cov))
+        for topic, name in (
+            (TOPIC_NAV_ERROR_POSITION, "err_position"),
+            (TOPIC_NAV_ERROR_ATTITUDE, "err_attitude"),
+        ):
+            msg = TYPES[VECTOR3_STAMPED](
+                header=header(ns, "r1"), vector=vector3(_col3(table, name, i))
+            )
+            bag.write(topic, ns, msg)
+    return est
+
+
+def _vision_message(
+    bag: BagWriter,
+    table: Table,
+    i: int,
+    vision_covariance: Callable[[np.ndarray], np.ndarray] | None,
+) -> tuple[int, Any] | None:
+    """Row ``i``'s measurement, stamped with the image time (the measurement's validity):
+    (stamp, message), or None where there is none."""
+    meas = _pose_at(table, "meas_r1_r2", i)
+    if meas is None:
+        return None
+    img_ns = bag.stamp(round(float(table["meas_time"][i]) * 1e9))
+    T = np.eye(4)
+    T[:3, 3] = meas[0]
+    R = np.zeros((6, 6)) if vision_covariance is None else vision_covariance(T)
+    return img_ns, pose_with_covariance_stamped(img_ns, "r1", *meas, R)
+
+
+def _thruster_layout(n_thr: int) -> Any:
+    return TYPES["std_msgs/msg/MultiArrayLayout"](
+        dim=[TYPES["std_msgs/msg/MultiArrayDimension"](label="thruster", size=n_thr, stride=n_thr)],
+        data_offset=0,
+    )
+
+
+def _write_thrusters(
+    bag: BagWriter, ns: int, table: Table, i: int, layout: Any, n_thr: int
+) -> None:
+    """The thrusters' wrench and its command, and each thruster's on-time, of row ``i``."""
+    for topic, kind in ((TOPIC_THRUST_WRENCH, "thrust"), (TOPIC_THRUST_COMMAND, "cmd")):
+        wrench = TYPES["geometry_msgs/msg/Wrench"](
+            force=vector3(_col3(table, f"{kind}_force", i)),
+            torque=vector3(_col3(table, f"{kind}_torque", i)),
+        )
+        bag.write(topic, ns, TYPES[WRENCH_STAMPED](header=header(ns, "base"), wrench=wrench))
+    on_ms = [float(table[f"thruster_on_ms_{k:02d}"][i]) for k in range(1, n_thr + 1)]
+    bag.write(
+        TOPIC_THRUSTER_ON_MS,
+        ns,
+        TYPES[FLOAT64_ARRAY](layout=layout, data=np.asarray(on_ms, dtype=float)),
+    )
+
+
+def write_closed_loop_bag(
+    path: Path,
+    truth: TruthTrajectory,
+    table: Table,
+    tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+    static_frames: list[StaticFrame],
+    *,
+    vision_covariance: Callable[[np.ndarray], np.ndarray] | None = None,
+    gyro_variance_rad2_s2: float | None = None,
+    epoch_ns: int = 0,
+    descriptions: Mapping[str, str] | None = None,
+) -> None:
+    """``closed_loop``: truth, navigation estimate and vision poses of Σ_R2 in Σ_R1, the
+    thrusters, joint states and TF (truth, and the estimate as ``r2_est``), from the
+    closed-loop table's rows and their truth.
+
+    ``/nav/target_pose`` and ``/vision/target_pose`` (stamped at the image time) are
+    PoseWithCovarianceStamped: the filter's 1σ columns squared on the diagonal, and
+    ``vision_covariance(T_r1_from_r2)`` (the filter's R) for the measurements; without it
+    the vision covariance is zero ("unknown" is not representable). The attitude block is in
+    the filter's error coordinates (Σ_R2 axes). ``/imu/gyro`` carries the gyro's readings
+    (table columns ``gyro_rate_*``) with ``gyro_variance_rad2_s2`` on the diagonal;
+    ``/nav/error/position`` (m) and ``/nav/error/attitude`` (deg) the tracking errors of
+    the estimate (``err_*``), for plots.
+    """
+    mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
+    gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
+    n_thr = sum(1 for k in table if k.startswith("thruster_on_ms_"))
+
+    def fill(bag: BagWriter) -> None:
+        gyro = "gyro_rate_x" in table
+        _add_topics(bag, gyro)
+        first = bag.stamp(int(mission_ns[0])) if mission_ns.size else bag.stamp(0)
+        write_static_tf(bag, first, static_frames, descriptions)
+        layout = _thruster_layout(n_thr)
+        vision: list[tuple[int, Any]] = []
+        for i, t_ns in enumerate(mission_ns.tolist()):
+            ns = bag.stamp(t_ns)
+            _write_truth_poses(bag, ns, table, i)
+            est = _write_estimate(bag, ns, table, i)
+            measured = _vision_message(bag, table, i, vision_covariance)
+            if measured is not None:
+                vision.append(measured)  # written in stamp order after the loop
+            _write_thrusters(bag, ns, table, i, layout, n_thr)
+            # The estimate as a frame beside the true r2, in the same /tf message.
+            extra = [transform_stamped(ns, "r1", "r2_est", *est)] if est is not None else []
+            if gyro:
+                gyro_rate = _col3(table, "gyro_rate", i)
+                bag.write(TOPIC_GYRO, ns, imu_rates(ns, "base", gyro_rate, gyro_var))
+            write_joints_and_tf(bag, ns, truth, i, tf_frames, extra)
+        for ns, msg in sorted(vision, key=lambda v: v[0]):
+            bag.write(TOPIC_VISION_POSE, ns, msg)
+
+    write_bag(path, fill, epoch_ns)
