@@ -10,7 +10,8 @@ from typing import Any
 
 import click
 
-from capturekit.cli import _logging, bench, main
+from capturekit.cli import _logging, main
+from capturekit.cli.bench import bench
 from capturekit.io import catalog
 
 

@@ -136,46 +136,10 @@ def _measure(
     staged: Staging,
 ) -> MeasureResult:
     """The work of ``measure`` once its inputs are checked; outputs go to ``staged``."""
-    from capturekit.vision.context import frame_info
-
     sc, run_dir = config.scenario, config.run_dir
     n = int(frames["frame"].size)
-    latency_ns = round(sc.vision.latency_s * 1e9)
-    rows: list[list[object]] = []
-    results: list[tuple[int, SupportMeasurement]] = []
     t0 = time.perf_counter()
-    with progress(n, f"measure {config.algorithm}", "pair", config.quiet) as bar:
-        for frame in guarded(read_stereo_frames(images_bag), images_bag, "images bag"):
-            if frame.index >= n or int(frames["stamp_ns"][frame.index]) != frame.stamp_ns:
-                raise ArtifactError(
-                    f"{images_bag}: frame {frame.index} "
-                    f"(stamp {frame.stamp_ns} ns) "
-                    "does not match frames.parquet"
-                )
-            left, right = undistort.pair(frame.left, frame.right)
-            info = frame_info(sc, scene_state_from_columns(sc, frames, frame.index))
-            t_frame = time.perf_counter()
-            m = algorithm.measure(left, right, info)
-            total_ms = (time.perf_counter() - t_frame) * 1e3
-            results.append((frame.index, m))
-            rows.append(
-                [
-                    frame.index,
-                    frame.stamp_ns,
-                    frame.stamp_ns + latency_ns,
-                    frame.time_s,
-                    frame.time_s + sc.vision.latency_s,
-                    m.status.value,
-                    *_pose_columns(m.T_r1_from_r2),
-                    *_pose_columns(m.T_r1_from_cap),
-                    *m.corners_left_uv.reshape(-1).tolist(),
-                    *m.corners_right_uv.reshape(-1).tolist(),
-                    *m.corners_xyz.reshape(-1).tolist(),
-                    *[m.timings_ms.get(step, 0.0) for step in STEPS],
-                    total_ms,
-                ]
-            )
-            bar.update(1)
+    rows, results = _measure_frames(config, algorithm, undistort, frames, images_bag)
     wall = time.perf_counter() - t0
     if len(rows) != n:
         raise ArtifactError(f"{images_bag}: {len(rows)} stereo pairs, frames.parquet lists {n}")
@@ -209,6 +173,57 @@ def _measure(
         "measured %d stereo pairs with %s: %d ok, %.2f ms per pair", n, config.algorithm, ok, ms
     )
     return MeasureResult(run_dir, config.algorithm, n, ok, wall, ms)
+
+
+def _measure_frames(
+    config: MeasureConfig,
+    algorithm: Any,
+    undistort: Any,
+    frames: dict[str, np.ndarray],
+    images_bag: Path,
+) -> tuple[list[list[object]], list[tuple[int, SupportMeasurement]]]:
+    """The algorithm over every stereo pair of the images bag: the table's rows and the
+    measurements by frame."""
+    from capturekit.vision.context import frame_info
+
+    sc = config.scenario
+    n = int(frames["frame"].size)
+    latency_ns = round(sc.vision.latency_s * 1e9)
+    rows: list[list[object]] = []
+    results: list[tuple[int, SupportMeasurement]] = []
+    with progress(n, f"measure {config.algorithm}", "pair", config.quiet) as bar:
+        for frame in guarded(read_stereo_frames(images_bag), images_bag, "images bag"):
+            if frame.index >= n or int(frames["stamp_ns"][frame.index]) != frame.stamp_ns:
+                raise ArtifactError(
+                    f"{images_bag}: frame {frame.index} "
+                    f"(stamp {frame.stamp_ns} ns) "
+                    "does not match frames.parquet"
+                )
+            left, right = undistort.pair(frame.left, frame.right)
+            info = frame_info(sc, scene_state_from_columns(sc, frames, frame.index))
+            t_frame = time.perf_counter()
+            m = algorithm.measure(left, right, info)
+            total_ms = (time.perf_counter() - t_frame) * 1e3
+            results.append((frame.index, m))
+            rows.append(
+                [
+                    frame.index,
+                    frame.stamp_ns,
+                    frame.stamp_ns + latency_ns,
+                    frame.time_s,
+                    frame.time_s + sc.vision.latency_s,
+                    m.status.value,
+                    *_pose_columns(m.T_r1_from_r2),
+                    *_pose_columns(m.T_r1_from_cap),
+                    *m.corners_left_uv.reshape(-1).tolist(),
+                    *m.corners_right_uv.reshape(-1).tolist(),
+                    *m.corners_xyz.reshape(-1).tolist(),
+                    *[m.timings_ms.get(step, 0.0) for step in STEPS],
+                    total_ms,
+                ]
+            )
+            bar.update(1)
+    return rows, results
 
 
 def _write_vision_bag(

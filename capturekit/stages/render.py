@@ -153,37 +153,8 @@ def _render(
     staged: Staging,
 ) -> RenderImagesResult:
     """The work of ``render_images`` once its inputs are checked; outputs to ``staged``."""
-    sc, run_dir, K = config.scenario, config.run_dir, cam.K
-    # The TF tree at each image, so that the images bag alone shows the scene.
-    tf_dynamic, tf_static = tf_tree(
-        sc, TruthTrajectory.from_columns({k: v[rows] for k, v in truth.to_columns().items()})
-    )
-    with (
-        open_bag(staged.path(IMAGES_BAG), sc.simulation.epoch_ns) as bag,
-        progress(len(states), "render", "pair", config.quiet) as bar,
-    ):
-        add_stereo_topics(bag)
-        add_frames_topics(
-            bag, bag.stamp(int(stamps[0]) if stamps.size else 0), tf_static, robot_descriptions(sc)
-        )
-        for index, noisy, clean in _pairs(sc, states, keep, workers):
-            ns = bag.stamp(int(stamps[index]))
-            write_frames_tf(bag, ns, tf_dynamic, index)
-            for side, img in zip(("left", "right"), noisy, strict=True):
-                image_topic, info_topic = STEREO_TOPICS[side]
-                frame_id = camera_frame_id(f"base_{side}")
-                bag.write(image_topic, ns, image_message(ns, frame_id, img))
-                bag.write(
-                    info_topic,
-                    ns,
-                    camera_info_message(ns, frame_id, cam.width_px, cam.height_px, K, P[side]),
-                )
-            if index in keep and clean[0] is not None:
-                stem = f"{PNG_DIR}/frame{index:05d}_left"
-                write_png(staged.path(f"{stem}_clean.png"), clean[0])
-                write_png(staged.path(f"{stem}_noisy.png"), noisy[0])
-            bar.update(1)
-            fault_point("render", "working")  # tests: killed while the workers render
+    sc, run_dir = config.scenario, config.run_dir
+    _write_images_bag(config, truth, rows, states, stamps, cam, P, keep, workers, staged)
     wall = time.perf_counter() - t0
     columns = {k: v[rows] for k, v in truth.to_columns().items()}
     columns.update(frame=np.arange(rows.size), stamp_ns=stamps, time=truth.time_s[rows])
@@ -223,3 +194,50 @@ def _render(
         workers,
     )
     return RenderImagesResult(run_dir, int(rows.size), wall)
+
+
+def _write_images_bag(
+    config: RenderImagesConfig,
+    truth: TruthTrajectory,
+    rows: np.ndarray,
+    states: list[SceneState],
+    stamps: np.ndarray,
+    cam: PinholeCamera,
+    P: dict[str, np.ndarray],
+    keep: set[int],
+    workers: int,
+    staged: Staging,
+) -> None:
+    """images.bag (the stereo pairs, their camera_info and the TF tree) and the PNGs of
+    ``keep``, rendered by ``workers`` processes, into ``staged``."""
+    sc, K = config.scenario, cam.K
+    # The TF tree at each image, so that the images bag alone shows the scene.
+    tf_dynamic, tf_static = tf_tree(
+        sc, TruthTrajectory.from_columns({k: v[rows] for k, v in truth.to_columns().items()})
+    )
+    with (
+        open_bag(staged.path(IMAGES_BAG), sc.simulation.epoch_ns) as bag,
+        progress(len(states), "render", "pair", config.quiet) as bar,
+    ):
+        add_stereo_topics(bag)
+        add_frames_topics(
+            bag, bag.stamp(int(stamps[0]) if stamps.size else 0), tf_static, robot_descriptions(sc)
+        )
+        for index, noisy, clean in _pairs(sc, states, keep, workers):
+            ns = bag.stamp(int(stamps[index]))
+            write_frames_tf(bag, ns, tf_dynamic, index)
+            for side, img in zip(("left", "right"), noisy, strict=True):
+                image_topic, info_topic = STEREO_TOPICS[side]
+                frame_id = camera_frame_id(f"base_{side}")
+                bag.write(image_topic, ns, image_message(ns, frame_id, img))
+                bag.write(
+                    info_topic,
+                    ns,
+                    camera_info_message(ns, frame_id, cam.width_px, cam.height_px, K, P[side]),
+                )
+            if index in keep and clean[0] is not None:
+                stem = f"{PNG_DIR}/frame{index:05d}_left"
+                write_png(staged.path(f"{stem}_clean.png"), clean[0])
+                write_png(staged.path(f"{stem}_noisy.png"), noisy[0])
+            bar.update(1)
+            fault_point("render", "working")  # tests: killed while the workers render

@@ -10,7 +10,8 @@ import pytest
 
 from capturekit.core.campaign.spec import Executor
 from capturekit.io.atomic import HANG_ENV
-from capturekit.stages.campaign import CampaignConfig, campaign, default_run_timeout
+from capturekit.stages._campaign_run import default_run_timeout
+from capturekit.stages.campaign import CampaignConfig, campaign
 from tests.stages.test_campaign import write_campaign
 
 

@@ -38,7 +38,13 @@ def test_latency_table_names_the_published_time():
 
 @pytest.mark.parametrize(
     "path",
-    ["cli/__init__.py", "cli/campaign.py", "stages/capture_study.py", "stages/bench_replay.py"],
+    [
+        "cli/__init__.py",
+        "cli/bench.py",
+        "cli/campaign.py",
+        "stages/capture_study.py",
+        "stages/bench_replay.py",
+    ],
 )
 def test_no_published_time_literal_left(path):
     text = (REPO / "capturekit" / path).read_text()

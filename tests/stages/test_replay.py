@@ -196,7 +196,8 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
 
     from capturekit.io.parquet import read_table
     from capturekit.io.rosbag import read_joint_states, read_pose_series
-    from capturekit.stages.replay import CLOSED_LOOP_SCHEMA, closed_loop_columns
+    from capturekit.stages._replay_table import closed_loop_columns
+    from capturekit.stages.replay import CLOSED_LOOP_SCHEMA
 
     run, _ = truth_run
     columns, meta = read_table(run / "closed_loop.parquet", CLOSED_LOOP_SCHEMA)

@@ -1,0 +1,151 @@
+"""``capturekit bench …``: the benchmarks (sim, replay, render, capture, vision).
+
+Registered on the CLI's ``main`` group when ``capturekit.cli`` is imported; ``bench
+campaign`` is in ``capturekit.cli.campaign``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import click
+
+from capturekit.cli import _Group, main, stage_command
+from capturekit.io import catalog
+
+if TYPE_CHECKING:
+    from capturekit.core.config.scenario import Scenario
+
+
+@main.group(cls=_Group)
+def bench() -> None:
+    """Benchmarks, measured as ratios against a baseline in the same run."""
+
+
+@stage_command(
+    bench,
+    "sim",
+    run_folder=False,
+    extra_overrides=lambda o: (f"simulation.duration_s={o['duration']}",) if o["duration"] else (),
+)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0.1),
+    default=None,
+    help="Simulated seconds (default: the scenario's).",
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=catalog.BENCH_DIR / catalog.BENCH_SIM_JSON.path,
+    show_default=True,
+    help="JSON result file.",
+)
+def bench_sim(scenario: Scenario, quiet: bool, duration: float | None, out: Path) -> None:
+    """Simulation speed of the 200 Hz ground-truth run (simulated s per wall s)."""
+    from capturekit.stages.bench import BenchSimConfig
+    from capturekit.stages.bench import bench_sim as run_bench
+
+    click.echo(run_bench(BenchSimConfig(scenario, out)).markdown())
+
+
+@stage_command(bench, "replay", run_folder=False)
+@click.option("--algorithm", default="subpixel", show_default=True, help="Vision algorithm.")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=catalog.BENCH_DIR / catalog.BENCH_REPLAY_JSON.path,
+    show_default=True,
+    help="JSON result file (the Markdown table is written beside it).",
+)
+def bench_replay(scenario: Scenario, quiet: bool, algorithm: str, out: Path) -> None:
+    """Closed-loop speed against the ground-truth loop; latency compensation on and off."""
+    from capturekit.stages.bench_replay import BenchReplayConfig
+    from capturekit.stages.bench_replay import bench_replay as run_bench
+
+    click.echo(run_bench(BenchReplayConfig(scenario, out, algorithm, quiet)).markdown())
+
+
+@stage_command(bench, "render", run_folder=False)
+@click.option(
+    "--frames",
+    type=click.IntRange(min=2),
+    default=60,
+    show_default=True,
+    help="Stereo pairs to render.",
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=catalog.BENCH_DIR / catalog.BENCH_RENDER_JSON.path,
+    show_default=True,
+    help="JSON result file.",
+)
+def bench_render(scenario: Scenario, quiet: bool, frames: int, out: Path) -> None:
+    """Rendering speed: stereo pairs per second, noise included."""
+    from capturekit.stages.bench import BenchRenderConfig
+    from capturekit.stages.bench import bench_render as run_bench
+
+    click.echo(run_bench(BenchRenderConfig(scenario, out, frames)).markdown())
+
+
+@stage_command(bench, "capture", run_folder=False)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=catalog.BENCH_DIR / catalog.BENCH_CAPTURE_JSON.path,
+    show_default=True,
+    help="JSON result file.",
+)
+def bench_capture(scenario: Scenario, quiet: bool, out: Path) -> None:
+    """Capture study: CP&C against separated, spinning and tumbling targets (ideal
+    navigation, from the desired rendezvous pose)."""
+    from capturekit.stages.capture_study import CaptureStudyConfig, capture_study
+
+    click.echo(capture_study(CaptureStudyConfig(scenario, out)).markdown())
+
+
+@stage_command(bench, "vision")
+@click.option(
+    "--algorithm",
+    "algorithms",
+    multiple=True,
+    metavar="NAME",
+    help="Algorithms to compare (repeatable; default: every registered one).",
+)
+@click.option(
+    "--initial-seeds",
+    type=click.IntRange(min=0),
+    default=100,
+    show_default=True,
+    help="Noise draws of the initial-state study (Eqs. 32–37); 0 skips it.",
+)
+@click.option(
+    "--sweep",
+    "sweep",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Random viewpoints of the viewpoint sweep (bench/sweep.md); 0 skips it.",
+)
+@click.option("--sweep-seed", type=int, default=2010, show_default=True)
+def bench_vision(
+    scenario: Scenario,
+    quiet: bool,
+    run_dir: Path,
+    algorithms: tuple[str, ...],
+    initial_seeds: int,
+    sweep: int,
+    sweep_seed: int,
+) -> None:
+    """Every algorithm on the run's recorded images: accuracy and speed, side by side."""
+    from capturekit.stages.bench_vision import BenchVisionConfig
+    from capturekit.stages.bench_vision import bench_vision as run_bench
+
+    result = run_bench(
+        BenchVisionConfig(scenario, run_dir, algorithms, initial_seeds, quiet, sweep, sweep_seed)
+    )
+    for path in result.paths:
+        if path.suffix == ".md":
+            click.echo(path.read_text())
