@@ -112,6 +112,21 @@ def _stereo_projections(sc: Scenario, K: FloatArray) -> dict[str, FloatArray]:
     }
 
 
+@dataclass(frozen=True)
+class _Frames:
+    """What render draws: the truth rows at the vision rate, their scenes and stamps, the
+    camera and its rectified projections, the PNG frames and the render processes."""
+
+    truth: TruthTrajectory
+    rows: np.ndarray
+    states: list[SceneState]
+    stamps: np.ndarray
+    cam: PinholeCamera
+    P: dict[str, FloatArray]
+    keep: set[int]
+    workers: int
+
+
 def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     """Render the base stereo pair at the vision rate: images.bag, frames.parquet, PNGs."""
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
@@ -126,34 +141,35 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     bad = [k for k in config.png_frames if not 0 <= k < rows.size]
     if bad:
         raise ScenarioError(f"--png: frame {bad[0]} out of range (0..{rows.size - 1})")
-    states = [scene_at(sc, truth, int(r)) for r in rows]
-    stamps = np.round(truth.time_s[rows] * 1e9).astype(np.int64)
     cam = PinholeCamera.from_config(sc.cameras)
-    K = cam.K
-    P = _stereo_projections(sc, K)
-    workers = config.workers or (os.cpu_count() or 1)
-    keep = set(config.png_frames)
+    frames = _Frames(
+        truth,
+        rows,
+        [scene_at(sc, truth, int(r)) for r in rows],
+        np.round(truth.time_s[rows] * 1e9).astype(np.int64),
+        cam,
+        _stereo_projections(sc, cam.K),
+        set(config.png_frames),
+        config.workers or (os.cpu_count() or 1),
+    )
     t0 = time.perf_counter()
     with staging(run_dir, "render") as staged:
-        return _render(config, truth, rows, states, stamps, cam, P, keep, workers, t0, staged)
+        return _render(config, frames, t0, staged)
 
 
 def _render(
-    config: RenderImagesConfig,
-    truth: TruthTrajectory,
-    rows: np.ndarray,
-    states: list[SceneState],
-    stamps: np.ndarray,
-    cam: PinholeCamera,
-    P: dict[str, np.ndarray],
-    keep: set[int],
-    workers: int,
-    t0: float,
-    staged: Staging,
+    config: RenderImagesConfig, frames: _Frames, t0: float, staged: Staging
 ) -> RenderImagesResult:
     """The work of ``render_images`` once its inputs are checked; outputs to ``staged``."""
     sc, run_dir = config.scenario, config.run_dir
-    _write_images_bag(config, truth, rows, states, stamps, cam, P, keep, workers, staged)
+    truth, rows, stamps, keep, workers = (
+        frames.truth,
+        frames.rows,
+        frames.stamps,
+        frames.keep,
+        frames.workers,
+    )
+    _write_images_bag(config, frames, staged)
     wall = time.perf_counter() - t0
     columns = {k: v[rows] for k, v in truth.to_columns().items()}
     columns.update(frame=np.arange(rows.size), stamp_ns=stamps, time=truth.time_s[rows])
@@ -195,21 +211,11 @@ def _render(
     return RenderImagesResult(run_dir, int(rows.size), wall)
 
 
-def _write_images_bag(
-    config: RenderImagesConfig,
-    truth: TruthTrajectory,
-    rows: np.ndarray,
-    states: list[SceneState],
-    stamps: np.ndarray,
-    cam: PinholeCamera,
-    P: dict[str, np.ndarray],
-    keep: set[int],
-    workers: int,
-    staged: Staging,
-) -> None:
+def _write_images_bag(config: RenderImagesConfig, frames: _Frames, staged: Staging) -> None:
     """images.bag (the stereo pairs, their camera_info and the TF tree) and the PNGs of
-    ``keep``, rendered by ``workers`` processes, into ``staged``."""
-    sc, K = config.scenario, cam.K
+    ``frames.keep``, rendered by ``frames.workers`` processes, into ``staged``."""
+    sc, cam, P, stamps, states = config.scenario, frames.cam, frames.P, frames.stamps, frames.states
+    truth, rows, keep, workers, K = frames.truth, frames.rows, frames.keep, frames.workers, cam.K
     # The TF tree at each image, so that the images bag alone shows the scene.
     tf_dynamic, tf_static = tf_tree(
         sc, TruthTrajectory.from_columns({k: v[rows] for k, v in truth.to_columns().items()})
