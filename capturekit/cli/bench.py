@@ -11,16 +11,30 @@ from typing import TYPE_CHECKING
 
 import click
 
-from capturekit.cli import _Group, main, stage_command
+from capturekit.cli import F, _Group, main, stage_command
 from capturekit.io import catalog
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from capturekit.core.config.scenario import Scenario
+    from capturekit.io.catalog import Artifact
 
 
 @main.group(cls=_Group)
 def bench() -> None:
     """Benchmarks, measured as ratios against a baseline in the same run."""
+
+
+def bench_out_option(artifact: Artifact, help_text: str = "JSON result file.") -> Callable[[F], F]:
+    """``--out``: a benchmark's JSON result file, by default its catalog path in data/bench."""
+    return click.option(
+        "--out",
+        type=click.Path(path_type=Path, dir_okay=False),
+        default=catalog.BENCH_DIR / artifact.path,
+        show_default=True,
+        help=help_text,
+    )
 
 
 @stage_command(
@@ -35,13 +49,7 @@ def bench() -> None:
     default=None,
     help="Simulated seconds (default: the scenario's).",
 )
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=catalog.BENCH_DIR / catalog.BENCH_SIM_JSON.path,
-    show_default=True,
-    help="JSON result file.",
-)
+@bench_out_option(catalog.BENCH_SIM_JSON)
 def bench_sim(scenario: Scenario, quiet: bool, duration: float | None, out: Path) -> None:
     """Simulation speed of the 200 Hz ground-truth run (simulated s per wall s)."""
     from capturekit.stages.bench import BenchSimConfig
@@ -52,12 +60,8 @@ def bench_sim(scenario: Scenario, quiet: bool, duration: float | None, out: Path
 
 @stage_command(bench, "replay", run_folder=False)
 @click.option("--algorithm", default="subpixel", show_default=True, help="Vision algorithm.")
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=catalog.BENCH_DIR / catalog.BENCH_REPLAY_JSON.path,
-    show_default=True,
-    help="JSON result file (the Markdown table is written beside it).",
+@bench_out_option(
+    catalog.BENCH_REPLAY_JSON, "JSON result file (the Markdown table is written beside it)."
 )
 def bench_replay(scenario: Scenario, quiet: bool, algorithm: str, out: Path) -> None:
     """Closed-loop speed against the ground-truth loop; latency compensation on and off."""
@@ -75,13 +79,7 @@ def bench_replay(scenario: Scenario, quiet: bool, algorithm: str, out: Path) -> 
     show_default=True,
     help="Stereo pairs to render.",
 )
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=catalog.BENCH_DIR / catalog.BENCH_RENDER_JSON.path,
-    show_default=True,
-    help="JSON result file.",
-)
+@bench_out_option(catalog.BENCH_RENDER_JSON)
 def bench_render(scenario: Scenario, quiet: bool, frames: int, out: Path) -> None:
     """Rendering speed: stereo pairs per second, noise included."""
     from capturekit.stages.bench import BenchRenderConfig
@@ -91,13 +89,7 @@ def bench_render(scenario: Scenario, quiet: bool, frames: int, out: Path) -> Non
 
 
 @stage_command(bench, "capture", run_folder=False)
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=catalog.BENCH_DIR / catalog.BENCH_CAPTURE_JSON.path,
-    show_default=True,
-    help="JSON result file.",
-)
+@bench_out_option(catalog.BENCH_CAPTURE_JSON)
 def bench_capture(scenario: Scenario, quiet: bool, out: Path) -> None:
     """Capture study: CP&C against separated, spinning and tumbling targets (ideal
     navigation, from the desired rendezvous pose)."""

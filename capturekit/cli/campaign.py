@@ -11,7 +11,7 @@ from typing import Any
 import click
 
 from capturekit.cli import _logging, main
-from capturekit.cli.bench import bench
+from capturekit.cli.bench import bench, bench_out_option
 from capturekit.io import catalog
 
 
@@ -184,13 +184,7 @@ def campaign_report_command(out_dir: Path, quiet: bool) -> None:
     metavar="KEY=VALUE",
     help="Scenario override for every run, e.g. simulation.duration_s=30. Repeatable.",
 )
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=catalog.BENCH_DIR / catalog.BENCH_CAMPAIGN_JSON.path,
-    show_default=True,
-    help="JSON result file.",
-)
+@bench_out_option(catalog.BENCH_CAMPAIGN_JSON)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar, warnings only.")
 def bench_campaign_command(
     campaign_file: Path | None,
