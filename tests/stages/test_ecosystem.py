@@ -168,6 +168,8 @@ def test_the_foxglove_layout_names_what_the_bags_hold(tmp_path):
             assert urdf == {"/robot_description", "/target_description"} <= set(first)
             assert panel["followTf"] in {t.child_frame_id for t in first["/tf_static"].transforms}
         elif key.startswith("Plot!"):
+            # Studio's key for a panel's title (a "title" key is ignored: the header says "Plot")
+            assert panel["foxglovePanelTitle"] and "title" not in panel, key
             for entry in panel["paths"]:
                 topic, *fields = entry["value"].split(".")
                 value = _resolve(first[topic], fields)  # an AttributeError names a bad path
