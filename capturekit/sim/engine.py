@@ -21,7 +21,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.config.scenario import OrbitModel, Scenario
-from capturekit.core.dynamics.orbit import cw_acceleration_xyz
 from capturekit.core.gnc.control import (
     ApproachController,
     ChaserController,
@@ -36,13 +35,9 @@ from capturekit.core.gnc.control import (
 from capturekit.core.mission.truth import TruthTrajectory
 from capturekit.core.spatial.frames import (
     FloatArray,
-    Vec3,
-    cross_vec3,
     invert_transform,
     mat3_array,
-    mat3_t_vec,
     mat3_tuple,
-    mat3_vec,
     quat_wxyz_from_rotation,
 )
 from capturekit.core.spatial.geometry import target_support_frames
@@ -52,9 +47,7 @@ from capturekit.sim.hooks import ArmServo, ProgressCallback, Sampler, StepMonito
 from capturekit.sim.initial_state import set_initial_state
 from capturekit.sim.models import Models, build_models
 from capturekit.sim.momentum import (
-    add_impulse,
     free_joint_rotation,
-    project_rigid_body,
     rigid_state,
     spatial_momentum_about_origin,
 )
@@ -212,9 +205,14 @@ class Simulator:
 
         The one long function of the simulator, on purpose: it runs once per control step
         (~10⁵ times a run), so its per-step work stays inline and on plain Python floats
-        (``*_l`` lists, ``Vec3`` tuples): a step handles dozens of 3- and 6-vectors, and
-        numpy's ~1 µs dispatch per operation on them cost more than DART's step. DART's
-        bound methods are looked up once before the loop; rows go into lists.
+        (``*_l`` lists, tuples unpacked into locals): a step handles dozens of 3- and
+        6-vectors, and numpy's ~1 µs dispatch per operation on them cost more than DART's
+        step, and so does a Python call (~0.1–0.3 µs each). The arithmetic is that of the
+        helpers it replaces (``frames.mat3_vec``, ``momentum.add_impulse``,
+        ``orbit.cw_acceleration_xyz``, ``momentum.project_rigid_body``), term for term in
+        the same order, so the truth is the same bit for bit (``tests/sim/test_hot_loop.py``
+        checks it against ``sim.reference_loop``, the plain form). DART's bound methods
+        are looked up once before the loop; rows go into lists.
         """
         sc, m = self.scenario, self.models
         sim = sc.simulation
@@ -225,9 +223,14 @@ class Simulator:
         gnc_every = max(1, round(sim.control_rate_hz / sc.approach.gnc_rate_hz))
         tgt_every = max(1, round(sim.control_rate_hz / sc.target.control_rate_hz))
         n_orbit = sc.orbit.mean_motion_rad_s if sc.orbit.model is OrbitModel.CW else 0.0
+        # cw_acceleration_xyz's factors, as it forms them: (2n)·v, (−n²)·y, (3n²)·z.
+        two_n, n2 = 2.0 * n_orbit, n_orbit * n_orbit
+        neg_n2, three_n2 = -n2, 3.0 * n2
         chaser, target = m.chaser, m.target
         m_chaser, m_target = self.chaser_mass_kg, float(target.getMass())
-        target_I_inv = mat3_tuple(np.linalg.inv(m.target_body.getInertia().getMoment()))
+        i00, i01, i02, i10, i11, i12, i20, i21, i22 = mat3_tuple(
+            np.linalg.inv(m.target_body.getInertia().getMoment())
+        )
         # Bound methods, looked up once: the loop calls them ~10 times a step.
         world_step = m.world.step
         chaser_q, chaser_dq, chaser_M = (
@@ -236,59 +239,69 @@ class Simulator:
             chaser.getMassMatrix,
         )
         chaser_com, chaser_com_v = chaser.getCOM, chaser.getCOMLinearVelocity
-        target_q = target.getPositions
+        target_q, target_dq = target.getPositions, target.getVelocities
         set_chaser_f, set_target_f = chaser.setForces, target.setForces
         set_chaser_dq, set_target_dq = chaser.setVelocities, target.setVelocities
         link6_transform = m.links[5].getTransform  # = getWorldTransform, at half the cost
         project_root_twist = momentum.project_root_twist  # looked up here: tests replace it
-        joint_torques = self.joint_hold.torques
+        hold = self.joint_hold
+        # JointHold's torques on floats (the same arithmetic as its array form); any other
+        # servo put in its place (tests) is called with arrays.
+        hold_l = hold.torques_list if isinstance(hold, JointHold) else None
         arm, monitor = self.arm_controller, self.contact_monitor
         last_contacts = m.world.getLastCollisionResult
         n_constraints = m.world.getConstraintSolver().getNumConstraints
         max_f, max_t = sc.approach.max_force, sc.approach.max_torque
+        navigator, controller = self.navigator, self.controller
+        base_transform = m.base.getWorldTransform
+        target_torque = self.target_controller.torque_body
 
-        log_qc, log_dqc, log_qt, log_dqt = log.qc, log.dqc, log.qt, log.dqt
-        log_link6, log_hc, log_ht, log_cmd = log.link6, log.hc, log.ht, log.cmd
+        log_qc, log_dqc, log_qt, log_dqt = (
+            log.qc.append,
+            log.dqc.append,
+            log.qt.append,
+            log.dqt.append,
+        )
+        log_link6, log_hc, log_ht = log.link6.append, log.hc.append, log.ht.append
+        log_cmd, cmd_rows = log.cmd.append, log.cmd
 
         qc, dqc = chaser_q(), chaser_dq()
-        qt_l, dqt_l = target_q().tolist(), target.getVelocities().tolist()
+        qt_l, dqt_l = target_q().tolist(), target_dq().tolist()
         h_c = spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
         h_t = spatial_momentum_about_origin(
             target.getMassMatrix(), np.array(dqt_l), np.array(qt_l[3:6])
         ).tolist()
         qc_l = qc.tolist()
         R_t = free_joint_rotation(qt_l[:3])
-        force_b: Sequence[float] = [0.0, 0.0, 0.0]
-        torque_b: Sequence[float] = [0.0, 0.0, 0.0]
-        tau_target_body: list[float] = [0.0, 0.0, 0.0]
-        zero3: Vec3 = (0.0, 0.0, 0.0)
-        report_every = max(1, n_steps // 200)
+        force_b: Sequence[float] = (0.0, 0.0, 0.0)
+        torque_b: Sequence[float] = (0.0, 0.0, 0.0)
+        tau_target_body: Sequence[float] = (0.0, 0.0, 0.0)
+        report_every = max(1, n_steps // 200) if progress is not None else n_rows + 1
         step_wrench: list[tuple[Sequence[float], Sequence[float]]] = []
         t_wall = time.perf_counter()
         for k in range(n_rows):
-            R_b = free_joint_rotation(qc_l[:3])
-            log_qc.append(qc)
-            log_dqc.append(dqc)
-            log_qt.append(qt_l)
-            log_dqt.append(dqt_l)
-            log_link6.append(link6_transform().matrix())
-            log_hc.append(h_c)
-            log_ht.append(h_t)
+            log_qc(qc)
+            log_dqc(dqc)
+            log_qt(qt_l)
+            log_dqt(dqt_l)
+            log_link6(link6_transform().matrix())
+            log_hc(h_c)
+            log_ht(h_t)
             if k == n_steps:
                 break
             for every, sampler in samplers:
                 if k % every == 0:
                     sampler.sample(k * dt_ctrl, qc, np.array(qt_l))
-            if k % gnc_every == 0:
+            k_gnc = k % gnc_every
+            if k_gnc == 0:
                 # The navigation inputs are built as before, from DART's base frame and
                 # scipy's rotation vector map: the guidance differentiates numerically, which
                 # turns a rounding-level change of its input into ~1e-9 N of command. At
                 # 1 step in 20 the slower calls cost ~1 µs a step.
-                R_b_dart = m.base.getWorldTransform().rotation()
-                base_state = rigid_state(qc, dqc, R_b_dart)
+                base_state = rigid_state(qc, dqc, base_transform().rotation())
                 target_state = rigid_state(np.array(qt_l), np.array(dqt_l))
-                nav = self.navigator.update(k * dt_ctrl, base_state, target_state)
-                cmd = self.controller.command(nav)
+                nav = navigator.update(k * dt_ctrl, base_state, target_state)
+                cmd = controller.command(nav)
                 if arm is not None:
                     arm.on_nav(nav)
                 if cmd.segments is None:
@@ -301,16 +314,23 @@ class Simulator:
                     pad = gnc_every - len(step_wrench)
                     step_wrench += [((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))] * max(pad, 0)
             if step_wrench:
-                force_b, torque_b = step_wrench[k % gnc_every]
+                force_b, torque_b = step_wrench[k_gnc]
             if k % tgt_every == 0:
-                omega_body = np.array(mat3_t_vec(R_t, dqt_l[:3]))
-                tau = self.target_controller.torque_body(mat3_array(R_t), omega_body)
-                tau_target_body = tau.tolist()
+                # The target's rate in its body axes: R_tᵀ ω (frames.mat3_t_vec).
+                t00, t01, t02, t10, t11, t12, t20, t21, t22 = R_t
+                wx, wy, wz = dqt_l[0], dqt_l[1], dqt_l[2]
+                omega_body = np.array(
+                    (
+                        t00 * wx + t10 * wy + t20 * wz,
+                        t01 * wx + t11 * wy + t21 * wz,
+                        t02 * wx + t12 * wy + t22 * wz,
+                    )
+                )
+                tau_target_body = target_torque(mat3_array(R_t), omega_body).tolist()
             fb, tb = force_b, torque_b
-            if arm is None:
-                tau_joints = joint_torques(qc[6:], dqc[6:])
-            else:
-                tau_joints = arm.torques(k * dt_ctrl, qc, dqc)
+            if arm is not None:
+                tau = arm.torques(k * dt_ctrl, qc, dqc)
+                tau_joints_l = np.asarray(tau, dtype=float).tolist()
                 if not step_wrench:
                     # CP&C: the arm's reaction fed forward to the base, within its actuators
                     # (a thruster-commanding controller allocates it itself: no segments
@@ -318,57 +338,119 @@ class Simulator:
                     ff_f, ff_t = arm.base_feedforward()
                     fb = np.clip(np.add(force_b, ff_f), -max_f, max_f).tolist()
                     tb = np.clip(np.add(torque_b, ff_t), -max_t, max_t).tolist()
-            tau_joints_l = np.asarray(tau_joints, dtype=float).tolist()
-            log_cmd.append((*fb, *tb, *tau_joints_l, *tau_target_body))
-            if flush is not None and len(log_cmd) >= block_rows:
+            elif hold_l is not None:
+                tau_joints_l = hold_l(qc_l[6:], dqc.tolist()[6:])
+            else:
+                tau_joints_l = np.asarray(hold.torques(qc[6:], dqc[6:]), dtype=float).tolist()
+            fx, fy, fz = fb
+            tx, ty, tz = tb
+            tj1, tj2, tj3, tj4, tj5, tj6 = tau_joints_l
+            ux, uy, uz = tau_target_body
+            log_cmd((fx, fy, fz, tx, ty, tz, tj1, tj2, tj3, tj4, tj5, tj6, ux, uy, uz))
+            if flush is not None and len(cmd_rows) >= block_rows:
                 flush(log, False)  # every logged row has its command: hand them on
 
-            # External wrench on the chaser, about the base CM, world axes.
-            f_c = mat3_vec(R_b, fb)
-            tau_c = mat3_vec(R_b, tb)
+            # External wrench on the chaser, about the base CM, world axes: R_b·f, R_b·τ.
+            b00, b01, b02, b10, b11, b12, b20, b21, b22 = free_joint_rotation(qc_l[:3])
+            fcx = b00 * fx + b01 * fy + b02 * fz
+            fcy = b10 * fx + b11 * fy + b12 * fz
+            fcz = b20 * fx + b21 * fy + b22 * fz
+            tcx = b00 * tx + b01 * ty + b02 * tz
+            tcy = b10 * tx + b11 * ty + b12 * tz
+            tcz = b20 * tx + b21 * ty + b22 * tz
+            pbx, pby, pbz = qc_l[3], qc_l[4], qc_l[5]
+            ptx, pty, ptz = qt_l[3], qt_l[4], qt_l[5]
             if n_orbit:
-                com = chaser_com().tolist()
-                a_c = cw_acceleration_xyz(com, chaser_com_v().tolist(), n_orbit)
-                f_cw = (m_chaser * a_c[0], m_chaser * a_c[1], m_chaser * a_c[2])
-                lever = (com[0] - qc_l[3], com[1] - qc_l[4], com[2] - qc_l[5])
-                t_cw = cross_vec3(lever, f_cw)
-                f_c = (f_c[0] + f_cw[0], f_c[1] + f_cw[1], f_c[2] + f_cw[2])
-                tau_c = (tau_c[0] + t_cw[0], tau_c[1] + t_cw[1], tau_c[2] + t_cw[2])
-                a_t = cw_acceleration_xyz(qt_l[3:6], dqt_l[3:6], n_orbit)
-                f_t = (m_target * a_t[0], m_target * a_t[1], m_target * a_t[2])
+                cx, cy, cz = chaser_com().tolist()
+                cvx, _cvy, cvz = chaser_com_v().tolist()
+                # Clohessy–Wiltshire forces m·a on both CMs; the chaser's moment about its
+                # base CM, lever × f.
+                gx = m_chaser * (two_n * cvz)
+                gy = m_chaser * (neg_n2 * cy)
+                gz = m_chaser * (three_n2 * cz - two_n * cvx)
+                lx, ly, lz = cx - pbx, cy - pby, cz - pbz
+                fcx, fcy, fcz = fcx + gx, fcy + gy, fcz + gz
+                tcx = tcx + (ly * gz - lz * gy)
+                tcy = tcy + (lz * gx - lx * gz)
+                tcz = tcz + (lx * gy - ly * gx)
+                ftx = m_target * (two_n * dqt_l[5])
+                fty = m_target * (neg_n2 * pty)
+                ftz = m_target * (three_n2 * ptz - two_n * dqt_l[3])
             else:
-                f_t = zero3
-            tau_t = mat3_vec(R_t, tau_target_body)
-            gen_c = np.array((*tau_c, *f_c, *tau_joints_l))
-            gen_t = np.array((*tau_t, *f_t))
+                ftx = fty = ftz = 0.0
+            t00, t01, t02, t10, t11, t12, t20, t21, t22 = R_t
+            ttx = t00 * ux + t01 * uy + t02 * uz
+            tty = t10 * ux + t11 * uy + t12 * uz
+            ttz = t20 * ux + t21 * uy + t22 * uz
+            gen_c = np.array((tcx, tcy, tcz, fcx, fcy, fcz, tj1, tj2, tj3, tj4, tj5, tj6))
+            gen_t = np.array((ttx, tty, ttz, ftx, fty, ftz))
             for sub in range(substeps):
                 set_chaser_f(gen_c)
                 set_target_f(gen_t)
                 # Momentum changes by the external impulse, about Σ_O2's origin; the base
-                # moves little in one step, so the lever arm is that at the step's start.
-                h_c = add_impulse(h_c, dt, tau_c, f_c, qc_l[3:6])
-                h_t = add_impulse(h_t, dt, tau_t, f_t, qt_l[3:6])
+                # moves little in one step, so the lever arm is that at the step's start:
+                # h + dt·[τ + p × f; f] (momentum.add_impulse).
+                h0, h1, h2, h3, h4, h5 = h_c
+                h_c = [
+                    h0 + dt * (tcx + (pby * fcz - pbz * fcy)),
+                    h1 + dt * (tcy + (pbz * fcx - pbx * fcz)),
+                    h2 + dt * (tcz + (pbx * fcy - pby * fcx)),
+                    h3 + dt * fcx,
+                    h4 + dt * fcy,
+                    h5 + dt * fcz,
+                ]
+                h0, h1, h2, h3, h4, h5 = h_t
+                h_t = [
+                    h0 + dt * (ttx + (pty * ftz - ptz * fty)),
+                    h1 + dt * (tty + (ptz * ftx - ptx * ftz)),
+                    h2 + dt * (ttz + (ptx * fty - pty * ftx)),
+                    h3 + dt * ftx,
+                    h4 + dt * fty,
+                    h5 + dt * ftz,
+                ]
                 world_step()
                 qc = chaser_q()
                 qc_l, qt_l = qc.tolist(), target_q().tolist()
+                pbx, pby, pbz = qc_l[3], qc_l[4], qc_l[5]
+                ptx, pty, ptz = qt_l[3], qt_l[4], qt_l[5]
                 R_t = free_joint_rotation(qt_l[:3])
                 if last_contacts().getNumContacts() or n_constraints():
                     # DART's constraint solver exchanged impulses between the two (contact,
                     # or the gripper's weld): its momenta are the new reference.
                     dqc = chaser_dq()
-                    dqt_l = target.getVelocities().tolist()
+                    dqt_l = target_dq().tolist()
                     h_c = spatial_momentum_about_origin(chaser_M(), dqc, qc[3:6]).tolist()
                     h_t = spatial_momentum_about_origin(
                         target.getMassMatrix(), np.array(dqt_l), np.array(qt_l[3:6])
                     ).tolist()
                 else:
-                    dqc = project_root_twist(chaser_M(), chaser_dq(), qc_l[3:6], h_c)
-                    dqt_l = project_rigid_body(R_t, target_I_inv, m_target, qt_l[3:6], h_t)
+                    dqc = project_root_twist(chaser_M(), chaser_dq(), (pbx, pby, pbz), h_c)
+                    # The target, one rigid body: ω = R I⁻¹ Rᵀ (L − p × P), v = P / m
+                    # (momentum.project_rigid_body).
+                    h0, h1, h2, h3, h4, h5 = h_t
+                    lx = h0 - (pty * h5 - ptz * h4)
+                    ly = h1 - (ptz * h3 - ptx * h5)
+                    lz = h2 - (ptx * h4 - pty * h3)
+                    t00, t01, t02, t10, t11, t12, t20, t21, t22 = R_t
+                    ax = t00 * lx + t10 * ly + t20 * lz
+                    ay = t01 * lx + t11 * ly + t21 * lz
+                    az = t02 * lx + t12 * ly + t22 * lz
+                    bx = i00 * ax + i01 * ay + i02 * az
+                    by = i10 * ax + i11 * ay + i12 * az
+                    bz = i20 * ax + i21 * ay + i22 * az
+                    dqt_l = [
+                        t00 * bx + t01 * by + t02 * bz,
+                        t10 * bx + t11 * by + t12 * bz,
+                        t20 * bx + t21 * by + t22 * bz,
+                        h3 / m_target,
+                        h4 / m_target,
+                        h5 / m_target,
+                    ]
                     set_chaser_dq(dqc)
                     set_target_dq(dqt_l)
                 if monitor is not None:
                     monitor.after_step(k * dt_ctrl + (sub + 1) * dt)
-            if progress is not None and k % report_every == 0:
+            if k % report_every == 0 and progress is not None:
                 progress(k, n_steps)
         return time.perf_counter() - t_wall
 

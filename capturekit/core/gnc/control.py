@@ -8,6 +8,7 @@ closed-loop stage plugs in a filter on vision measurements without touching the 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -404,13 +405,41 @@ class JointHold:
         self.kp = inertia * wn * wn
         self.kd = inertia * 2.0 * z * wn
         self.max_torque = np.array([link.max_torque for link in arm.links])
-        self._neg_max = -self.max_torque
+        # Per joint (set point, kp, kd, limit) as floats for ``torques_list``.
+        self._joints = list(
+            zip(
+                self.setpoint_rad.tolist(),
+                self.kp.tolist(),
+                self.kd.tolist(),
+                self.max_torque.tolist(),
+                strict=True,
+            )
+        )
 
-    def torques(self, angles_rad: FloatArray, rates_rad_s: FloatArray) -> FloatArray:
-        # Angle error wrapped to [-π, π) so that a set point of 180° is held from either side.
-        err = (self.setpoint_rad - angles_rad + np.pi) % (2.0 * np.pi) - np.pi
-        tau = self.kp * err - self.kd * rates_rad_s
-        return np.minimum(np.maximum(tau, self._neg_max), self.max_torque)
+    def torques(self, angles_rad: ArrayLike, rates_rad_s: ArrayLike) -> FloatArray:
+        """Joint torques (6,) from the joint angles and rates."""
+        return np.array(
+            self.torques_list(
+                np.asarray(angles_rad, dtype=float).tolist(),
+                np.asarray(rates_rad_s, dtype=float).tolist(),
+            )
+        )
+
+    def torques_list(
+        self, angles_rad: Sequence[float], rates_rad_s: Sequence[float]
+    ) -> list[float]:
+        """``torques`` on plain floats (the 200 Hz loop): per joint the same IEEE operations
+        as numpy's elementwise form (Python's float ``%`` is numpy's ``remainder``), so the
+        same torques bit for bit; ~1 µs instead of ~3."""
+        two_pi, pi = 2.0 * math.pi, math.pi
+        out = []
+        for (sp, kp, kd, limit), a, r in zip(self._joints, angles_rad, rates_rad_s, strict=True):
+            # Angle error wrapped to [-π, π) so that a set point of 180° is held from either
+            # side.
+            err = (sp - a + pi) % two_pi - pi
+            tau = kp * err - kd * r
+            out.append(min(max(tau, -limit), limit))
+        return out
 
 
 class TargetController:
