@@ -4,9 +4,11 @@
 and the vision layer (``vision.algorithms``, ``vision.interface`` and ``vision.context``:
 the offline stage's context, undistortion and per-frame knowledge), so it lives here,
 above both; the delivery after the latency is ``sim.sensors.DelayedSource``'s. Pairs
-render in worker processes while the simulation runs on; they are measured in image order
-in this process, since the algorithms track from frame to frame. ``recorded_source`` reads a
-recorded run's tables for ``sim.sensors.RecordedSource``.
+render in worker processes while the simulation runs on and are measured in image order in
+one more process, since the algorithms track from frame to frame
+(``stages._vision_pipeline``); with no workers (``render_in_process``) both happen in
+this process. ``recorded_source`` reads a recorded run's tables for
+``sim.sensors.RecordedSource``.
 """
 
 from __future__ import annotations
@@ -14,31 +16,20 @@ from __future__ import annotations
 import logging
 import os
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
-from multiprocessing import get_context
+from concurrent.futures import Future
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
-import numpy as np
-from scipy.spatial.transform import Rotation
+from typing import Any
 
 from capturekit.core.camera.calibration import StereoCalibration
-from capturekit.core.config.scenario import Scenario
 from capturekit.core.gnc.closed_loop import Arrival
-from capturekit.core.mission.scene import SceneState, scene_state
-from capturekit.core.spatial.frames import quat_wxyz_from_rotation
+from capturekit.core.mission.scene import SceneState
 from capturekit.errors import ArtifactError
 from capturekit.io import catalog
 from capturekit.io.parquet import read_table
 from capturekit.sim.sensors import DelayedSource, RecordedSource, VisionSample, recorded_errors
-
-if TYPE_CHECKING:
-    from capturekit.vision.interface import Algorithm
+from capturekit.stages._vision_pipeline import VisionPipeline, measure_pair, scene_at
 
 log = logging.getLogger(__name__)
-
-# Where an out-of-view target is put for rendering: far outside every frustum.
-_AWAY_XYZ = np.array([1.0e4, 1.0e4, 1.0e4])
 
 
 def recorded_source(*args: Any, run_dir: Path) -> RecordedSource:
@@ -70,78 +61,55 @@ class VisionSource(DelayedSource):
         from capturekit.vision.context import undistorter
 
         sc = self.scenario
-        self._factory = get_algorithm(algorithm)
         self.algorithm_name = algorithm
-        self._calibration = calibration
-        self._undistort = undistorter(sc, calibration)
-        self._algorithm: Algorithm | None = None
         self.workers = workers
-        self._pool: ProcessPoolExecutor | None = None
+        self.measure_ms: list[float] = []
+        self.wait_s = 0.0  # wall time the loop waited for vision results
+        self._pipeline: VisionPipeline | None = None
         if workers >= 1:
-            self._pool = ProcessPoolExecutor(
-                workers,
-                mp_context=get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(sc,),
-            )
+            self._pipeline = VisionPipeline(sc, calibration, algorithm, workers)
         else:
             from capturekit.render.worker import init_worker
 
             init_worker(sc)
-        self.measure_ms: list[float] = []
+            self._measuring: dict[str, Any] = {
+                "scenario": sc,
+                "calibration": calibration,
+                "factory": get_algorithm(algorithm),
+                "undistort": undistorter(sc, calibration),
+                "algorithm": None,
+            }
 
     def scene(self, s: VisionSample, rendered: bool = True) -> SceneState:
         """The scene at a sample; ``rendered``: as imaged (the target away in an outage),
         else as the chaser knows it (the truth, for the context and per-frame knowledge)."""
-        q_c, q_t = s.chaser_q, s.target_q
-        base_quat = quat_wxyz_from_rotation(Rotation.from_rotvec(q_c[:3]))
-        target_quat = quat_wxyz_from_rotation(Rotation.from_rotvec(q_t[:3]))
-        away = rendered and self.in_outage(s.time_s)
-        target_xyz = _AWAY_XYZ if away else q_t[3:6]
-        return scene_state(self.scenario, q_c[3:6], base_quat, q_c[6:12], target_xyz, target_quat)
+        return scene_at(self.scenario, s, rendered)
 
     def _submit(self, s: VisionSample) -> Any:
+        if self._pipeline is not None:
+            return self._pipeline.submit(s)
         from capturekit.render.worker import render_pair
 
-        state = self.scene(s)
-        if self._pool is None:
-            return render_pair(s.frame, state, False)
-        return self._pool.submit(_render_noisy, s.frame, state)
+        return render_pair(s.frame, self.scene(s), False)
 
     def _resolve(self, s: VisionSample, job: Any) -> Arrival:
-        from capturekit.vision.context import frame_info, vision_context
-
-        noisy = job.result() if isinstance(job, Future) else job[1]
-        known = self.scene(s, rendered=False)
-        if self._algorithm is None:
-            # The operator's reference points and the lighting from the first frame, as in
-            # the offline stage.
-            self._algorithm = self._factory(vision_context(self.scenario, self._calibration, known))
-        left, right = self._undistort.pair(noisy[0], noisy[1])
         t0 = time.perf_counter()
-        m = self._algorithm.measure(left, right, frame_info(self.scenario, known))
-        self.measure_ms.append((time.perf_counter() - t0) * 1e3)
-        if not m.ok:
-            return Arrival(s.frame, s.time_s, m.status.value, None)
-        return Arrival(s.frame, s.time_s, "ok", m.T_r1_from_r2, m.T_r1_from_cap)
+        if isinstance(job, Future):
+            status, T2, Tc, ms = job.result()
+        else:
+            noisy = job[1]
+            status, T2, Tc, ms = measure_pair(self._measuring, s, noisy[0], noisy[1])
+        self.wait_s += time.perf_counter() - t0
+        self.measure_ms.append(ms)
+        if status != "ok":
+            return Arrival(s.frame, s.time_s, status, None)
+        return Arrival(s.frame, s.time_s, "ok", T2, Tc)
 
     def close(self) -> None:
         super().close()
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-
-
-def _init_worker(scenario: Scenario) -> None:
-    from capturekit.render.worker import init_worker
-
-    init_worker(scenario, pooled=True)
-
-
-def _render_noisy(index: int, state: SceneState) -> list[np.ndarray]:
-    from capturekit.render.worker import render_pair
-
-    return render_pair(index, state, False)[1]
+        if self._pipeline is not None:
+            self._pipeline.close()
+            self._pipeline = None
 
 
 def default_workers(requested: int) -> int:
