@@ -25,12 +25,12 @@ import os
 import tempfile
 import threading
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, InvalidStateError, ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -82,7 +82,7 @@ class ImageRing:
         ring.open("w+")  # sizes the file
         return ring
 
-    def open(self, mode: str) -> np.memmap:
+    def open(self, mode: Literal["r", "r+", "w+"]) -> np.memmap:
         shape = (self.slots, 2, self.height, self.width)
         return np.memmap(self.path, dtype=np.uint8, mode=mode, shape=shape)
 
@@ -167,14 +167,22 @@ def measure_from_ring(s: VisionSample, slot: int) -> Measured:
 # ---- the loop's side -------------------------------------------------------------------
 
 
+def _ready() -> None:
+    """A task that only makes its pool start a process."""
+
+
 def _chain(proxy: Future[Measured], done: Future[Measured]) -> None:
-    """Hand a finished measurement on to the future the loop waits for."""
-    if done.cancelled():
-        proxy.cancel()
-    elif (exc := done.exception()) is not None:
-        proxy.set_exception(exc)
-    else:
-        proxy.set_result(done.result())
+    """Hand a finished measurement on to the future the loop waits for (unless the loop
+    has cancelled it, closing)."""
+    try:
+        if done.cancelled():
+            proxy.cancel()
+        elif (exc := done.exception()) is not None:
+            proxy.set_exception(exc)
+        else:
+            proxy.set_result(done.result())
+    except InvalidStateError:
+        pass
 
 
 class VisionPipeline:
@@ -188,6 +196,7 @@ class VisionPipeline:
         # oldest is collected, and a margin; twice that many slots.
         in_flight = math.ceil(vis.latency_s * vis.rate_hz - 1e-9) + 2
         self.ring = ImageRing.create(2 * in_flight, cams.height_px, cams.width_px)
+        self.workers = workers
         ctx = get_context("spawn")
         self._render = ProcessPoolExecutor(
             workers, mp_context=ctx, initializer=init_render_worker, initargs=(scenario, self.ring)
@@ -203,6 +212,11 @@ class VisionPipeline:
         self._rendered: dict[int, Future[None]] = {}
         self._results: dict[int, Future[Measured]] = {}
         self._next_to_measure = 0
+        # Start every process now (the pools start them on demand), so that they import and
+        # set up while the loop's process builds the rest.
+        for _ in range(workers):
+            self._render.submit(_ready)
+        self._measure.submit(_ready)
 
     def submit(self, s: VisionSample) -> Future[Measured]:
         """Start sample ``s`` (frames in order from 0); the future of its measurement."""
@@ -226,21 +240,22 @@ class VisionPipeline:
                 k = self._next_to_measure
                 self._next_to_measure += 1
                 done, s, proxy = self._rendered.pop(k), self._samples.pop(k), self._results[k]
-                if done.cancelled():
+                if done.cancelled() or proxy.cancelled():
                     proxy.cancel()
                 elif (exc := done.exception()) is not None:
-                    proxy.set_exception(exc)
+                    proxy.set_exception(exc)  # under the lock: the loop cancels only at close
                 else:
                     try:
                         m = self._measure.submit(measure_from_ring, s, k % self.ring.slots)
-                    except RuntimeError as e:  # shut down meanwhile
-                        proxy.set_exception(e)
+                    except RuntimeError:  # shut down meanwhile: the loop is closing
+                        proxy.cancel()
                         continue
                     m.add_done_callback(partial(_chain, proxy))
 
     def close(self) -> None:
-        for proxy in list(self._results.values()):
-            proxy.cancel()
+        with self._lock:
+            for proxy in self._results.values():
+                proxy.cancel()
         self._render.shutdown(wait=True, cancel_futures=True)
         self._measure.shutdown(wait=True, cancel_futures=True)
         self.ring.remove()

@@ -6,6 +6,12 @@ One run measures, on the same machine and scenario:
 - the closed loop with ideal measurements (filter, thrusters, no rendering);
 - the closed loop with vision in the loop, latency compensation on and off (same seed):
   speed, and the error table of both.
+
+Each closed loop is the whole mission (the approach, the capture); its speed is given for
+the stage (set-up, loop, outputs), for its loop alone, and for the approach alone (the
+loop from its start to the desired pose, timed in the same run). With vision, the share of
+the loop's time spent waiting for vision results says whether the loop was serialised on
+rendering and measuring.
 """
 
 from __future__ import annotations
@@ -32,33 +38,79 @@ class BenchReplayConfig:
 
 
 @dataclass(frozen=True)
+class Speed:
+    """One closed-loop run's speed (× real time): the stage, its loop, the approach."""
+
+    stage: float
+    loop: float
+    approach: float | None  # None: the desired pose was not reached
+    vision_wait_s: float | None = None  # of the loop's wall time
+    loop_wall_s: float = 0.0
+
+    @staticmethod
+    def of(result: Any, duration_s: float, stage_wall_s: float) -> Speed:
+        reached = result.events.reached_desired_pose_s
+        approach_wall = result.approach_wall_s
+        return Speed(
+            stage=duration_s / stage_wall_s,
+            loop=duration_s / result.loop_wall_s,
+            approach=reached / approach_wall if reached and approach_wall else None,
+            vision_wait_s=result.vision_wait_s,
+            loop_wall_s=result.loop_wall_s,
+        )
+
+
+@dataclass(frozen=True)
 class BenchReplayResult:
     machine: str
     simulated_s: float
     truth_loop_realtime: float  # baseline
-    ideal_sensing_realtime: float
+    ideal_sensing_realtime: float  # the whole stage, as the rows below
     vision_realtime: float
     vision_uncompensated_realtime: float
     render_workers: int
     events_compensated: dict[str, Any]
     events_uncompensated: dict[str, Any]
+    ideal_sensing: Speed | None = None
+    vision: Speed | None = None
 
     def markdown(self) -> str:
         base = self.truth_loop_realtime
-        rows = [
+        rows: list[tuple[str, float | None]] = [
             ("ground-truth loop, ideal feedback (baseline)", base),
-            ("closed loop, ideal measurements", self.ideal_sensing_realtime),
-            (f"closed loop, vision in the loop ({self.render_workers} render processes)",
-             self.vision_realtime),
-            ("closed loop, vision, no latency compensation", self.vision_uncompensated_realtime),
-        ]  # fmt: skip
+        ]
+        vis = f"vision in the loop ({self.render_workers} render processes + 1 measuring)"
+        for name, speed, stage in (
+            ("ideal measurements", self.ideal_sensing, self.ideal_sensing_realtime),
+            (vis, self.vision, self.vision_realtime),
+        ):
+            rows.append((f"closed loop, {name}: whole mission, stage", stage))
+            if speed is not None:
+                rows.append((f"closed loop, {name}: whole mission, loop", speed.loop))
+                rows.append((f"closed loop, {name}: approach alone, loop", speed.approach))
+        rows.append(
+            (
+                "closed loop, vision, no latency compensation: stage",
+                self.vision_uncompensated_realtime,
+            )
+        )
         lines = [
             f"closed-loop speed, {self.simulated_s:.1f} s simulated, {self.machine}",
             "",
             "| what | × real time | ratio to baseline |",
             "|---|---:|---:|",
         ]
-        lines += [f"| {n} | {v:.1f} | {v / base:.3f} |" for n, v in rows]
+        lines += [
+            f"| {n} | {_fmt(v, digits=1)} | {_fmt(None if v is None else v / base, digits=3)} |"
+            for n, v in rows
+        ]
+        v = self.vision
+        if v is not None and v.vision_wait_s is not None and v.loop_wall_s > 0:
+            lines += [
+                "",
+                f"vision in the loop: the loop waited {v.vision_wait_s:.2f} s for vision results "
+                f"of its {v.loop_wall_s:.2f} s ({100 * v.vision_wait_s / v.loop_wall_s:.0f} %)",
+            ]
         lines += ["", "vision in the loop, same seed: latency compensation on and off", ""]
         lines += latency_table(self.events_compensated, self.events_uncompensated)
         return "\n".join(lines)
@@ -105,28 +157,30 @@ def bench_replay(config: BenchReplayConfig) -> BenchReplayResult:
     truth_sc = replace(sc, simulation=replace(sc.simulation, duration_s=duration))
     truth_rt = Simulator(truth_sc).run().realtime_factor
 
-    def timed(run: Path, **kw: Any) -> tuple[float, dict[str, Any]]:
+    def timed(run: Path, **kw: Any) -> tuple[Speed, dict[str, Any]]:
         t0 = time.perf_counter()
-        events = replay(ReplayConfig(sc, run, quiet=config.quiet, **kw)).events.to_dict()
-        # The whole stage: set-up (DART models, rendering processes) and the loop.
-        return duration / (time.perf_counter() - t0), events
+        result = replay(ReplayConfig(sc, run, quiet=config.quiet, **kw))
+        # The whole stage: set-up (DART models, rendering processes), the loop, the outputs.
+        return Speed.of(result, duration, time.perf_counter() - t0), result.events.to_dict()
 
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
-        ideal_rt, _ = timed(run, sensing=Sensing.TRUTH)
+        ideal, _ = timed(run, sensing=Sensing.TRUTH)
         calibrate(CalibrateConfig(sc, run, quiet=True))
-        on_rt, on = timed(run, algorithm=config.algorithm, latency_compensation=True)
-        off_rt, off = timed(run, algorithm=config.algorithm, latency_compensation=False)
+        on_speed, on = timed(run, algorithm=config.algorithm, latency_compensation=True)
+        off_speed, off = timed(run, algorithm=config.algorithm, latency_compensation=False)
     result = BenchReplayResult(
         machine(),
         duration,
         truth_rt,
-        ideal_rt,
-        on_rt,
-        off_rt,
+        ideal.stage,
+        on_speed.stage,
+        off_speed.stage,
         default_workers(sc.closed_loop.render_workers),
         on,
         off,
+        ideal_sensing=ideal,
+        vision=on_speed,
     )
     ensure_run_folder(config.out.parent)
     payload = {"benchmark": "replay", **asdict(result), "versions": versions()}

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from capturekit.core.arm.capture import T_cap_from_grasp
+from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC
 from capturekit.core.gnc.navigation import vision_measurement_covariance
@@ -81,22 +82,26 @@ class ReplayConfig:
 class ReplayResult:
     run_dir: Path
     events: MissionEvents
-    wall_time_s: float
+    wall_time_s: float  # the stage: set-up, the loop, the outputs
+    loop_wall_s: float | None = None  # the simulation loop alone
+    approach_wall_s: float | None = None  # the loop up to the desired pose (None: not reached)
+    vision_wait_s: float | None = None  # of the loop's time, waiting for vision results
 
     @property
     def table_path(self) -> Path:
         return self.run_dir / CLOSED_LOOP_PARQUET
 
 
-def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
-    from capturekit.sim.sensors import TruthSource
-    from capturekit.stages import sensors
+def _wall_at(marks: list[tuple[float, float]], time_s: float | None) -> float | None:
+    """Wall time since the loop's start at simulated ``time_s``, interpolated between the
+    loop's progress marks (simulated s, wall s)."""
+    if time_s is None or len(marks) < 2:
+        return None
+    t, w = np.array(marks).T
+    return float(np.interp(time_s, t, w))
 
-    args = (scenario, sim.T_base_from_r1, sim.T_target_from_r2, sim.T_target_from_cap)
-    if config.sensing is Sensing.TRUTH:
-        return TruthSource(*args)
-    if config.sensing is Sensing.RECORDED:
-        return sensors.recorded_source(*args, run_dir=config.recorded_run or config.run_dir)
+
+def _calibration(config: ReplayConfig) -> StereoCalibration:
     from capturekit.io.calibration import read_calibration
 
     cal_path = catalog.CALIBRATION_JSON.under(config.run_dir)
@@ -105,13 +110,36 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
             f"{cal_path}: not found (--sensing vision needs the stereo calibration: "
             "run `capturekit calibrate` first)"
         )
+    return read_calibration(cal_path)
+
+
+def _start_vision(config: ReplayConfig, scenario: Scenario) -> Any:
+    """With vision in the loop and rendering processes, the processes started (they start
+    while the DART models are built); else None."""
+    from capturekit.stages._vision_pipeline import VisionPipeline
+    from capturekit.stages.sensors import default_workers
+
+    if config.sensing is not Sensing.VISION or config.render_in_process:
+        return None
+    workers = default_workers(scenario.closed_loop.render_workers)
+    return VisionPipeline(scenario, _calibration(config), config.algorithm, workers)
+
+
+def _source(config: ReplayConfig, sim: Any, scenario: Scenario, pipeline: Any = None) -> Any:
+    from capturekit.sim.sensors import TruthSource
+    from capturekit.stages import sensors
+
+    args = (scenario, sim.T_base_from_r1, sim.T_target_from_r2, sim.T_target_from_cap)
+    if config.sensing is Sensing.TRUTH:
+        return TruthSource(*args)
+    if config.sensing is Sensing.RECORDED:
+        return sensors.recorded_source(*args, run_dir=config.recorded_run or config.run_dir)
     return sensors.VisionSource(
         *args,
-        calibration=read_calibration(cal_path),
+        calibration=_calibration(config),
         algorithm=config.algorithm,
-        workers=0
-        if config.render_in_process
-        else sensors.default_workers(scenario.closed_loop.render_workers),
+        workers=0 if pipeline is None else pipeline.workers,
+        pipeline=pipeline,
     )
 
 
@@ -131,6 +159,7 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
     from capturekit.sim.engine import Simulator
 
     holder: dict[str, Any] = {}
+    pipeline = _start_vision(config, sc)
 
     def monitor(models: Any) -> Any:
         from capturekit.sim.contacts import ContactMonitor
@@ -146,11 +175,16 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
         )
         return holder["arm"]
 
-    if config.capture:
-        sim = Simulator(sc, contact_monitor=monitor, arm_controller=arm)
-    else:
-        sim = Simulator(sc)
-    source = _source(config, sim, sc)
+    try:
+        if config.capture:
+            sim = Simulator(sc, contact_monitor=monitor, arm_controller=arm)
+        else:
+            sim = Simulator(sc)
+        source = _source(config, sim, sc, pipeline)
+    except BaseException:
+        if pipeline is not None:
+            pipeline.close()
+        raise
     rng = np.random.default_rng(np.random.SeedSequence([sc.seed, _GYRO_STREAM]))
     gnc = ClosedLoopGNC(
         sc,
@@ -210,12 +244,20 @@ def replay(config: ReplayConfig) -> ReplayResult:
     planner = config.planner or sc.capture.planner
     loop = _build_loop(config, sc, planner)
     n_steps = round(duration * sc.simulation.control_rate_hz)
+    step_s = 1.0 / sc.simulation.control_rate_hz
+    marks: list[tuple[float, float]] = []  # (simulated s, wall s of the loop)
+
+    def on_progress(k: int, n: int) -> None:
+        marks.append((k * step_s, time.perf_counter()))
+        bar.update(k - bar.n)
+
     try:
         with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
-            result = loop.sim.run(progress=lambda k, n: bar.update(k - bar.n))
+            result = loop.sim.run(progress=on_progress)
     finally:
         loop.source.close()
     loop_wall = time.perf_counter() - t_start
+    marks = [(t, w - marks[0][1]) for t, w in marks]  # the first mark: the loop's first step
     cols = result.truth.to_columns()
     table, specs, ks, errors = _tabulate(sc, loop, cols)
     times = (loop_wall, duration)
@@ -244,7 +286,14 @@ def replay(config: ReplayConfig) -> ReplayResult:
             staged=staged,
         )
     _log_outcome(config, events)
-    return ReplayResult(run_dir, events, wall)
+    return ReplayResult(
+        run_dir,
+        events,
+        wall,
+        loop_wall_s=result.wall_time_s,
+        approach_wall_s=_wall_at(marks, events.reached_desired_pose_s),
+        vision_wait_s=getattr(loop.source, "wait_s", None),
+    )
 
 
 def _algorithm(config: ReplayConfig) -> str | None:

@@ -55,7 +55,10 @@ class VisionSource(DelayedSource):
         calibration: StereoCalibration,
         algorithm: str,
         workers: int,
+        pipeline: VisionPipeline | None = None,
     ):
+        """``pipeline``: the rendering and measuring processes, already started (else
+        started here when ``workers`` ≥ 1)."""
         super().__init__(*args)
         from capturekit.vision.algorithms import get_algorithm
         from capturekit.vision.context import undistorter
@@ -65,10 +68,10 @@ class VisionSource(DelayedSource):
         self.workers = workers
         self.measure_ms: list[float] = []
         self.wait_s = 0.0  # wall time the loop waited for vision results
-        self._pipeline: VisionPipeline | None = None
-        if workers >= 1:
+        self._pipeline = pipeline
+        if pipeline is None and workers >= 1:
             self._pipeline = VisionPipeline(sc, calibration, algorithm, workers)
-        else:
+        elif pipeline is None:
             from capturekit.render.worker import init_worker
 
             init_worker(sc)

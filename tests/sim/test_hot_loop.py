@@ -14,10 +14,10 @@ from tests.conftest import short
 
 pytest.importorskip("dartpy")
 
-from capturekit.sim import momentum  # noqa: E402
-from capturekit.sim.engine import Simulator  # noqa: E402
-from capturekit.sim.models import build_models  # noqa: E402
-from tests.sim import reference_loop  # noqa: E402
+from capturekit.sim import momentum
+from capturekit.sim.engine import Simulator
+from capturekit.sim.models import build_models
+from tests.sim import reference_loop
 
 
 def assert_same_truth(got, ref):

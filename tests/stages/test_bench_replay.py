@@ -22,9 +22,17 @@ def test_bench_replay_tables(tmp_path):
     assert data["benchmark"] == "replay" and data["simulated_s"] == 1.5
     for key in ("truth_loop_realtime", "ideal_sensing_realtime", "vision_realtime"):
         assert data[key] > 0
+    for case in ("ideal_sensing", "vision"):
+        speed = data[case]
+        assert speed["stage"] > 0 and speed["loop"] >= speed["stage"]
+        assert speed["approach"] is None  # 1.5 s: the desired pose is far
+    assert data["vision"]["stage"] == data["vision_realtime"]
+    assert 0 <= data["vision"]["vision_wait_s"] < data["vision"]["loop_wall_s"]
+    assert data["ideal_sensing"]["vision_wait_s"] is None
     assert data["events_compensated"]["latency_compensation"] is True
     assert data["events_uncompensated"]["latency_compensation"] is False
     md = out.with_suffix(".md").read_text()
     assert md.strip() == r.markdown().strip()
     assert "ratio to baseline" in md and "| desired pose reached" in md
+    assert "approach alone, loop | — |" in md and "waited" in md
     assert md.count("\n|") >= 4 + 13

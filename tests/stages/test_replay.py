@@ -146,6 +146,32 @@ def test_vision_in_the_loop(run, tmp_path):
     assert np.nanmax(err) < 0.03
 
 
+def test_vision_pipeline_gives_the_in_process_results_bit_for_bit(run, tmp_path):
+    """Rendering workers and the measuring process (``stages._vision_pipeline``) against
+    rendering and measuring in the loop's own process: the same table, bit for bit (an
+    outage included: its frames are rendered with the target away)."""
+    sc, src = run
+    tables, results = [], []
+    for k, in_process in enumerate((True, False)):
+        dst = tmp_path / f"run{k}"
+        shutil.copytree(src, dst)
+        sc = _short(
+            3.0, "closed_loop.render_workers=2", "vision.outages=[{start_s=1.0, end_s=1.5}]"
+        )
+        r = replay(ReplayConfig(sc, dst, render_in_process=in_process, quiet=True))
+        tables.append(pd.read_parquet(r.table_path))
+        results.append(r)
+    pd.testing.assert_frame_equal(tables[0], tables[1])
+    df = tables[1]
+    in_outage = (df["meas_time"] >= 1.0) & (df["meas_time"] < 1.5)
+    assert in_outage.sum() == 2 and (df["meas_status"][in_outage] != "ok").all()
+    assert (df["meas_status"][df["meas_time"] >= 1.5] == "ok").sum() >= 3
+    for r in results:
+        assert r.loop_wall_s is not None and 0 < r.loop_wall_s < r.wall_time_s
+        assert r.vision_wait_s is not None and 0 <= r.vision_wait_s < r.loop_wall_s
+        assert r.approach_wall_s is None  # 3 s: the desired pose is far
+
+
 def test_recorded_errors_are_replayed(run, tmp_path):
     from capturekit.stages.measure import MeasureConfig, measure
 
