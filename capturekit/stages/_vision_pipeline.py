@@ -20,14 +20,12 @@ measured in the same order by the same code.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
-import threading
 import time
-from concurrent.futures import Future, InvalidStateError, ProcessPoolExecutor
 from dataclasses import dataclass
-from functools import partial
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Literal
@@ -164,29 +162,83 @@ def measure_from_ring(s: VisionSample, slot: int) -> Measured:
     return measure_pair(_MEASURE, s, np.array(buf[slot, 0]), np.array(buf[slot, 1]))
 
 
+# ---- the processes' loops --------------------------------------------------------------
+
+
+def _error(e: BaseException) -> str:
+    import traceback
+
+    return "".join(traceback.format_exception(e)).rstrip()
+
+
+def _next_message(conns: list[Any]) -> list[Any]:
+    """The connections among ``conns`` with a message; none when the loop's process is gone
+    (a worker must not outlive it)."""
+    from multiprocessing import parent_process
+    from multiprocessing.connection import wait
+
+    parent = parent_process()
+    ready = wait([*conns, *([parent.sentinel] if parent is not None else [])])
+    return [c for c in conns if c in ready] if all(c in conns for c in ready) else []
+
+
+def _render_main(scenario: Scenario, ring: ImageRing, jobs: Any, rendered: Any) -> None:
+    """A render worker: samples from ``jobs`` (None: stop) into the ring, each announced
+    on ``rendered`` to the measuring process."""
+    init_render_worker(scenario, ring)
+    while _next_message([jobs]) and (job := jobs.recv()) is not None:
+        s, slot = job
+        try:
+            render_into_ring(s, slot)
+            rendered.send((s, slot, None))
+        except Exception as e:
+            rendered.send((s, slot, _error(e)))
+    rendered.send(None)
+
+
+def _measure_main(
+    scenario: Scenario,
+    calibration: StereoCalibration,
+    algorithm: str,
+    ring: ImageRing,
+    rendered: list[Any],
+    results: Any,
+) -> None:
+    """The measuring process: the rendered pairs measured in image order (until every
+    render worker has said None), each result sent on ``results`` as (frame, measurement
+    or None, error or None)."""
+    init_measurer(scenario, calibration, algorithm, ring)
+    waiting: dict[int, tuple[VisionSample, int, str | None]] = {}
+    next_frame = 0
+    open_conns = list(rendered)
+    while open_conns and (ready := _next_message(open_conns)):
+        for conn in ready:
+            if (msg := conn.recv()) is None:
+                open_conns.remove(conn)
+            else:
+                waiting[msg[0].frame] = msg
+        while next_frame in waiting:
+            s, slot, error = waiting.pop(next_frame)
+            next_frame += 1
+            if error is None:
+                try:
+                    results.send((s.frame, measure_from_ring(s, slot), None))
+                    continue
+                except Exception as e:
+                    error = _error(e)
+            results.send((s.frame, None, error))
+
+
 # ---- the loop's side -------------------------------------------------------------------
 
 
-def _ready() -> None:
-    """A task that only makes its pool start a process."""
-
-
-def _chain(proxy: Future[Measured], done: Future[Measured]) -> None:
-    """Hand a finished measurement on to the future the loop waits for (unless the loop
-    has cancelled it, closing)."""
-    try:
-        if done.cancelled():
-            proxy.cancel()
-        elif (exc := done.exception()) is not None:
-            proxy.set_exception(exc)
-        else:
-            proxy.set_result(done.result())
-    except InvalidStateError:
-        pass
-
-
 class VisionPipeline:
-    """Render workers and the measuring process of the module doc."""
+    """Render workers and the measuring process of the module doc.
+
+    Plain processes and pipes, no threads in the loop's process: handing a sample on and
+    collecting a result are a few system calls, never a wait for the GIL. Samples go to the
+    render workers in turn.
+    """
 
     def __init__(
         self, scenario: Scenario, calibration: StereoCalibration, algorithm: str, workers: int
@@ -198,64 +250,77 @@ class VisionPipeline:
         self.ring = ImageRing.create(2 * in_flight, cams.height_px, cams.width_px)
         self.workers = workers
         ctx = get_context("spawn")
-        self._render = ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=init_render_worker, initargs=(scenario, self.ring)
+        jobs = [ctx.Pipe(duplex=False) for _ in range(workers)]  # (read, write)
+        rendered = [ctx.Pipe(duplex=False) for _ in range(workers)]
+        self._results, results_w = ctx.Pipe(duplex=False)
+        self._jobs = [w for _, w in jobs]
+        self._renderers = [
+            ctx.Process(
+                target=_render_main,
+                args=(scenario, self.ring, jobs[k][0], rendered[k][1]),
+                name=f"capturekit-render-{k}",
+                daemon=True,
+            )
+            for k in range(workers)
+        ]
+        self._measurer = ctx.Process(
+            target=_measure_main,
+            args=(scenario, calibration, algorithm, self.ring, [r for r, _ in rendered], results_w),
+            name="capturekit-measure",
+            daemon=True,
         )
-        self._measure = ProcessPoolExecutor(
-            1,
-            mp_context=ctx,
-            initializer=init_measurer,
-            initargs=(scenario, calibration, algorithm, self.ring),
-        )
-        self._lock = threading.Lock()
-        self._samples: dict[int, VisionSample] = {}
-        self._rendered: dict[int, Future[None]] = {}
-        self._results: dict[int, Future[Measured]] = {}
-        self._next_to_measure = 0
-        # Start every process now (the pools start them on demand), so that they import and
-        # set up while the loop's process builds the rest.
-        for _ in range(workers):
-            self._render.submit(_ready)
-        self._measure.submit(_ready)
+        # Started now: they import and set up while the loop's process builds the rest.
+        for proc in (*self._renderers, self._measurer):
+            proc.start()
+        for conn in (*(r for r, _ in jobs), *(c for pair in rendered for c in pair), results_w):
+            conn.close()  # the children's ends: a child's exit then closes its pipes
+        self._done: dict[int, Measured] = {}
+        self._submitted = 0
+        self._collected = 0  # frames before this one have their results
 
-    def submit(self, s: VisionSample) -> Future[Measured]:
-        """Start sample ``s`` (frames in order from 0); the future of its measurement."""
-        with self._lock:
-            previous = self._results.pop(s.frame - self.ring.slots, None)
-        if previous is not None:
-            previous.result()  # its slot is free once it has been measured
-        proxy: Future[Measured] = Future()
-        with self._lock:
-            self._samples[s.frame] = s
-            self._results[s.frame] = proxy
-        job = self._render.submit(render_into_ring, s, s.frame % self.ring.slots)
-        job.add_done_callback(partial(self._on_rendered, s.frame))
-        return proxy
+    def submit(self, s: VisionSample) -> int:
+        """Start sample ``s`` (frames in order from 0); its frame, for ``result``."""
+        if s.frame != self._submitted:
+            raise ValueError(f"vision pipeline: frame {s.frame} submitted, {self._submitted} due")
+        while self._collected <= s.frame - self.ring.slots:
+            self.result(self._collected)  # its slot is free once it has been measured
+        self._jobs[s.frame % self.workers].send((s, s.frame % self.ring.slots))
+        self._submitted += 1
+        return s.frame
 
-    def _on_rendered(self, frame: int, job: Future[None]) -> None:
-        """Hand the rendered pairs to the measuring process in image order."""
-        with self._lock:
-            self._rendered[frame] = job
-            while self._next_to_measure in self._rendered:
-                k = self._next_to_measure
-                self._next_to_measure += 1
-                done, s, proxy = self._rendered.pop(k), self._samples.pop(k), self._results[k]
-                if done.cancelled() or proxy.cancelled():
-                    proxy.cancel()
-                elif (exc := done.exception()) is not None:
-                    proxy.set_exception(exc)  # under the lock: the loop cancels only at close
-                else:
-                    try:
-                        m = self._measure.submit(measure_from_ring, s, k % self.ring.slots)
-                    except RuntimeError:  # shut down meanwhile: the loop is closing
-                        proxy.cancel()
-                        continue
-                    m.add_done_callback(partial(_chain, proxy))
+    def result(self, frame: int) -> Measured:
+        """The measurement of ``frame`` (waiting for it)."""
+        from multiprocessing.connection import wait
+
+        while frame not in self._done:
+            procs = (*self._renderers, self._measurer)
+            ready = wait([self._results, *(p.sentinel for p in procs)])
+            if self._results not in ready:
+                dead = [f"{p.name} (exit code {p.exitcode})" for p in procs if not p.is_alive()]
+                raise CaptureKitError(f"vision in the loop: {', '.join(dead)} stopped")
+            k, measured, error = self._results.recv()
+            if error is not None:
+                raise CaptureKitError(f"vision in the loop, frame {k}: {error}")
+            self._done[k] = measured
+        self._collected = max(self._collected, frame + 1)
+        return self._done.pop(frame)
 
     def close(self) -> None:
-        with self._lock:
-            for proxy in self._results.values():
-                proxy.cancel()
-        self._render.shutdown(wait=True, cancel_futures=True)
-        self._measure.shutdown(wait=True, cancel_futures=True)
+        """Stop the processes (those that do not stop within a few seconds are killed) and
+        remove the ring."""
+        for conn in self._jobs:
+            with contextlib.suppress(OSError):
+                conn.send(None)
+        deadline = time.monotonic() + 5.0
+        while self._measurer.is_alive() and time.monotonic() < deadline:
+            with contextlib.suppress(OSError, EOFError):
+                if self._results.poll(0.05):
+                    self._results.recv()  # results nobody waits for: the pipe must not fill
+        for proc in (*self._renderers, self._measurer):
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+        for conn in (*self._jobs, self._results):
+            conn.close()
         self.ring.remove()

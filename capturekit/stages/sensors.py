@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 import os
 import time
-from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -97,8 +96,8 @@ class VisionSource(DelayedSource):
 
     def _resolve(self, s: VisionSample, job: Any) -> Arrival:
         t0 = time.perf_counter()
-        if isinstance(job, Future):
-            status, T2, Tc, ms = job.result()
+        if self._pipeline is not None:
+            status, T2, Tc, ms = self._pipeline.result(job)
         else:
             noisy = job[1]
             status, T2, Tc, ms = measure_pair(self._measuring, s, noisy[0], noisy[1])
