@@ -9,8 +9,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.gnc.closed_loop import GncRecord
-from capturekit.core.mission.truth import ColumnSpec, transform_from_columns
-from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
+from capturekit.core.mission.truth import ColumnSpec
+from capturekit.core.spatial.frames import (
+    FloatArray,
+    quat_wxyz_from_rotation,
+    rotation_from_quat_wxyz,
+)
 
 
 def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
@@ -71,88 +75,152 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
     return specs
 
 
-def _quat(R: FloatArray) -> FloatArray:
-    if not np.all(np.isfinite(R)):
-        return np.full(4, np.nan)
-    return quat_wxyz_from_rotation(Rotation.from_matrix(R))
+def _quats(R: FloatArray) -> FloatArray:
+    """Scalar-first quaternions (n, 4) of rotation matrices (n, 3, 3); NaN where a matrix is
+    not finite (no estimate, no reference)."""
+    out = np.full((R.shape[0], 4), np.nan)
+    ok = np.all(np.isfinite(R), axis=(1, 2))
+    if ok.any():
+        out[ok] = quat_wxyz_from_rotation(Rotation.from_matrix(R[ok]))
+    return out
 
 
-def _pose_values(T: FloatArray) -> list[float]:
-    return [*np.asarray(T[:3, 3], float).tolist(), *_quat(T[:3, :3]).tolist()]
+def _transforms(cols: dict[str, FloatArray], prefix: str, rows: np.ndarray) -> FloatArray:
+    """(n, 4, 4) transforms of a table's ``{prefix}_position_*``/``_quat_*`` at ``rows``
+    (``truth.transform_from_columns`` of each row)."""
+    q = np.column_stack([cols[f"{prefix}_quat_{c}"][rows] for c in "wxyz"])
+    T = np.tile(np.eye(4), (rows.size, 1, 1))
+    T[:, :3, :3] = rotation_from_quat_wxyz(q).as_matrix()
+    T[:, :3, 3] = np.column_stack([cols[f"{prefix}_position_{c}"][rows] for c in "xyz"])
+    return T
 
 
-def _ee_in_cap(cols: dict[str, FloatArray], k: int, T_cap_from_grasp: FloatArray) -> list[float]:
-    """Σ_E's error from the grasp pose on Σ_Cap at truth row k (``core.capture.grasp_error``:
-    position and rotation vector in Σ_Cap axes, zero at the grasp; Fig. 19), in m and deg."""
-    from capturekit.core.arm.capture import grasp_error
-
-    T_r1_from_cap = transform_from_columns(cols, "r1_cap", k)
-    T_r1_from_ee = transform_from_columns(cols, "r1_ee", k)
-    e = grasp_error(np.linalg.inv(T_r1_from_cap) @ T_r1_from_ee, T_cap_from_grasp)
-    return [*e[:3].tolist(), *np.degrees(e[3:]).tolist()]
+def _pose_columns(table: dict[str, Any], prefix: str, T: FloatArray) -> None:
+    for i, c in enumerate("xyz"):
+        table[f"{prefix}_position_{c}"] = T[:, i, 3].copy()
+    q = _quats(T[:, :3, :3])
+    for i, c in enumerate("wxyz"):
+        table[f"{prefix}_quat_{c}"] = q[:, i]
 
 
-def table_row(
-    rec: GncRecord,
+def _xyz_columns(table: dict[str, Any], prefix: str, values: FloatArray) -> None:
+    for i, c in enumerate("xyz"):
+        table[f"{prefix}_{c}"] = values[:, i]
+
+
+def _errors(
+    T_est: FloatArray, T_true: FloatArray, valid: np.ndarray, pose_cov: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """(estimate − truth) errors (n, 6: position, rotation vector of R_est R_trueᵀ) and the
+    NEES in the filter's own error coordinates (attitude right-multiplicative in Σ_R2)."""
+    n = T_est.shape[0]
+    err = np.full((n, 6), np.nan)
+    R_est, R_true = T_est[:, :3, :3], T_true[:, :3, :3]
+    err[valid, :3] = T_est[valid, :3, 3] - T_true[valid, :3, 3]
+    if valid.any():
+        R = R_est[valid] @ R_true[valid].transpose(0, 2, 1)
+        err[valid, 3:] = Rotation.from_matrix(R).as_rotvec()
+    nees = np.full(n, np.nan)
+    m = valid & np.all(np.isfinite(pose_cov), axis=(1, 2))
+    if m.any():
+        e = err[m].copy()
+        e[:, 3:] = Rotation.from_matrix(R_true[m].transpose(0, 2, 1) @ R_est[m]).as_rotvec()
+        x = np.linalg.solve(pose_cov[m], e[..., None])[..., 0]
+        nees[m] = [float(a @ b) for a, b in zip(e, x, strict=True)]
+    return err, nees
+
+
+def closed_loop_table(
+    records: list[GncRecord],
     truth_cols: dict[str, FloatArray],
-    k: int,
+    rows: list[int],
     n_thr: int,
     step_ms: float,
-    joint_command: list[float],
+    hold_command: list[float],
     T_cap_from_grasp: FloatArray,
-) -> tuple[list[Any], FloatArray, FloatArray]:
-    """One table row; also the pose error (6,) and its NEES input."""
+) -> tuple[dict[str, np.ndarray], FloatArray, FloatArray]:
+    """The table's columns (``closed_loop_columns``), one row per GNC record, record i at
+    truth row ``rows[i]``; also the pose errors (n, 6) and the NEES (n,). Computed for all
+    records at once: scipy's and numpy's batched forms give each row what they give it
+    alone, bit for bit (tests/stages/test_replay_table.py)."""
+    k = np.asarray(rows, dtype=int)
+    n = k.size
     cols = truth_cols
-    T_true = transform_from_columns(cols, "r1_r2", k)
-    err = np.full(6, np.nan)
-    if rec.nav_valid:
-        err[:3] = rec.T_est[:3, 3] - T_true[:3, 3]
-        err[3:] = Rotation.from_matrix(rec.T_est[:3, :3] @ T_true[:3, :3].T).as_rotvec()
-    # NEES in the filter's own error coordinates: attitude right-multiplicative in Σ_R2.
-    nees = np.nan
-    if rec.nav_valid and np.all(np.isfinite(rec.pose_cov)):
-        e = err.copy()
-        e[3:] = Rotation.from_matrix(T_true[:3, :3].T @ rec.T_est[:3, :3]).as_rotvec()
-        nees = float(e @ np.linalg.solve(rec.pose_cov, e))
-    truth_part: list[Any] = []
+    table: dict[str, Any] = {"time": np.array([r.time_s for r in records], dtype=float)}
+    table["phase"] = np.array([r.phase.value for r in records], dtype=object)
+    T_true = _transforms(cols, "r1_r2", k)
     for prefix in ("r1_r2", "r1_cap", "base", "target"):
-        truth_part += [cols[f"{prefix}_position_{c}"][k] for c in "xyz"]
-        truth_part += [cols[f"{prefix}_quat_{c}"][k] for c in "wxyz"]
-    truth_part += [cols[f"joint_angle_{j}"][k] for j in range(1, 7)]
-    truth_part += [cols[f"joint_rate_{j}"][k] for j in range(1, 7)]
-    a = rec.arrival
-    meas_T = a.T_r1_from_r2 if a is not None and a.T_r1_from_r2 is not None else None
+        for c in "xyz":
+            table[f"{prefix}_position_{c}"] = cols[f"{prefix}_position_{c}"][k]
+        for c in "wxyz":
+            table[f"{prefix}_quat_{c}"] = cols[f"{prefix}_quat_{c}"][k]
+    for j in range(1, 7):
+        table[f"joint_angle_{j}"] = cols[f"joint_angle_{j}"][k]
+    for j in range(1, 7):
+        table[f"joint_rate_{j}"] = cols[f"joint_rate_{j}"][k]
+    T_est = np.array([r.T_est for r in records], dtype=float).reshape(n, 4, 4)
+    _pose_columns(table, "ref_r1_r2", np.array([r.T_ref for r in records]).reshape(n, 4, 4))
+    _pose_columns(table, "est_r1_r2", T_est)
+
+    def stack(get: Any, width: int) -> FloatArray:
+        return np.array([get(r) for r in records], dtype=float).reshape(n, width)
+
+    _xyz_columns(table, "est_velocity", stack(lambda r: r.velocity_in_r1, 3))
+    _xyz_columns(table, "est_omega", stack(lambda r: r.omega_in_r1, 3))
+    _xyz_columns(table, "est_gyro_bias", stack(lambda r: r.gyro_bias, 3))
+    _xyz_columns(table, "gyro_rate", stack(lambda r: r.gyro_rate, 3))
+    std = stack(lambda r: r.std, 15)
+    for i, name in enumerate(("position", "velocity", "attitude", "omega", "gyro_bias")):
+        _xyz_columns(table, f"std_{name}", std[:, 3 * i : 3 * i + 3])
+    valid = np.array([r.nav_valid for r in records], dtype=bool)
+    err, nees = _errors(T_est, T_true, valid, stack(lambda r: r.pose_cov, 36).reshape(n, 6, 6))
+    _xyz_columns(table, "err_position", err[:, :3])
+    _xyz_columns(table, "err_attitude", np.degrees(err[:, 3:]))
+    table["nees"] = nees
+    arrivals = [r.arrival for r in records]
+    table["meas_time"] = np.array(
+        [a.image_time_s if a is not None else np.nan for a in arrivals], dtype=float
+    )
+    table["meas_status"] = np.array(
+        [a.status if a is not None else "none" for a in arrivals], dtype=object
+    )
+    table["meas_accepted"] = np.array([int(r.accepted) for r in records])
+    meas = [a.T_r1_from_r2 if a is not None else None for a in arrivals]
+    T_meas = np.array([np.full((4, 4), np.nan) if T is None else T for T in meas])
+    _pose_columns(table, "meas_r1_r2", T_meas.reshape(n, 4, 4))
+    _xyz_columns(table, "cmd_force", stack(lambda r: r.cmd_force, 3))
+    _xyz_columns(table, "cmd_torque", stack(lambda r: r.cmd_torque, 3))
+    ths = [r.thrusters for r in records]
+    zero3 = [0.0, 0.0, 0.0]
+    _xyz_columns(table, "thrust_force", stack(lambda r: _mean(r, "force", zero3), 3))
+    _xyz_columns(table, "thrust_torque", stack(lambda r: _mean(r, "torque", zero3), 3))
+    on_ms = np.array(
+        [[s * step_ms for s in th.on_steps] if th is not None else [0.0] * n_thr for th in ths],
+        dtype=float,
+    ).reshape(n, n_thr)
+    for i in range(n_thr):
+        table[f"thruster_on_ms_{i + 1:02d}"] = on_ms[:, i]
+    table["propellant_kg"] = np.array([r.propellant_kg for r in records], dtype=float)
+    T_cap_from_ee = np.linalg.inv(_transforms(cols, "r1_cap", k)) @ _transforms(cols, "r1_ee", k)
+    e = _grasp_errors(T_cap_from_ee, np.asarray(T_cap_from_grasp, dtype=float))
+    _xyz_columns(table, "ee_cap_position", e[:, :3])
+    _xyz_columns(table, "ee_cap_attitude", np.degrees(e[:, 3:]))
+    jc = stack(lambda r: r.joint_command if r.joint_command is not None else hold_command, 6)
+    for j in range(6):
+        table[f"joint_command_{j + 1}"] = jc[:, j]
+    return {s.name: table[s.name] for s in closed_loop_columns(n_thr)}, err, nees
+
+
+def _grasp_errors(T_cap_from_ee: FloatArray, G: FloatArray) -> FloatArray:
+    """``core.capture.grasp_error`` of each Σ_E pose (n, 4, 4) in Σ_Cap (Fig. 19): position
+    less the grasp point, rotation vector of R_grasp⁻¹ R_E, Σ_Cap axes."""
+    dR = T_cap_from_ee[:, :3, :3] @ G[:3, :3].T
+    pos = T_cap_from_ee[:, :3, 3] - G[:3, 3]
+    return np.concatenate([pos, Rotation.from_matrix(dR).as_rotvec()], axis=1)
+
+
+def _mean(rec: GncRecord, what: str, default: list[float]) -> Any:
     th = rec.thrusters
-    on_ms = [s * step_ms for s in th.on_steps] if th is not None else [0.0] * n_thr
-    row = [
-        rec.time_s,
-        rec.phase.value,
-        *truth_part,
-        *_pose_values(rec.T_ref),
-        *_pose_values(rec.T_est),
-        *rec.velocity_in_r1.tolist(),
-        *rec.omega_in_r1.tolist(),
-        *rec.gyro_bias.tolist(),
-        *rec.gyro_rate.tolist(),
-        *rec.std[0:3].tolist(),
-        *rec.std[3:6].tolist(),
-        *rec.std[6:9].tolist(),
-        *rec.std[9:12].tolist(),
-        *rec.std[12:15].tolist(),
-        *err[:3].tolist(),
-        *np.degrees(err[3:]).tolist(),
-        nees,
-        a.image_time_s if a is not None else np.nan,
-        a.status if a is not None else "none",
-        int(rec.accepted),
-        *(_pose_values(meas_T) if meas_T is not None else [np.nan] * 7),
-        *rec.cmd_force.tolist(),
-        *rec.cmd_torque.tolist(),
-        *(th.mean_force_xyz.tolist() if th is not None else [0.0] * 3),
-        *(th.mean_torque_xyz.tolist() if th is not None else [0.0] * 3),
-        *on_ms,
-        rec.propellant_kg,
-        *_ee_in_cap(cols, k, T_cap_from_grasp),
-        *joint_command,
-    ]
-    return row, err, np.array([nees])
+    if th is None:
+        return default
+    return th.mean_force_xyz if what == "force" else th.mean_torque_xyz

@@ -20,7 +20,6 @@ measured in the same order by the same code.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import tempfile
@@ -306,18 +305,13 @@ class VisionPipeline:
         return self._done.pop(frame)
 
     def close(self) -> None:
-        """Stop the processes (those that do not stop within a few seconds are killed) and
-        remove the ring."""
-        for conn in self._jobs:
-            with contextlib.suppress(OSError):
-                conn.send(None)
-        deadline = time.monotonic() + 5.0
-        while self._measurer.is_alive() and time.monotonic() < deadline:
-            with contextlib.suppress(OSError, EOFError):
-                if self._results.poll(0.05):
-                    self._results.recv()  # results nobody waits for: the pipe must not fill
+        """Stop the processes and remove the ring. Whatever they still do is for results
+        nobody waits for, so they are terminated, not asked to finish."""
         for proc in (*self._renderers, self._measurer):
-            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.terminate()
+        for proc in (*self._renderers, self._measurer):
+            proc.join(5.0)
             if proc.is_alive():
                 proc.kill()
                 proc.join()

@@ -49,7 +49,7 @@ from capturekit.io.rosbag_closed_loop import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
 from capturekit.io.urdf import robot_descriptions
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
-from capturekit.stages._replay_table import closed_loop_columns, table_row
+from capturekit.stages._replay_table import closed_loop_columns, closed_loop_table
 
 log = logging.getLogger(__name__)
 
@@ -210,24 +210,12 @@ def _tabulate(
     their (estimate − truth) errors and NEES."""
     step_s = 1.0 / sc.simulation.control_rate_hz
     n_thr = loop.gnc.thrusters.count
-    rows, errs, nees = [], [], []
-    ks = []
+    records = loop.gnc.records
+    ks = [round(rec.time_s / step_s) for rec in records]
     hold = loop.sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
     T_grasp = T_cap_from_grasp(sc.capture)
-    for rec in loop.gnc.records:
-        k = round(rec.time_s / step_s)
-        ks.append(k)
-        jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
-        row, err, ne = table_row(rec, cols, k, n_thr, step_s * 1e3, jc, T_grasp)
-        rows.append(row)
-        errs.append(err)
-        nees.append(ne[0])
-    specs = closed_loop_columns(n_thr)
-    table = {
-        s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)
-        for i, s in enumerate(specs)
-    }
-    return table, specs, ks, (np.array(errs), np.array(nees))
+    table, err, nees = closed_loop_table(records, cols, ks, n_thr, step_s * 1e3, hold, T_grasp)
+    return table, closed_loop_columns(n_thr), ks, (err, nees)
 
 
 def replay(config: ReplayConfig) -> ReplayResult:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from capturekit.core.config.scenario import NavigationConfig
 from capturekit.core.spatial.frames import FloatArray, cross3, mat3_array, mat3_from_rotvec, skew
@@ -138,7 +138,9 @@ class RelativeNavigationFilter:
         self._q_acc = config.acceleration_noise**2
         self._q_om = config.target_rate_noise**2
         self._bias0_var = math.radians(g.bias_initial_deg_s) ** 2
-        self._gate = float(chi2.ppf(config.gate_probability, 6))
+        # The χ²(6) quantile, as scipy.stats.chi2.ppf computes it (2·P⁻¹(k/2, p)), without
+        # importing scipy.stats (~1 s at every stage start).
+        self._gate = float(2.0 * gammaincinv(3.0, config.gate_probability))
         self._gyro_dt = dt
         self.state: FilterState | None = None
         self._history: list[_Step] = []

@@ -151,7 +151,11 @@ def tracking_error(err: FloatArray, mask: np.ndarray) -> TrackingError:
 def nees_summary(nees: FloatArray, mask: np.ndarray, dof: int) -> Nees:
     """Mean NEES over the masked rows, the two-sided 95 % bounds of its χ²(dof·n)/n, and
     the fraction of samples within the per-sample 95 % bound."""
-    from scipy.stats import chi2
+    from scipy.special import gammaincinv
+
+    def chi2_ppf(p: float, k: int) -> float:
+        # scipy.stats.chi2.ppf's own formula, without importing scipy.stats (~1 s).
+        return float(2.0 * gammaincinv(k / 2, p))
 
     x = np.asarray(nees, float)[mask & np.isfinite(nees)]
     n = int(x.size)
@@ -160,9 +164,9 @@ def nees_summary(nees: FloatArray, mask: np.ndarray, dof: int) -> Nees:
     mean = float(x.mean())
     return Nees(
         mean=mean if math.isfinite(mean) else None,
-        lower=float(chi2.ppf(0.025, dof * n) / n),
-        upper=float(chi2.ppf(0.975, dof * n) / n),
+        lower=chi2_ppf(0.025, dof * n) / n,
+        upper=chi2_ppf(0.975, dof * n) / n,
         dof=dof,
         samples=n,
-        fraction_within_95=float(np.mean(x <= chi2.ppf(0.95, dof))),
+        fraction_within_95=float(np.mean(x <= chi2_ppf(0.95, dof))),
     )
