@@ -140,3 +140,12 @@ def test_outliers_are_gated_and_a_persistent_jump_reinitialises(paper):
     n = paper.navigation.max_rejections
     _, _, _, _, results = fly(paper, 4, duration=20.0, outliers=[(10.0, 10.0 + 0.25 * (n + 2))])
     assert any(r.reinitialised for t, r in results if t > 10.0)
+
+
+def test_gate_is_scipy_stats_chi2_quantile(paper):
+    from scipy.stats import chi2
+
+    for p in (0.9, 0.99, 0.9999):
+        cfg = replace(paper.navigation, gate_probability=p)
+        f = RelativeNavigationFilter(cfg, np.eye(4), np.eye(4), LATENCY, GNC_DT)
+        assert f._gate == float(chi2.ppf(p, 6))

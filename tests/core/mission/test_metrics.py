@@ -29,3 +29,19 @@ def test_speed_score_and_summary():
     np.testing.assert_allclose(s.mean, [1.0, 0.0])
     np.testing.assert_allclose(s.rms, [np.sqrt(11 / 3), np.sqrt(8 / 3)])
     assert s.n == 3 and ErrorSummary.of(np.zeros((0, 6))).n == 0
+
+
+def test_nees_bounds_are_scipy_stats_chi2_quantiles():
+    """nees_summary takes χ² quantiles from scipy.special (no scipy.stats import): the same
+    numbers as scipy.stats.chi2.ppf, bit for bit."""
+    from scipy.stats import chi2
+
+    from capturekit.core.mission.metrics import nees_summary
+
+    rng = np.random.default_rng(4)
+    for n in (1, 7, 91, 568):
+        x = rng.chisquare(6, n)
+        s = nees_summary(x, np.ones(n, dtype=bool), 6)
+        assert s.lower == float(chi2.ppf(0.025, 6 * n) / n)
+        assert s.upper == float(chi2.ppf(0.975, 6 * n) / n)
+        assert s.fraction_within_95 == float(np.mean(x <= chi2.ppf(0.95, 6)))
