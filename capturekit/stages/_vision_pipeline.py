@@ -1,0 +1,320 @@
+"""Vision in the loop across processes: rendering and measuring overlap with the dynamics.
+
+``VisionPipeline`` (``stages.sensors.VisionSource`` with rendering processes) runs each
+sample of the loop through two kinds of process while the simulation goes on:
+
+- **render workers** (``closed_loop.render_workers``): each renders a pair (the same
+  ``render.worker.render_pair`` as ``capturekit render``) and writes it into a ring of
+  image slots in shared memory (a file in ``/dev/shm``, mapped by every process), so that
+  no image goes through a pipe;
+- **one measuring process**: undistorts and measures the pairs in image order (the
+  algorithms track from frame to frame), with the offline stage's context.
+
+The loop's process only builds the samples and collects the small results when their
+latency has passed. A pair is handed to the measuring process as soon as it and every
+earlier pair are rendered (the render pool's done-callbacks keep the order); a slot is
+reused only once its frame's result is in, which the latency bounds to a few frames.
+The results are those of measuring in the loop's process, bit for bit: the same images,
+measured in the same order by the same code.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import SceneState, scene_state
+from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
+from capturekit.errors import CaptureKitError
+from capturekit.sim.sensors import VisionSample
+
+# Where an out-of-view target is put for rendering: far outside every frustum.
+AWAY_XYZ = np.array([1.0e4, 1.0e4, 1.0e4])
+
+Measured = tuple[str, FloatArray | None, FloatArray | None, float]
+"""A measurement: status, T_r1_from_r2 and T_r1_from_cap (None unless ok), its time in ms."""
+
+
+def in_outage(scenario: Scenario, time_s: float) -> bool:
+    return any(o.start_s <= time_s < o.end_s for o in scenario.vision.outages)
+
+
+def scene_at(scenario: Scenario, s: VisionSample, rendered: bool = True) -> SceneState:
+    """The scene at a sample; ``rendered``: as imaged (the target away in an outage), else
+    as the chaser knows it (the truth, for the context and per-frame knowledge)."""
+    q_c, q_t = s.chaser_q, s.target_q
+    base_quat = quat_wxyz_from_rotation(Rotation.from_rotvec(q_c[:3]))
+    target_quat = quat_wxyz_from_rotation(Rotation.from_rotvec(q_t[:3]))
+    away = rendered and in_outage(scenario, s.time_s)
+    target_xyz = AWAY_XYZ if away else q_t[3:6]
+    return scene_state(scenario, q_c[3:6], base_quat, q_c[6:12], target_xyz, target_quat)
+
+
+@dataclass(frozen=True)
+class ImageRing:
+    """Slots of stereo pairs (uint8, slot × camera × row × column) in a shared file."""
+
+    path: str
+    slots: int
+    height: int
+    width: int
+
+    @staticmethod
+    def create(slots: int, height: int, width: int) -> ImageRing:
+        folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+        fd, path = tempfile.mkstemp(prefix="capturekit-images-", dir=folder)
+        os.close(fd)
+        ring = ImageRing(path, slots, height, width)
+        ring.open("w+")  # sizes the file
+        return ring
+
+    def open(self, mode: Literal["r", "r+", "w+"]) -> np.memmap:
+        shape = (self.slots, 2, self.height, self.width)
+        return np.memmap(self.path, dtype=np.uint8, mode=mode, shape=shape)
+
+    def remove(self) -> None:
+        Path(self.path).unlink(missing_ok=True)
+
+
+# ---- the render workers ----------------------------------------------------------------
+
+_RENDER: dict[str, Any] = {}
+
+
+def init_render_worker(scenario: Scenario, ring: ImageRing) -> None:
+    from capturekit.render.worker import init_worker
+
+    init_worker(scenario, pooled=True)
+    _RENDER["scenario"] = scenario
+    _RENDER["ring"] = ring.open("r+")
+
+
+def render_into_ring(s: VisionSample, slot: int) -> None:
+    """Render sample ``s``'s noisy pair into ``slot`` of the ring."""
+    from capturekit.render.worker import render_pair
+
+    scenario, buf = _RENDER["scenario"], _RENDER["ring"]
+    _, noisy, _ = render_pair(s.frame, scene_at(scenario, s), False)
+    for cam, img in enumerate(noisy):
+        if img.dtype != np.uint8 or img.shape != buf.shape[2:]:
+            raise CaptureKitError(
+                f"render_pair: expected {buf.shape[2:]} uint8 images, got {img.shape} {img.dtype}"
+            )
+        buf[slot, cam] = img
+
+
+# ---- the measuring process -------------------------------------------------------------
+
+_MEASURE: dict[str, Any] = {}
+
+
+def init_measurer(
+    scenario: Scenario, calibration: StereoCalibration, algorithm: str, ring: ImageRing
+) -> None:
+    from capturekit.vision.algorithms import get_algorithm
+    from capturekit.vision.context import undistorter
+
+    _MEASURE.update(
+        scenario=scenario,
+        calibration=calibration,
+        factory=get_algorithm(algorithm),
+        undistort=undistorter(scenario, calibration),
+        ring=ring.open("r"),
+        algorithm=None,
+    )
+
+
+def measure_pair(
+    state: dict[str, Any], s: VisionSample, left: np.ndarray, right: np.ndarray
+) -> Measured:
+    """Undistort and measure one pair with the algorithm in ``state`` (made at the first
+    pair, with the operator's reference points and the lighting of its scene, as the
+    offline stage does)."""
+    from capturekit.vision.context import frame_info, vision_context
+
+    sc = state["scenario"]
+    known = scene_at(sc, s, rendered=False)
+    if state["algorithm"] is None:
+        state["algorithm"] = state["factory"](vision_context(sc, state["calibration"], known))
+    left, right = state["undistort"].pair(left, right)
+    t0 = time.perf_counter()
+    m = state["algorithm"].measure(left, right, frame_info(sc, known))
+    ms = (time.perf_counter() - t0) * 1e3
+    if not m.ok:
+        return m.status.value, None, None, ms
+    return "ok", m.T_r1_from_r2, m.T_r1_from_cap, ms
+
+
+def measure_from_ring(s: VisionSample, slot: int) -> Measured:
+    buf = _MEASURE["ring"]
+    return measure_pair(_MEASURE, s, np.array(buf[slot, 0]), np.array(buf[slot, 1]))
+
+
+# ---- the processes' loops --------------------------------------------------------------
+
+
+def _error(e: BaseException) -> str:
+    import traceback
+
+    return "".join(traceback.format_exception(e)).rstrip()
+
+
+def _next_message(conns: list[Any]) -> list[Any]:
+    """The connections among ``conns`` with a message; none when the loop's process is gone
+    (a worker must not outlive it)."""
+    from multiprocessing import parent_process
+    from multiprocessing.connection import wait
+
+    parent = parent_process()
+    ready = wait([*conns, *([parent.sentinel] if parent is not None else [])])
+    return [c for c in conns if c in ready] if all(c in conns for c in ready) else []
+
+
+def _render_main(scenario: Scenario, ring: ImageRing, jobs: Any, rendered: Any) -> None:
+    """A render worker: samples from ``jobs`` (None: stop) into the ring, each announced
+    on ``rendered`` to the measuring process."""
+    init_render_worker(scenario, ring)
+    while _next_message([jobs]) and (job := jobs.recv()) is not None:
+        s, slot = job
+        try:
+            render_into_ring(s, slot)
+            rendered.send((s, slot, None))
+        except Exception as e:
+            rendered.send((s, slot, _error(e)))
+    rendered.send(None)
+
+
+def _measure_main(
+    scenario: Scenario,
+    calibration: StereoCalibration,
+    algorithm: str,
+    ring: ImageRing,
+    rendered: list[Any],
+    results: Any,
+) -> None:
+    """The measuring process: the rendered pairs measured in image order (until every
+    render worker has said None), each result sent on ``results`` as (frame, measurement
+    or None, error or None)."""
+    init_measurer(scenario, calibration, algorithm, ring)
+    waiting: dict[int, tuple[VisionSample, int, str | None]] = {}
+    next_frame = 0
+    open_conns = list(rendered)
+    while open_conns and (ready := _next_message(open_conns)):
+        for conn in ready:
+            if (msg := conn.recv()) is None:
+                open_conns.remove(conn)
+            else:
+                waiting[msg[0].frame] = msg
+        while next_frame in waiting:
+            s, slot, error = waiting.pop(next_frame)
+            next_frame += 1
+            if error is None:
+                try:
+                    results.send((s.frame, measure_from_ring(s, slot), None))
+                    continue
+                except Exception as e:
+                    error = _error(e)
+            results.send((s.frame, None, error))
+
+
+# ---- the loop's side -------------------------------------------------------------------
+
+
+class VisionPipeline:
+    """Render workers and the measuring process of the module doc.
+
+    Plain processes and pipes, no threads in the loop's process: handing a sample on and
+    collecting a result are a few system calls, never a wait for the GIL. Samples go to the
+    render workers in turn.
+    """
+
+    def __init__(
+        self, scenario: Scenario, calibration: StereoCalibration, algorithm: str, workers: int
+    ):
+        cams, vis = scenario.cameras, scenario.vision
+        # Frames in flight: those within the latency, the one sampled at the instant the
+        # oldest is collected, and a margin; twice that many slots.
+        in_flight = math.ceil(vis.latency_s * vis.rate_hz - 1e-9) + 2
+        self.ring = ImageRing.create(2 * in_flight, cams.height_px, cams.width_px)
+        self.workers = workers
+        ctx = get_context("spawn")
+        jobs = [ctx.Pipe(duplex=False) for _ in range(workers)]  # (read, write)
+        rendered = [ctx.Pipe(duplex=False) for _ in range(workers)]
+        self._results, results_w = ctx.Pipe(duplex=False)
+        self._jobs = [w for _, w in jobs]
+        self._renderers = [
+            ctx.Process(
+                target=_render_main,
+                args=(scenario, self.ring, jobs[k][0], rendered[k][1]),
+                name=f"capturekit-render-{k}",
+                daemon=True,
+            )
+            for k in range(workers)
+        ]
+        self._measurer = ctx.Process(
+            target=_measure_main,
+            args=(scenario, calibration, algorithm, self.ring, [r for r, _ in rendered], results_w),
+            name="capturekit-measure",
+            daemon=True,
+        )
+        # Started now: they import and set up while the loop's process builds the rest.
+        for proc in (*self._renderers, self._measurer):
+            proc.start()
+        for conn in (*(r for r, _ in jobs), *(c for pair in rendered for c in pair), results_w):
+            conn.close()  # the children's ends: a child's exit then closes its pipes
+        self._done: dict[int, Measured] = {}
+        self._submitted = 0
+        self._collected = 0  # frames before this one have their results
+
+    def submit(self, s: VisionSample) -> int:
+        """Start sample ``s`` (frames in order from 0); its frame, for ``result``."""
+        if s.frame != self._submitted:
+            raise ValueError(f"vision pipeline: frame {s.frame} submitted, {self._submitted} due")
+        while self._collected <= s.frame - self.ring.slots:
+            self.result(self._collected)  # its slot is free once it has been measured
+        self._jobs[s.frame % self.workers].send((s, s.frame % self.ring.slots))
+        self._submitted += 1
+        return s.frame
+
+    def result(self, frame: int) -> Measured:
+        """The measurement of ``frame`` (waiting for it)."""
+        from multiprocessing.connection import wait
+
+        while frame not in self._done:
+            procs = (*self._renderers, self._measurer)
+            ready = wait([self._results, *(p.sentinel for p in procs)])
+            if self._results not in ready:
+                dead = [f"{p.name} (exit code {p.exitcode})" for p in procs if not p.is_alive()]
+                raise CaptureKitError(f"vision in the loop: {', '.join(dead)} stopped")
+            k, measured, error = self._results.recv()
+            if error is not None:
+                raise CaptureKitError(f"vision in the loop, frame {k}: {error}")
+            self._done[k] = measured
+        self._collected = max(self._collected, frame + 1)
+        return self._done.pop(frame)
+
+    def close(self) -> None:
+        """Stop the processes and remove the ring. Whatever they still do is for results
+        nobody waits for, so they are terminated, not asked to finish."""
+        for proc in (*self._renderers, self._measurer):
+            if proc.is_alive():
+                proc.terminate()
+        for proc in (*self._renderers, self._measurer):
+            proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+        for conn in (*self._jobs, self._results):
+            conn.close()
+        self.ring.remove()
