@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from capturekit.core.arm.kinematics import ArmGeometry
 from capturekit.core.config.scenario import Scenario
@@ -15,7 +15,9 @@ from capturekit.core.spatial.geometry import Solid, SolidKind, target_solids, ta
 
 
 @dataclass(frozen=True)
-class _Box:
+class Box:
+    """A box of the clearance model: its pose in its parent's frame and half its size."""
+
     name: str
     T_parent_from_box: FloatArray
     half: FloatArray
@@ -33,7 +35,7 @@ def _capsule_points(p0: FloatArray, p1: FloatArray, radius: float, spacing: floa
     return out
 
 
-def _box_distance(points: FloatArray, box: _Box) -> FloatArray:
+def _box_distance(points: FloatArray, box: Box) -> FloatArray:
     """Distance of points (..., 3) in the box's parent frame to the box (negative inside)."""
     R, t = box.T_parent_from_box[:3, :3], box.T_parent_from_box[:3, 3]
     local = np.abs((points - t) @ R) - box.half
@@ -43,12 +45,12 @@ def _box_distance(points: FloatArray, box: _Box) -> FloatArray:
     return out
 
 
-def _boxes_of(solids: list[Solid]) -> list[_Box]:
+def _boxes_of(solids: list[Solid]) -> list[Box]:
     boxes = []
     for s in solids:
         if s.kind is not SolidKind.BOX:
             raise ValueError(f"clearance model: {s.name} is not a box")
-        boxes.append(_Box(s.name, s.T_body_from_solid, 0.5 * np.asarray(s.size, dtype=float)))
+        boxes.append(Box(s.name, s.T_body_from_solid, 0.5 * np.asarray(s.size, dtype=float)))
     return boxes
 
 
@@ -72,6 +74,17 @@ class Clearance:
         )
 
 
+@dataclass(frozen=True)
+class ArmSpheres:
+    """The arm's spheres: centres in their link's frame, radii, link index (0–5) and the
+    capsule (one line of spheres along a cylinder or a finger) each belongs to."""
+
+    centres_in_link: FloatArray  # (N, 3)
+    radii: FloatArray  # (N,)
+    link: NDArray[np.int_]  # (N,)
+    capsule: NDArray[np.int_]  # (N,)
+
+
 class ClearanceModel:
     """Spheres along the arm's links and fingers against the target's and the base's boxes.
 
@@ -91,7 +104,8 @@ class ClearanceModel:
             T_link6_from_ee[:3, :3] @ np.array([0.0, 0.0, -g.palm_offset]) + T_link6_from_ee[:3, 3]
         )
         ends[-1] = palm
-        pts, radii, link = [], [], []
+        pts: list[FloatArray] = []
+        radii, link = [], []
         for i, (lk, com, end) in enumerate(
             zip(chaser.arm.links, arm.com_in_link, ends, strict=True)
         ):
@@ -117,8 +131,9 @@ class ClearanceModel:
         self._pts_local = np.vstack(pts)
         self._radii = np.concatenate(radii)
         self._link = np.concatenate(link).astype(int)
+        self._capsule = np.concatenate([np.full(len(c), k) for k, c in enumerate(pts)])
         self._base_mask = self._link >= 1
-        self._base_box = _Box("base", np.eye(4), 0.5 * np.asarray(chaser.base.size, dtype=float))
+        self._base_box = Box("base", np.eye(4), 0.5 * np.asarray(chaser.base.size, dtype=float))
         self.target_boxes = _boxes_of(target_solids(target))
         # The solid the gripper closes on: the one nearest Σ_Cap's origin.
         cap = target_support_frames(target).T_points_from_cap[:3, 3]
@@ -128,6 +143,20 @@ class ClearanceModel:
     @property
     def n_spheres(self) -> int:
         return len(self._radii)
+
+    @property
+    def spheres(self) -> ArmSpheres:
+        """The spheres (read-only views), for ``core.arm.clearance_screen``."""
+        out = ArmSpheres(
+            self._pts_local.view(), self._radii.view(), self._link.view(), self._capsule.view()
+        )
+        for a in (out.centres_in_link, out.radii, out.link, out.capsule):
+            a.flags.writeable = False
+        return out
+
+    @property
+    def base_box(self) -> Box:
+        return self._base_box
 
     def sphere_centres(self, joint_angles_rad: ArrayLike) -> FloatArray:
         """(n, N, 3) sphere centres in the base frame for joint rows (n, 6)."""

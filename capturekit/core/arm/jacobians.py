@@ -99,3 +99,73 @@ def ik_newton(
     dp = float(np.linalg.norm(T_base_from_ee_goal[:3, 3] - T[:3, 3]))
     dr = float(np.linalg.norm(rotvec_between(T[:3, :3], T_base_from_ee_goal[:3, :3])))
     return q, dp, dr
+
+
+# ---- batches: the same arithmetic on many joint rows at once ------------------------------
+# Each row of these gives the same floats, bit for bit, as the single-row functions above
+# (the same numpy operations per row: stacked matmuls and SVDs call the same BLAS/LAPACK
+# routine per matrix, elementwise arithmetic is IEEE-exact; tests/core/arm/test_reach_search.py
+# checks it): the planner's IK from many seeds costs one numpy call per step instead of one
+# per seed and step.
+
+
+def arm_jacobian_batch(
+    arm: ArmGeometry, joint_angles_rad: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """(n, 4, 4) ``T_base_from_ee`` and (n, 6, 6) J_m for joint rows (n, 6) (``arm_jacobian``)."""
+    Ts = arm.link_transforms_batch(np.asarray(joint_angles_rad, dtype=float))
+    T_e: FloatArray = Ts[:, 5] @ arm.T_link6_from_ee
+    k = Ts[:, :, :3, 2]  # (n, 6, 3) joint axes
+    r = T_e[:, None, :3, 3] - Ts[:, :, :3, 3]
+    J = np.empty((Ts.shape[0], 6, 6))
+    J[:, :3] = np.swapaxes(k, 1, 2)
+    J[:, 3, :] = k[..., 1] * r[..., 2] - k[..., 2] * r[..., 1]
+    J[:, 4, :] = k[..., 2] * r[..., 0] - k[..., 0] * r[..., 2]
+    J[:, 5, :] = k[..., 0] * r[..., 1] - k[..., 1] * r[..., 0]
+    return T_e, J
+
+
+def _rotvecs_to(R_to: FloatArray, R_from: FloatArray) -> FloatArray:
+    """(n, 3) ``rotvec_between(R_from[i], R_to)`` for a stack ``R_from`` (n, 3, 3)."""
+    M = R_to @ np.swapaxes(R_from, 1, 2)
+    return np.array([rotvec_from_mat3(mat3_tuple(m)) for m in M]).reshape(-1, 3)
+
+
+def _row_norms(x: FloatArray) -> FloatArray:
+    """(n,) ``np.linalg.norm`` of each row (the same dot product per row)."""
+    out: FloatArray = np.sqrt((x[:, None, :] @ x[:, :, None])[:, 0, 0])
+    return out
+
+
+def ik_newton_batch(
+    arm: ArmGeometry,
+    T_base_from_ee_goal: FloatArray,
+    q_init: ArrayLike,
+    iterations: int = 4,
+    damping: float = 1e-3,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``ik_newton`` from each row of ``q_init`` (n, 6) towards one goal: (angles (n, 6),
+    position errors (n,), attitude errors (n,)), each row as ``ik_newton`` gives it."""
+    q = np.array(q_init, dtype=float).reshape(-1, 6)
+    R_goal, p_goal = T_base_from_ee_goal[:3, :3], T_base_from_ee_goal[:3, 3]
+    active = np.arange(q.shape[0])
+    for _ in range(iterations):
+        T, J = arm_jacobian_batch(arm, q[active])
+        e = np.empty((active.size, 6))
+        e[:, :3] = _rotvecs_to(R_goal, T[:, :3, :3])
+        e[:, 3:] = p_goal - T[:, :3, 3]
+        going = _row_norms(e) >= 1e-12  # the others stop here, as ik_newton's break
+        active, J, e = active[going], J[going], e[going]
+        if not active.size:
+            break
+        U, s, Vt = np.linalg.svd(J)
+        # dls_solve's damping per row (threshold 1), on Python floats as there.
+        lam2 = np.array(
+            [0.0 if sm >= 1.0 else damping**2 * (1.0 - (sm / 1.0) ** 2) for sm in s[:, -1].tolist()]
+        )
+        scaled = (s / (s * s + lam2[:, None])) * (np.swapaxes(U, 1, 2) @ e[:, :, None])[..., 0]
+        q[active] += (np.swapaxes(Vt, 1, 2) @ scaled[:, :, None])[..., 0]
+    T, _ = arm_jacobian_batch(arm, q)
+    dp = _row_norms(p_goal - T[:, :3, 3])
+    dr = _row_norms(_rotvecs_to(R_goal, T[:, :3, :3]))
+    return q, dp, dr

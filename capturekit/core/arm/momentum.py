@@ -132,3 +132,34 @@ def predict_base_motion(
         pos = pos + R @ V[3:] * dt
         out[n, :3, :3], out[n, :3, 3] = R, pos
     return out
+
+
+def feedforward_wrench(
+    inertia: ChaserInertia,
+    qd: FloatArray,
+    qdd: FloatArray,
+    V_b: FloatArray,
+    dt: float,
+    previous: tuple[FloatArray, FloatArray] | None,
+    limit: FloatArray,
+) -> tuple[FloatArray, float, tuple[FloatArray, FloatArray]]:
+    """CP&C's feed-forward to the base for one control step: (``[τ; f]`` base axes about
+    its CM, saturation scale α, the state for the next step).
+
+    The wrench that keeps the base's twist ``V_b`` as it is while the arm follows the set
+    point (rates ``qd``, accelerations ``qdd``): the rate of change of the momentum
+    ``H_b(Θ) V_b + H_bm(Θ) Θ̇`` beyond what a base of constant inertia needs (by difference
+    with ``previous``, the last step's ``(H_bm Θ̇, H_b)``; on the first step ḣ_arm = H_bm Θ̈),
+    plus the transport term ω × (arm's share) of the rotating base axes. Clipped per axis to
+    ``limit``, keeping its direction (scale α ≤ 1)."""
+    h_arm = inertia.H_bm @ qd  # the arm's share of the momentum about the base CM
+    if previous is None:  # first step: ḣ_arm = H_bm Θ̈
+        previous = (h_arm - inertia.H_bm @ qdd * dt, inertia.H_b)
+    h_arm_prev, H_b_prev = previous
+    # d/dt (H_b V_b + H_bm Θ̇) with V_b held (its own change is the base controller's).
+    dh = ((inertia.H_b - H_b_prev) @ V_b + h_arm - h_arm_prev) / dt
+    w = V_b[:3]
+    ff = dh + np.concatenate([cross3(w, h_arm[:3]), cross3(w, h_arm[3:])])
+    scale = float(np.min(limit / np.maximum(np.abs(ff), 1e-12)))
+    alpha = min(1.0, scale)
+    return ff * alpha, alpha, (h_arm, inertia.H_b)

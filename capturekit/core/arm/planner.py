@@ -1,17 +1,16 @@
 """The arm's capture plan and its execution (Section 5.2, ref. 25 in spirit).
 
-Frames, Jacobians and the momentum model: ``core.arm.jacobians`` and ``core.arm.momentum``.
-The plan (``CapturePlanner``), from the start of the capture:
+Frames, Jacobians and the momentum model (and CP&C's feed-forward): ``core.arm.jacobians``
+and ``core.arm.momentum``. The plan (``CapturePlanner``), from the start of the capture:
 
 1. **Reach** (joint space): from the current joints to the pre-grasp pose (the grasp pose
    moved back along the tool axis by ``pregrasp_standoff``) as the target is *predicted*
    to be when the reach ends. The path is the straight joint-space line bowed by
    ``sin(πs)·b`` with a bias ``b`` on the shoulder and elbow; the IK branch and the bias are
-   chosen for the shortest time that keeps ``reach_clearance`` from the target and
-   ``base_clearance`` from the base (checked along the path on a sphere model of the arm
-   against the target's boxes, at the predicted target poses). The time scaling is a
-   trapezoid with sine-squared acceleration ramps within the joint rate and acceleration
-   limits. Each new target estimate re-solves the end joints (a few Newton steps).
+   the fastest pair that keeps ``reach_clearance`` from the target and ``base_clearance``
+   from the base at the predicted target poses (``core.arm.reach_search``). The time
+   scaling: sine-squared acceleration ramps and a cruise within the joint limits. Each new
+   target estimate re-solves the end joints (a few Newton steps).
 2. **Approach** (Cartesian): straight along the grasp axis from the pre-grasp to the grasp
    pose, with the same time scaling, by resolved-rate control (closed-loop inverse
    kinematics on the planned joints, damped least squares near singularities) tracking
@@ -33,7 +32,6 @@ The two planners (Section 5.3):
 from __future__ import annotations
 
 import enum
-import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -43,6 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from capturekit.core.arm.capture import T_cap_from_grasp, T_cap_from_pregrasp
 from capturekit.core.arm.clearance import Clearance, ClearanceModel
+from capturekit.core.arm.clearance_screen import ClearanceScreen
 from capturekit.core.arm.jacobians import (
     arm_jacobian,
     base_jacobian,
@@ -51,9 +50,24 @@ from capturekit.core.arm.jacobians import (
     rotvec_between,
 )
 from capturekit.core.arm.kinematics import ArmGeometry
-from capturekit.core.arm.momentum import ChaserInertia, MomentumModel, predict_base_motion
+from capturekit.core.arm.momentum import (
+    ChaserInertia,
+    MomentumModel,
+    feedforward_wrench,
+    predict_base_motion,
+)
 from capturekit.core.arm.profiles import SmoothProfile
 from capturekit.core.arm.reach import ArmLimits, ReachPlan, ik_candidates, reach_profile
+from capturekit.core.arm.reach_search import (
+    MAX_FREE_FLOATING_CHECKS,
+    MAX_REACH_CHECKS,
+    ReachSearch,
+    ReAim,
+    SearchProblem,
+    reach_options,
+    search_reference,
+    search_screened,
+)
 from capturekit.core.arm.target_motion import TargetEstimate
 from capturekit.core.config.scenario import CaptureArmConfig, GraspConfig, PlannerKind, Scenario
 from capturekit.core.spatial.frames import FloatArray, cross3, invert_transform, transform
@@ -104,8 +118,16 @@ class CapturePlanner:
     then reports ``mark_captured`` or ``fail``.
     """
 
-    def __init__(self, scenario: Scenario, planner: PlannerKind, control_dt_s: float):
+    def __init__(
+        self,
+        scenario: Scenario,
+        planner: PlannerKind,
+        control_dt_s: float,
+        *,
+        search: ReachSearch = ReachSearch.SCREENED,
+    ):
         self.scenario = scenario
+        self.search = search
         self.kind = planner
         self.cfg: CaptureArmConfig = scenario.capture.arm
         self.grasp_cfg: GraspConfig = scenario.capture.grasp
@@ -121,6 +143,7 @@ class CapturePlanner:
             self.T_cap_from_grasp, self.cfg.pregrasp_standoff
         )
         self.clearance_model = ClearanceModel(scenario)
+        self._screen: ClearanceScreen | None = None  # built on the first screened search
         self.free_floating = planner is PlannerKind.FREE_FLOATING
         self.momentum = MomentumModel(scenario.chaser)
         self._V_b = np.zeros(6)  # last base twist [ω; v], base axes
@@ -140,6 +163,9 @@ class CapturePlanner:
         self._setpoint: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._ff_prev: tuple[FloatArray, FloatArray] | None = None  # (H_bm Θ̇, H_b)
         self._ff = np.zeros(6)
+        self._ff_limit = np.array(
+            [self.cfg.feedforward_max_torque] * 3 + [self.cfg.feedforward_max_force] * 3
+        )
         self._last_error = np.full(6, np.nan)
 
     # ---- poses from the estimate ------------------------------------------------------
@@ -277,72 +303,49 @@ class CapturePlanner:
 
     def _plan_reach(self, t0: float, q0: FloatArray) -> ReachPlan:
         cfg = self.cfg
-        biases = [
-            np.radians([0.0, b2, b3, 0.0, 0.0, 0.0])
-            for b2, b3 in itertools.product((-30.0, -15.0, 0.0, 15.0, 30.0), repeat=2)
-        ]
-        samples = np.linspace(0.0, 1.0, 41)
         duration = 30.0  # first guess of when the reach ends, for the prediction
         best: ReachPlan | None = None
-        best_clear: Clearance | None = None
+        screened = self.search is ReachSearch.SCREENED
         for _ in range(2):
             goal = self._pregrasp_goal(t0 + duration)
-            cands = ik_candidates(self.arm, goal, q0, self.limits)
+            cands = ik_candidates(self.arm, goal, q0, self.limits, batched=screened)
             if not cands:
                 raise _PlanningError(
                     "pre-grasp pose unreachable: no inverse-kinematics solution within the "
                     f"joint limits for the target predicted at t={t0 + duration:.1f} s"
                 )
-            best, best_clear = None, None
-            options = []
-            for q1, bias in itertools.product(cands, biases):
-                prof = reach_profile(q1 - q0, bias, self.limits)
-                if prof is not None:
-                    options.append((prof.duration_s, q1, bias, prof))
-            options.sort(key=lambda o: o[0])
-            checks = _MAX_FREE_FLOATING_CHECKS if self.free_floating else _MAX_REACH_CHECKS
-            turns: list[float] = []
-            for _dur, q1, bias, prof in options[:checks]:
-                plan = ReachPlan(t0, q0, q1, bias, prof, Clearance(0.0, 0.0, 0.0, 0.0))
-                times = t0 + np.array([prof.time_at(s) for s in samples])
-                if self.free_floating:
-                    # The base turns as the arm moves: aim at the pre-grasp pose as seen
-                    # from the base's predicted final pose (a fixed point in q1).
-                    aimed, T_base_from_cap = self._free_floating_reach(plan, times, q0)
-                    turns.append(self._last_base_turn_deg)
-                    if aimed is None:
-                        continue
-                    plan, prof = aimed, aimed.profile
-                    T_bt = T_base_from_cap @ self.T_cap_from_target
-                else:
-                    T_bt = self.T_base_from_cap_batch(times) @ self.T_cap_from_target
-                qs = np.array([plan.at_progress(s)[0] for s in samples])
-                if np.any(qs < self.limits.q_min - 1e-9) or np.any(qs > self.limits.q_max + 1e-9):
-                    continue
-                cl = self.clearance_model.clearance(qs, T_bt)
-                worst = Clearance.worst_of(cl)
-                if best_clear is None or worst.target_m > best_clear.target_m:
-                    best_clear = worst
-                if worst.target_m >= cfg.reach_clearance and worst.base_m >= cfg.base_clearance:
-                    best = ReachPlan(t0, q0, plan.q1, bias, prof, worst)
-                    break
+            checks = MAX_FREE_FLOATING_CHECKS if self.free_floating else MAX_REACH_CHECKS
+            options = reach_options(cands, q0, self.limits, batched=screened)[:checks]
+            problem = SearchProblem(
+                t0, q0, self._T_base_from_target_batch, self.clearance_model, self.limits,
+                cfg.reach_clearance, cfg.base_clearance,
+            )  # fmt: skip
+            if self.free_floating:
+                out = search_reference(problem, options, self._reaim(q0))
+            elif screened:
+                if self._screen is None:
+                    self._screen = ClearanceScreen(self.clearance_model)
+                out = search_screened(problem, options, self._screen)
+            else:
+                out = search_reference(problem, options)
+            best = out.reach
             if best is None:
-                shown = "none" if best_clear is None else f"{best_clear.target_m:.3f} m"
-                free = (
-                    f"; the free base turns by {min(turns):.0f}–{max(turns):.0f}° during the "
-                    "reaches tried"
-                    if turns
-                    else ""
-                )
-                raise _PlanningError(
-                    f"no reach path keeps {cfg.reach_clearance} m from the target and "
-                    f"{cfg.base_clearance} m from the base within the joint limits "
-                    f"(best target clearance {shown}{free})"
-                )
+                raise _PlanningError(out.failure_reason(cfg.reach_clearance, cfg.base_clearance))
             duration = best.profile.duration_s
         assert best is not None
         self._check_approach_line(best)
         return best
+
+    def _T_base_from_target_batch(self, times_s: FloatArray) -> FloatArray:
+        out: FloatArray = self.T_base_from_cap_batch(times_s) @ self.T_cap_from_target
+        return out
+
+    def _reaim(self, q0: FloatArray) -> ReAim:
+        def reaim(plan: ReachPlan, times: FloatArray) -> tuple[ReachPlan | None, FloatArray, float]:
+            aimed, T_base_from_cap = self._free_floating_reach(plan, times, q0)
+            return aimed, T_base_from_cap @ self.T_cap_from_target, self._last_base_turn_deg
+
+        return reaim
 
     def _free_floating_reach(
         self, plan: ReachPlan, times: FloatArray, q0: FloatArray
@@ -565,39 +568,20 @@ class CapturePlanner:
         inertia: ChaserInertia | None,
         V_b: FloatArray,
     ) -> None:
-        """The wrench on the base ``[τ; f]`` (base axes, about its CM) that keeps the base's
-        twist as it is while the arm follows the set point: the rate of change of the
-        momentum ``H_b(Θ) V_b + H_bm(Θ) Θ̇`` beyond what a base of constant inertia needs,
-        plus the transport term ω × (arm's share) of the rotating base axes. Clipped per
-        axis to ``feedforward_max_*``, keeping its direction (scale α)."""
+        """The base's feed-forward for this step (``momentum.feedforward_wrench``; CP&C
+        only, during the capture), and its saturation scale α for the next resolved-rate
+        step."""
         if (
             self.kind is not PlannerKind.CPC
             or inertia is None
-            or self.phase
-            in (
-                CapturePhase.IDLE,
-                CapturePhase.CAPTURED,
-            )
+            or self.phase in (CapturePhase.IDLE, CapturePhase.CAPTURED)
         ):
             self._ff = np.zeros(6)
             self._ff_prev = None
             return
-        _q, qd, qdd = sp
-        h_arm = inertia.H_bm @ qd  # the arm's share of the momentum about the base CM
-        if self._ff_prev is None:  # first step: ḣ_arm = H_bm Θ̈
-            self._ff_prev = (h_arm - inertia.H_bm @ qdd * self.dt, inertia.H_b)
-        h_arm_prev, H_b_prev = self._ff_prev
-        # d/dt (H_b V_b + H_bm Θ̇) with V_b held (its own change is the base controller's).
-        dh = ((inertia.H_b - H_b_prev) @ V_b + h_arm - h_arm_prev) / self.dt
-        w = V_b[:3]
-        ff = dh + np.concatenate([cross3(w, h_arm[:3]), cross3(w, h_arm[3:])])
-        self._ff_prev = (h_arm, inertia.H_b)
-        limit = np.array(
-            [self.cfg.feedforward_max_torque] * 3 + [self.cfg.feedforward_max_force] * 3
+        self._ff, alpha, self._ff_prev = feedforward_wrench(
+            inertia, sp[1], sp[2], V_b, self.dt, self._ff_prev, self._ff_limit
         )
-        scale = float(np.min(limit / np.maximum(np.abs(ff), 1e-12)))
-        alpha = min(1.0, scale)
-        self._ff = ff * alpha
         if self._clik is not None:
             self._clik.alpha = alpha
 
@@ -609,13 +593,6 @@ class CapturePlanner:
     def tracking_error(self) -> FloatArray:
         """Last resolved-rate error ``[rotation vector; position]`` (base axes)."""
         return self._last_error.copy()
-
-
-_MAX_REACH_CHECKS = 200
-"""Reach candidates (IK branch × bias, fastest first) checked for clearance before giving up."""
-
-_MAX_FREE_FLOATING_CHECKS = 40
-"""The same for the free-floating plan, whose candidates each cost a momentum integration."""
 
 
 class _PlanningError(Exception):

@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from capturekit.core.spatial.frames import FloatArray
 
 
 @dataclass(frozen=True)
@@ -66,3 +72,58 @@ class SmoothProfile:
             else:
                 hi = mid
         return 0.5 * (lo + hi)
+
+
+def times_at(profiles: Sequence[SmoothProfile], positions: ArrayLike) -> FloatArray:
+    """(n, m) ``profiles[i].time_at(positions[j])``: the same bisection on the same
+    arithmetic, all profiles and positions at once (the same floats as ``time_at`` where
+    numpy's cosine is the C library's, as on the machines we test on)."""
+    D = np.array([p.distance for p in profiles], dtype=float)[:, None]
+    V = np.array([p.v for p in profiles], dtype=float)[:, None]
+    TR = np.array([p.t_ramp for p in profiles], dtype=float)[:, None]
+    x = np.asarray(positions, dtype=float)[None, :]
+    moving = D > 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        T = np.where(moving, D / V + TR, 0.0)
+        a_peak = 2.0 * V / TR
+        w = 2.0 * math.pi / TR
+    shape = np.broadcast_shapes(D.shape, x.shape)
+    D, V, TR, T, a_peak, w, x = (np.broadcast_to(a, shape) for a in (D, V, TR, T, a_peak, w, x))
+    lo = np.zeros(shape)
+    hi = lo + T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            below = _positions(mid, D, V, TR, T, a_peak, w) < x
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+    out: FloatArray = 0.5 * (lo + hi)
+    return out
+
+
+def _positions(
+    t: FloatArray,
+    D: FloatArray,
+    V: FloatArray,
+    TR: FloatArray,
+    T: FloatArray,
+    a_peak: FloatArray,
+    w: FloatArray,
+) -> FloatArray:
+    """``SmoothProfile.at(t)[0]`` elementwise (arrays of one shape), branch for branch: the
+    cruise everywhere, then the ramps, the end and the start where they apply (the later
+    assignments are ``at``'s earlier branches)."""
+
+    def ramp(u: FloatArray, a: FloatArray, w_: FloatArray) -> FloatArray:
+        out: FloatArray = 0.5 * a * (0.5 * u * u + (np.cos(w_ * u) - 1.0) / (w_ * w_))
+        return out
+
+    pos = 0.5 * V * TR + V * (t - TR)
+    down = ~(t <= T - TR)
+    pos[down] = D[down] - ramp(T[down] - t[down], a_peak[down], w[down])
+    up = t < TR
+    pos[up] = ramp(t[up], a_peak[up], w[up])
+    end = t >= T
+    pos[end] = D[end]
+    pos[(D <= 0.0) | (t <= 0.0)] = 0.0
+    return pos

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from capturekit.core.arm.clearance import Clearance
-from capturekit.core.arm.jacobians import ik_newton
+from capturekit.core.arm.jacobians import ik_newton, ik_newton_batch
 from capturekit.core.arm.kinematics import ArmGeometry, solve_ik
 from capturekit.core.arm.profiles import SmoothProfile
 from capturekit.core.config.scenario import CaptureArmConfig
@@ -107,6 +107,41 @@ def reach_profile(delta: FloatArray, bias: FloatArray, limits: ArmLimits) -> Smo
     return SmoothProfile.fit(1.0, sd_max, sdd_max)
 
 
+def reach_profiles(
+    deltas: FloatArray, biases: FloatArray, limits: ArmLimits
+) -> list[SmoothProfile | None]:
+    """``reach_profile`` of each row of ``deltas`` and ``biases`` (n, 6), the same floats:
+    the same elementwise arithmetic and minima on all rows at once, the back-off loop on
+    the rows still in it."""
+    g1 = np.abs(deltas) + math.pi * np.abs(biases)
+    g2 = math.pi**2 * np.abs(biases)
+    g1_floor = np.maximum(g1, 1e-12)
+    sd = np.min(limits.qd_max / g1_floor, axis=1)
+    room = np.empty_like(g1)
+    settled = np.zeros(len(g1), dtype=bool)
+    floor = 0.2 * limits.qdd_max.min()
+    for _ in range(30):
+        r = limits.qdd_max - g2 * sd[:, None] * sd[:, None]
+        ok = ~settled & (r.min(axis=1) > floor)
+        room[ok] = r[ok]
+        settled |= ok
+        if settled.all():
+            break
+        sd = np.where(settled, sd, sd * 0.8)
+    sdd = np.min(room / g1_floor, axis=1)
+    still = g1.max(axis=1) < 1e-12
+    return [
+        SmoothProfile(0.0, 0.0, 0.0)
+        if z
+        else SmoothProfile.fit(1.0, float(v), float(a))
+        if done
+        else None
+        for z, done, v, a in zip(
+            still.tolist(), settled.tolist(), sd.tolist(), sdd.tolist(), strict=True
+        )
+    ]
+
+
 def wrap_joints_near(q: FloatArray, ref: FloatArray, limits: ArmLimits) -> list[FloatArray]:
     """Representations of q (mod 2π per joint) within the limits: for joints 2–6 the one
     nearest ``ref``; for joint 1 the nearest two (both ways round)."""
@@ -125,10 +160,18 @@ def wrap_joints_near(q: FloatArray, ref: FloatArray, limits: ArmLimits) -> list[
 
 
 def ik_candidates(
-    arm: ArmGeometry, goal: FloatArray, q0: FloatArray, limits: ArmLimits
+    arm: ArmGeometry,
+    goal: FloatArray,
+    q0: FloatArray,
+    limits: ArmLimits,
+    *,
+    batched: bool = True,
 ) -> list[FloatArray]:
     """Joint solutions of the pose ``goal`` (base frame) within the limits, near ``q0``: Newton
-    from ``q0``, its elbow/wrist flips and seeded random starts, each wrapped near ``q0``."""
+    from ``q0``, its elbow/wrist flips and seeded random starts, each wrapped near ``q0``.
+
+    ``batched`` runs the Newton steps of all seeds at once (``ik_newton_batch``, the same
+    floats as one seed at a time, which ``batched=False`` does: the reference)."""
     seeds = [q0]
     for d1, flip in itertools.product((0.0, math.pi), (False, True)):
         s = q0.copy()
@@ -140,7 +183,31 @@ def ik_candidates(
         seeds.append(s)
     rng = np.random.default_rng(0)
     seeds += list(rng.uniform(-math.pi, math.pi, (8, 6)))
+    solved = _newton_from_seeds(arm, goal, seeds) if batched else _newton_each(arm, goal, seeds)
     sols: list[FloatArray] = []
+    for q in solved:
+        w = (q + math.pi) % (2.0 * math.pi) - math.pi
+        if not (_near_any(w, sols) if batched else any(np.allclose(w, s, atol=1e-3) for s in sols)):
+            sols.append(w)
+    out: list[FloatArray] = []
+    for s in sols:
+        out.extend(wrap_joints_near(s, q0, limits))
+    return out
+
+
+def _near_any(w: FloatArray, sols: list[FloatArray]) -> bool:
+    """``any(np.allclose(w, s, atol=1e-3) for s in sols)`` in one numpy expression (the
+    same test, |w − s| ≤ 1e-3 + 1e-5 |s| in every joint, for finite angles)."""
+    if not sols:
+        return False
+    S = np.array(sols)
+    return bool(np.any(np.all(np.abs(w - S) <= 1e-3 + 1e-5 * np.abs(S), axis=1)))
+
+
+def _newton_each(arm: ArmGeometry, goal: FloatArray, seeds: list[FloatArray]) -> list[FloatArray]:
+    """The seeds' IK solutions, in seed order: 40 damped Newton steps, 5 more, then least
+    squares where those leave more than 1e-9 (seeds that do not converge are dropped)."""
+    out = []
     for seed in seeds:
         q, dp, dr = ik_newton(arm, goal, seed, iterations=40, damping=0.05)
         if dp > 1e-3 or dr > 1e-3:
@@ -150,10 +217,22 @@ def ik_candidates(
             q, dp, dr = solve_ik(arm, goal, q)
         if dp > 1e-6 or dr > 1e-6:
             continue
-        w = (q + math.pi) % (2.0 * math.pi) - math.pi
-        if not any(np.allclose(w, s, atol=1e-3) for s in sols):
-            sols.append(w)
-    out: list[FloatArray] = []
-    for s in sols:
-        out.extend(wrap_joints_near(s, q0, limits))
+        out.append(q)
+    return out
+
+
+def _newton_from_seeds(
+    arm: ArmGeometry, goal: FloatArray, seeds: list[FloatArray]
+) -> list[FloatArray]:
+    """``_newton_each`` with the Newton steps of all seeds in one batch."""
+    q, dp, dr = ik_newton_batch(arm, goal, np.array(seeds), iterations=40, damping=0.05)
+    near = (dp <= 1e-3) & (dr <= 1e-3)
+    q, dp, dr = ik_newton_batch(arm, goal, q[near], iterations=5)
+    out = []
+    for qi, dpi, dri in zip(q, dp.tolist(), dr.tolist(), strict=True):
+        if dpi > 1e-9 or dri > 1e-9:
+            qi, dpi, dri = solve_ik(arm, goal, qi)
+        if dpi > 1e-6 or dri > 1e-6:
+            continue
+        out.append(qi)
     return out
