@@ -1,4 +1,4 @@
-"""``capturekit bench …``: the benchmarks (sim, replay, render, capture, vision).
+"""``capturekit bench …``: the benchmarks (sim, replay, render, capture, plan, vision).
 
 Registered on the CLI's ``main`` group when ``capturekit.cli`` is imported; ``bench
 campaign`` is in ``capturekit.cli.campaign``.
@@ -96,6 +96,33 @@ def bench_capture(scenario: Scenario, quiet: bool, out: Path) -> None:
     from capturekit.stages.capture_study import CaptureStudyConfig, capture_study
 
     click.echo(capture_study(CaptureStudyConfig(scenario, out)).markdown())
+
+
+@stage_command(bench, "plan", run_folder=False)
+@click.option(
+    "--attempts",
+    type=click.IntRange(min=1),
+    default=8,
+    show_default=True,
+    help="Planning attempts near the rendezvous pose (seeded).",
+)
+@click.option(
+    "--repeats",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Timings of each attempt and search (the fastest counts).",
+)
+@click.option("--seed", type=int, default=2010, show_default=True)
+@bench_out_option(catalog.BENCH_PLAN_JSON)
+def bench_plan(
+    scenario: Scenario, quiet: bool, attempts: int, repeats: int, seed: int, out: Path
+) -> None:
+    """Reach planning per attempt: the screened search against the reference search."""
+    from capturekit.stages.bench_plan import BenchPlanConfig
+    from capturekit.stages.bench_plan import bench_plan as run_bench
+
+    click.echo(run_bench(BenchPlanConfig(scenario, out, attempts, repeats, seed)).markdown())
 
 
 @stage_command(bench, "vision")

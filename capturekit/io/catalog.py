@@ -420,6 +420,9 @@ BENCH_CAPTURE_JSON = Artifact(
     "json:loads",
     root=Root.BENCH,
 )
+BENCH_PLAN_JSON = Artifact(
+    "bench_plan", "plan.json", _K.JSON, "bench plan", _BYTES_W, "json:loads", root=Root.BENCH
+)
 BENCH_CAMPAIGN_JSON = Artifact(
     "bench_campaign",
     "campaign.json",

@@ -19,6 +19,7 @@ and leave the cases within it to the reference.
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,9 @@ from capturekit.core.arm.clearance import Box, Clearance, ClearanceModel
 from capturekit.core.spatial.frames import FloatArray, invert_transform
 
 IntArray = NDArray[np.int_]
+
+Poses = Callable[[IntArray, IntArray], FloatArray]
+"""(candidates (k,), samples (s,)) → the target's pose in the base frame there, (k, s, 4, 4)."""
 
 
 class Bound(enum.Enum):
@@ -91,14 +95,16 @@ class _Chunks:
         sp = model.spheres
         rep, members = [], []
         for cap in np.unique(sp.capsule[np.isin(sp.link, list(links))]).tolist():
-            idx = np.flatnonzero(sp.capsule == cap)
+            idx = np.flatnonzero(sp.capsule == cap).tolist()
             n_parts = -(-len(idx) // spheres_per_chunk)
-            for part in np.array_split(idx, n_parts) if n_parts > 1 else [idx]:
-                mid = int(part[len(part) // 2])
+            size, extra = divmod(len(idx), n_parts)  # as np.array_split: the first get one more
+            start = 0
+            for k in range(n_parts):
+                part = idx[start : start + size + (k < extra)]
+                start += len(part)
+                mid = part[len(part) // 2]
                 rep.append(mid)
-                members.append(
-                    np.pad(part, (0, spheres_per_chunk - len(part)), constant_values=mid)
-                )
+                members.append(part + [mid] * (spheres_per_chunk - len(part)))
         rep_a = np.array(rep)
         members_a = np.array(members)
         offsets = sp.centres_in_link[members_a] - sp.centres_in_link[rep_a][:, None, :]
@@ -208,25 +214,27 @@ class ClearanceScreen:
     def screen(
         self,
         q: FloatArray,
-        T_base_from_target: FloatArray,
+        poses: Poses,
         target_limit_m: float,
         base_limit_m: float,
         margin_m: float = 1e-9,
     ) -> ScreenResult:
-        """Candidates' paths ``q`` (n, S, 6), the target at ``T_base_from_target`` (n, S, 4, 4)
-        at each sample: their smallest distances from the target and from the base (the base
-        only where the target's may reach ``target_limit_m``). A distance below its limit by
-        more than ``margin_m`` may be a bound (``BELOW``); the others are exact."""
+        """Candidates' paths ``q`` (n, S, 6), the target's pose in the base frame at their
+        samples from ``poses`` (only those the screen needs): their smallest distances from
+        the target and from the base (the base only where the target's may reach
+        ``target_limit_m``). A distance below its limit by more than ``margin_m`` may be a
+        bound (``BELOW``); the others are exact."""
         n, S = q.shape[:2]
         witness = target_limit_m - margin_m
         target = np.full(n, np.nan)
         t_bound = [Bound.BELOW] * n
-        first = np.unique(np.r_[np.arange(0, S, self.first_every), S - 1])
-        ub = self._witnesses(q[:, first], T_base_from_target[:, first], witness)
+        every, first = np.arange(n), np.unique(np.r_[np.arange(0, S, self.first_every), S - 1])
+        ub = self._witnesses(q[:, first], poses(every, first), witness)
         rest = np.flatnonzero(~(ub < witness))
         target[ub < witness] = ub[ub < witness]
         if rest.size:
-            R, t = self._frames(q[rest].reshape(-1, 6), T_base_from_target[rest].reshape(-1, 4, 4))
+            T_bt = poses(rest, np.arange(S))
+            R, t = self._frames(q[rest].reshape(-1, 6), T_bt.reshape(-1, 4, 4))
             d, bounds = self._target_distances(R, t, rest.size, S, witness, margin_m)
             target[rest] = d
             for k, c in enumerate(rest.tolist()):

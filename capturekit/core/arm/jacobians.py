@@ -128,7 +128,10 @@ def arm_jacobian_batch(
 def _rotvecs_to(R_to: FloatArray, R_from: FloatArray) -> FloatArray:
     """(n, 3) ``rotvec_between(R_from[i], R_to)`` for a stack ``R_from`` (n, 3, 3)."""
     M = R_to @ np.swapaxes(R_from, 1, 2)
-    return np.array([rotvec_from_mat3(mat3_tuple(m)) for m in M]).reshape(-1, 3)
+    rows = M.reshape(-1, 9).tolist()  # the floats mat3_tuple gives, without a call per row
+    return np.array(
+        [rotvec_from_mat3((a, b, c, d, e, f, g, h, i)) for a, b, c, d, e, f, g, h, i in rows]
+    ).reshape(-1, 3)
 
 
 def _row_norms(x: FloatArray) -> FloatArray:

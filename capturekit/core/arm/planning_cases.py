@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from capturekit.core.arm.planner import CapturePlanner
 from capturekit.core.arm.target_motion import TargetEstimate
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.spatial.frames import FloatArray, invert_transform, transform_from_pose
@@ -68,3 +69,33 @@ def rendezvous_cases(
         kind = kinds[k % len(kinds)]
         out.append(PlanningCase(f"{kind.value} #{k}", kind, t0, q0, est, base_twist))
     return out
+
+
+CLEARANCE_TOLERANCE_M = 1e-12
+"""How far the screened search's reported clearances may be from the reference's (they are
+the same distances summed in another order: ~1e-15 m)."""
+
+
+def same_plan(a: CapturePlanner, b: CapturePlanner) -> bool:
+    """Whether two planners started on the same case planned the same: phase and failure
+    reason equal, the reach (start, end joints, bias, time scaling) bit for bit, its
+    clearances within ``CLEARANCE_TOLERANCE_M``."""
+    if a.phase is not b.phase or a.events.failure_reason != b.events.failure_reason:
+        return False
+    if a.reach is None or b.reach is None:
+        return a.reach is None and b.reach is None
+    ra, rb = a.reach, b.reach
+    joints = all(
+        np.array_equal(x, y) for x, y in ((ra.q0, rb.q0), (ra.q1, rb.q1), (ra.bias, rb.bias))
+    )
+    ca, cb = ra.min_clearance, rb.min_clearance
+    clear = all(
+        abs(x - y) <= CLEARANCE_TOLERANCE_M
+        for x, y in (
+            (ca.target_m, cb.target_m),
+            (ca.base_m, cb.base_m),
+            (ca.grasped_bar_m, cb.grasped_bar_m),
+            (ca.other_target_m, cb.other_target_m),
+        )
+    )
+    return joints and clear and (ra.t0_s, ra.profile) == (rb.t0_s, rb.profile)

@@ -26,12 +26,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from capturekit.core.arm.clearance import Clearance, ClearanceModel
 from capturekit.core.arm.clearance_screen import Bound, ClearanceScreen, ScreenResult
 from capturekit.core.arm.profiles import SmoothProfile, times_at
 from capturekit.core.arm.reach import ArmLimits, ReachPlan, reach_profile, reach_profiles
 from capturekit.core.spatial.frames import FloatArray
+
+IntArray = NDArray[np.int_]
 
 BIASES_DEG = (-30.0, -15.0, 0.0, 15.0, 30.0)
 """The bias grid on the shoulder and on the elbow (sin(πs)·b bows the joint-space line)."""
@@ -201,17 +204,32 @@ def _verdict(res: ScreenResult, j: int, problem: SearchProblem) -> _Verdict:
 
 @dataclass
 class _Block:
-    """A block of candidates: their paths and target poses at the samples."""
+    """A block of candidates: their paths at the samples; the target's poses there on demand
+    (``poses``, for the candidates within the joint limits: ``rows`` maps a candidate of the
+    block to its row there)."""
 
+    problem: SearchProblem
     options: list[ReachOption]
     qs: FloatArray  # (n, S, 6)
-    T_bt: FloatArray  # (n, S, 4, 4); rows of the candidates within the joint limits
-    rows: dict[int, int]  # candidate → row of T_bt (only those within the limits)
+    rows: dict[int, int]
+
+    def poses(self, rows: IntArray, samples: IntArray) -> FloatArray:
+        """(k, s, 4, 4) the target's predicted pose at those samples of those rows' paths (the
+        sample times by ``times_at``: ``time_at``'s bisection, elementwise)."""
+        inside = sorted(self.rows, key=self.rows.__getitem__)
+        profiles = [self.options[inside[r]].profile for r in rows.tolist()]
+        times = self.problem.t0_s + times_at(profiles, self.problem.samples[samples])
+        out: FloatArray = self.problem.predict(times.reshape(-1))
+        return out.reshape(len(rows), len(samples), 4, 4)
+
+    def T_bt(self, j: int) -> FloatArray:
+        """(S, 4, 4) the target's poses along candidate ``j``'s path."""
+        return self.poses(np.array([self.rows[j]]), np.arange(len(self.problem.samples)))[0]
 
 
 def _block(problem: SearchProblem, options: list[ReachOption]) -> _Block:
-    """The paths (``ReachPlan.at_progress``'s arithmetic), the joint-limit check and the
-    sample times (``times_at``, ``time_at``'s bisection) of a block at once."""
+    """The paths (``ReachPlan.at_progress``'s arithmetic) and the joint-limit check of a
+    block at once."""
     s = problem.samples
     sn = np.array([math.sin(math.pi * x) for x in s])
     q1 = np.array([o.q1 for o in options])
@@ -222,10 +240,7 @@ def _block(problem: SearchProblem, options: list[ReachOption]) -> _Block:
     inside = ~(
         np.any(qs < lim.q_min - 1e-9, axis=(1, 2)) | np.any(qs > lim.q_max + 1e-9, axis=(1, 2))
     )
-    idx = np.flatnonzero(inside)
-    times = problem.t0_s + times_at([options[i].profile for i in idx], s)
-    T_bt = problem.predict(times.reshape(-1)).reshape(len(idx), len(s), 4, 4)
-    return _Block(options, qs, T_bt, {int(i): r for r, i in enumerate(idx)})
+    return _Block(problem, options, qs, {int(i): r for r, i in enumerate(np.flatnonzero(inside))})
 
 
 def search_screened(
@@ -237,28 +252,28 @@ def search_screened(
     """``search_reference``'s choice by the screen (module docstring): a first block of the
     fastest candidates, then the rest."""
     t0, q0 = problem.t0_s, problem.q0
-    seen: list[tuple[int, _Block, int, float, bool]] = []  # (index, block, row, target, exact)
+    seen: list[tuple[int, _Block, int, float, bool]] = []  # (index, block, j, target, exact)
     for lo, hi in ((0, first_block), (first_block, len(options))):
         if lo >= hi:
             continue
         blk = _block(problem, list(options[lo:hi]))
         rows = sorted(blk.rows.items())
         res = screen.screen(
-            blk.qs[[j for j, _ in rows]], blk.T_bt, problem.reach_clearance_m,
+            blk.qs[[j for j, _ in rows]], blk.poses, problem.reach_clearance_m,
             problem.base_clearance_m, DECISION_MARGIN_M,
         )  # fmt: skip
         for j, r in rows:
             verdict = _verdict(res, r, problem)
             exact_worst = None
             if verdict is _Verdict.DOUBT:
-                exact_worst = Clearance.worst_of(problem.model.clearance(blk.qs[j], blk.T_bt[r]))
+                exact_worst = Clearance.worst_of(problem.model.clearance(blk.qs[j], blk.T_bt(j)))
                 verdict = _Verdict.PASS if problem.passes(exact_worst) else _Verdict.FAIL
                 target, exact = exact_worst.target_m, True
             else:
                 target, exact = float(res.target_m[r]), res.target_bound[r] is Bound.EXACT
             seen.append((lo + j, blk, j, target, exact))
             if verdict is _Verdict.PASS:
-                worst = exact_worst or screen.worst(blk.qs[j], blk.T_bt[r])
+                worst = exact_worst or screen.worst(blk.qs[j], blk.T_bt(j))
                 o = blk.options[j]
                 reach = ReachPlan(t0, q0, o.q1, o.bias, o.profile, worst)
                 return SearchOutcome(reach, None, (), lo + j + 1)
@@ -278,10 +293,10 @@ def _best(
     for k, blk, j, ub, exact in sorted(seen, key=lambda s: -s[3]):
         if exact or ub <= best:
             continue
-        v = screen.worst(blk.qs[j], blk.T_bt[blk.rows[j]]).target_m
+        v = screen.worst(blk.qs[j], blk.T_bt(j)).target_m
         values[k] = v
         best = max(best, v)
     for k, blk, j, _v, _e in seen:
         if values[k] is not None and values[k] == best:
-            return screen.worst(blk.qs[j], blk.T_bt[blk.rows[j]])
+            return screen.worst(blk.qs[j], blk.T_bt(j))
     return None

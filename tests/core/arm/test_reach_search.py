@@ -16,7 +16,7 @@ from capturekit.core.arm.clearance_screen import Bound, ClearanceScreen
 from capturekit.core.arm.jacobians import ik_newton, ik_newton_batch
 from capturekit.core.arm.kinematics import ArmGeometry
 from capturekit.core.arm.planner import CapturePhase, CapturePlanner
-from capturekit.core.arm.planning_cases import PlanningCase, rendezvous_cases
+from capturekit.core.arm.planning_cases import PlanningCase, rendezvous_cases, same_plan
 from capturekit.core.arm.profiles import SmoothProfile, times_at
 from capturekit.core.arm.reach import ArmLimits, ik_candidates, reach_profile, reach_profiles
 from capturekit.core.arm.reach_search import (
@@ -122,9 +122,10 @@ def test_screen_bounds_and_measures_as_the_reference(paper):
         blk = _block(problem, options[:40])
         rows = sorted(blk.rows.items())
         qs = blk.qs[[j for j, _ in rows]]
-        res = screen.screen(qs, blk.T_bt, problem.reach_clearance_m, problem.base_clearance_m)
+        res = screen.screen(qs, blk.poses, problem.reach_clearance_m, problem.base_clearance_m)
         for (j, r), q in zip(rows, qs, strict=True):
-            ref = Clearance.worst_of(model.clearance(q, blk.T_bt[r]))
+            T_bt = blk.T_bt(j)
+            ref = Clearance.worst_of(model.clearance(q, T_bt))
             tb, bb = res.target_bound[r], res.base_bound[r]
             seen[tb] += 1
             if tb is Bound.EXACT:
@@ -138,7 +139,7 @@ def test_screen_bounds_and_measures_as_the_reference(paper):
                 assert ref.base_m <= res.base_m[r] + 1e-12 < problem.base_clearance_m
             else:
                 assert tb is not Bound.EXACT or res.target_m[r] < problem.reach_clearance_m
-            full = screen.worst(q, blk.T_bt[r])
+            full = screen.worst(q, T_bt)
             for name in ("target_m", "base_m", "grasped_bar_m", "other_target_m"):
                 assert getattr(full, name) == pytest.approx(getattr(ref, name), abs=1e-12)
             assert j in blk.rows
@@ -156,18 +157,11 @@ def _plan(paper, case: PlanningCase, search: ReachSearch) -> CapturePlanner:
 
 def assert_same_plan(fast: CapturePlanner, ref: CapturePlanner) -> None:
     """The same outcome and reason; the same reach bit for bit; its clearances to 1e-12 m."""
-    assert fast.phase is ref.phase
-    assert fast.events.failure_reason == ref.events.failure_reason
-    assert (fast.reach is None) is (ref.reach is None)
-    if ref.reach is None:
-        return
-    a, b = fast.reach, ref.reach
-    assert (a.t0_s, a.profile) == (b.t0_s, b.profile)
-    for x, y in ((a.q0, b.q0), (a.q1, b.q1), (a.bias, b.bias)):
-        assert np.array_equal(x, y)
-    for name in ("target_m", "base_m", "grasped_bar_m", "other_target_m"):
-        x, y = getattr(a.min_clearance, name), getattr(b.min_clearance, name)
-        assert x == pytest.approx(y, abs=1e-12)
+    assert (fast.phase, fast.events.failure_reason) == (ref.phase, ref.events.failure_reason)
+    assert same_plan(fast, ref)
+    if ref.reach is not None:  # what same_plan compares, spelled out once
+        assert np.array_equal(fast.reach.q1, ref.reach.q1)
+        assert fast.reach.profile == ref.reach.profile
 
 
 def _cases(paper, n: int, seed: int) -> list[PlanningCase]:
