@@ -61,12 +61,13 @@ class ArmGeometry:
         n = theta.shape[0]
         out = np.empty((n, 6, 4, 4))
         T = np.broadcast_to(np.eye(4), (n, 4, 4))
+        # Every joint's Rot_z at once (the same cosines and sines as joint by joint).
+        c, s = np.cos(theta), np.sin(theta)
+        Rz = np.zeros((n, 6, 4, 4))
+        Rz[..., 0, 0], Rz[..., 0, 1], Rz[..., 1, 0], Rz[..., 1, 1] = c, -s, s, c
+        Rz[..., 2, 2] = Rz[..., 3, 3] = 1.0
         for i, T0 in enumerate(self.T_parent_from_joint_zero):
-            Rz = np.zeros((n, 4, 4))
-            c, s = np.cos(theta[:, i]), np.sin(theta[:, i])
-            Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = c, -s, s, c
-            Rz[:, 2, 2] = Rz[:, 3, 3] = 1.0
-            T = T @ T0 @ Rz
+            T = T @ T0 @ Rz[:, i]
             out[:, i] = T
         return out
 
