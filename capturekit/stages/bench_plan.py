@@ -38,6 +38,8 @@ class PlanAttempt:
     reference_s: float
     screened_s: float
     same_plan: bool
+    reference_cpu_s: float  # this process's CPU time (what other processes on the machine
+    screened_cpu_s: float  # take from the wall time does not count)
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,12 @@ class BenchPlanResult:
     @property
     def screened_mean_s(self) -> float:
         return sum(a.screened_s for a in self.attempts) / len(self.attempts)
+
+    @property
+    def cpu_ratio(self) -> float:
+        return sum(a.reference_cpu_s for a in self.attempts) / sum(
+            a.screened_cpu_s for a in self.attempts
+        )
 
     @property
     def screened_max_s(self) -> float:
@@ -81,7 +89,8 @@ class BenchPlanResult:
             f"{self.reference_mean_s / self.screened_mean_s:.1f} | "
             f"{'yes' if self.all_same else 'NO'} |",
             "",
-            f"slowest screened attempt {self.screened_max_s:.4f} s",
+            f"slowest screened attempt {self.screened_max_s:.4f} s; CPU time of this "
+            f"process, reference/screened: {self.cpu_ratio:.1f}",
         ]
         return "\n".join(lines)
 
@@ -95,29 +104,27 @@ def bench_plan(config: BenchPlanConfig) -> BenchPlanResult:
     sc = config.scenario
     dt = 1.0 / sc.simulation.control_rate_hz
 
-    def attempt(case: PlanningCase, search: ReachSearch) -> tuple[CapturePlanner, float]:
-        t0 = time.perf_counter()
+    def attempt(case: PlanningCase, search: ReachSearch) -> tuple[CapturePlanner, float, float]:
+        t0, c0 = time.perf_counter(), time.process_time()
         planner = CapturePlanner(sc, case.kind, dt, search=search)
         planner.start(case.time_s, case.q0, case.estimate, case.base_twist_body)
-        return planner, time.perf_counter() - t0
+        return planner, time.perf_counter() - t0, time.process_time() - c0
 
     rows = []
+    ref_s, new_s = ReachSearch.REFERENCE, ReachSearch.SCREENED
     for case in rendezvous_cases(sc, config.attempts, config.seed):
-        best = {s: float("inf") for s in ReachSearch}
+        wall = {s: float("inf") for s in ReachSearch}
+        cpu = dict(wall)
         plans: dict[ReachSearch, CapturePlanner] = {}
         for _ in range(config.repeats):
-            for search in (ReachSearch.REFERENCE, ReachSearch.SCREENED):
-                plans[search], wall = attempt(case, search)
-                best[search] = min(best[search], wall)
-        ref = plans[ReachSearch.REFERENCE]
+            for search in (ref_s, new_s):
+                plans[search], w, c = attempt(case, search)
+                wall[search], cpu[search] = min(wall[search], w), min(cpu[search], c)
+        ref = plans[ref_s]
+        outcome = "planned" if ref.reach is not None else str(ref.events.failure_reason)
+        same = same_plan(plans[new_s], ref)
         rows.append(
-            PlanAttempt(
-                case.name,
-                "planned" if ref.reach is not None else str(ref.events.failure_reason),
-                best[ReachSearch.REFERENCE],
-                best[ReachSearch.SCREENED],
-                same_plan(plans[ReachSearch.SCREENED], ref),
-            )
+            PlanAttempt(case.name, outcome, wall[ref_s], wall[new_s], same, cpu[ref_s], cpu[new_s])
         )
     result = BenchPlanResult(machine(), config.seed, config.repeats, tuple(rows))
     ensure_run_folder(config.out.parent)
@@ -128,6 +135,7 @@ def bench_plan(config: BenchPlanConfig) -> BenchPlanResult:
         "screened_mean_s": result.screened_mean_s,
         "screened_max_s": result.screened_max_s,
         "ratio": result.reference_mean_s / result.screened_mean_s,
+        "cpu_ratio": result.cpu_ratio,
         "all_same_plan": result.all_same,
         "versions": versions(),
     }
