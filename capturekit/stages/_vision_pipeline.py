@@ -3,31 +3,28 @@
 ``VisionPipeline`` (``stages.sensors.VisionSource`` with rendering processes) runs each
 sample of the loop through two kinds of process while the simulation goes on:
 
-- **render workers** (``closed_loop.render_workers``): each renders a pair (the same
-  ``render.worker.render_pair`` as ``capturekit render``) and writes it into a ring of
-  image slots in shared memory (a file in ``/dev/shm``, mapped by every process), so that
-  no image goes through a pipe;
+- **render workers** (``closed_loop.render_workers``, the samples in turn): each renders a
+  pair (the same ``render.worker.render_pair`` as ``capturekit render``) and writes it into
+  a ring of image slots in shared memory, mapped by every process, so that no image goes
+  through a pipe; it tells the measuring process which slot holds which frame;
 - **one measuring process**: undistorts and measures the pairs in image order (the
-  algorithms track from frame to frame), with the offline stage's context.
+  algorithms track from frame to frame), with the offline stage's context, as soon as a
+  pair and every earlier one are rendered.
 
-The loop's process only builds the samples and collects the small results when their
-latency has passed. A pair is handed to the measuring process as soon as it and every
-earlier pair are rendered (the render pool's done-callbacks keep the order); a slot is
-reused only once its frame's result is in, which the latency bounds to a few frames.
-The results are those of measuring in the loop's process, bit for bit: the same images,
+The loop's process only hands each sample on and collects its small result once the
+latency has passed; it has no threads, so neither costs it a wait for the GIL. A slot is
+reused only once its frame's result is in, which the latency bounds to a few frames. The
+results are those of measuring in the loop's process, bit for bit: the same images,
 measured in the same order by the same code.
 """
-
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from multiprocessing import get_context
-from pathlib import Path
-from typing import Any, Literal
+from multiprocessing.shared_memory import SharedMemory
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -63,28 +60,35 @@ def scene_at(scenario: Scenario, s: VisionSample, rendered: bool = True) -> Scen
 
 @dataclass(frozen=True)
 class ImageRing:
-    """Slots of stereo pairs (uint8, slot × camera × row × column) in a shared file."""
+    """Slots of stereo pairs (uint8, slot × camera × row × column) in a block of shared
+    memory. The block is Python's ``multiprocessing.shared_memory``: its resource tracker
+    removes it even when the loop's process is killed."""
 
-    path: str
+    name: str
     slots: int
     height: int
     width: int
 
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        return (self.slots, 2, self.height, self.width)
+
     @staticmethod
-    def create(slots: int, height: int, width: int) -> ImageRing:
-        folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
-        fd, path = tempfile.mkstemp(prefix="capturekit-images-", dir=folder)
-        os.close(fd)
-        ring = ImageRing(path, slots, height, width)
-        ring.open("w+")  # sizes the file
-        return ring
+    def create(slots: int, height: int, width: int) -> tuple[ImageRing, SharedMemory]:
+        """The ring and its block (the creator closes and unlinks it)."""
+        size = slots * 2 * height * width
+        shm = SharedMemory(create=True, size=size)
+        return ImageRing(shm.name, slots, height, width), shm
 
-    def open(self, mode: Literal["r", "r+", "w+"]) -> np.memmap:
-        shape = (self.slots, 2, self.height, self.width)
-        return np.memmap(self.path, dtype=np.uint8, mode=mode, shape=shape)
+    def open(self) -> np.ndarray:
+        """The slots as an array, in a process that uses the ring (its block stays mapped
+        for the life of the process)."""
+        shm = SharedMemory(name=self.name)
+        _MAPPED.append(shm)
+        return np.ndarray(self.shape, dtype=np.uint8, buffer=shm.buf)
 
-    def remove(self) -> None:
-        Path(self.path).unlink(missing_ok=True)
+
+_MAPPED: list[SharedMemory] = []  # the blocks this process maps
 
 
 # ---- the render workers ----------------------------------------------------------------
@@ -97,7 +101,7 @@ def init_render_worker(scenario: Scenario, ring: ImageRing) -> None:
 
     init_worker(scenario, pooled=True)
     _RENDER["scenario"] = scenario
-    _RENDER["ring"] = ring.open("r+")
+    _RENDER["ring"] = ring.open()
 
 
 def render_into_ring(s: VisionSample, slot: int) -> None:
@@ -130,7 +134,7 @@ def init_measurer(
         calibration=calibration,
         factory=get_algorithm(algorithm),
         undistort=undistorter(scenario, calibration),
-        ring=ring.open("r"),
+        ring=ring.open(),
         algorithm=None,
     )
 
@@ -246,7 +250,7 @@ class VisionPipeline:
         # Frames in flight: those within the latency, the one sampled at the instant the
         # oldest is collected, and a margin; twice that many slots.
         in_flight = math.ceil(vis.latency_s * vis.rate_hz - 1e-9) + 2
-        self.ring = ImageRing.create(2 * in_flight, cams.height_px, cams.width_px)
+        self.ring, self._shm = ImageRing.create(2 * in_flight, cams.height_px, cams.width_px)
         self.workers = workers
         ctx = get_context("spawn")
         jobs = [ctx.Pipe(duplex=False) for _ in range(workers)]  # (read, write)
@@ -317,4 +321,5 @@ class VisionPipeline:
                 proc.join()
         for conn in (*self._jobs, self._results):
             conn.close()
-        self.ring.remove()
+        self._shm.close()
+        self._shm.unlink()
