@@ -17,6 +17,7 @@ reused only once its frame's result is in, which the latency bounds to a few fra
 results are those of measuring in the loop's process, bit for bit: the same images,
 measured in the same order by the same code.
 """
+
 from __future__ import annotations
 
 import math

@@ -125,12 +125,13 @@ def test_joint_hold_on_floats_is_numpys_bit_for_bit(paper):
     cases = [rng.uniform(-10, 10, 6) for _ in range(500)]
     cases += [sp + 2.0 * np.pi * rng.integers(-3, 4, 6) for _ in range(20)]
     cases += [sp + np.pi, sp - np.pi, sp + np.nextafter(np.pi, 0.0), np.zeros(6)]
+    cases += [np.where(np.arange(6) == 2, np.nan, sp), sp + 1e3]  # NaN kept; saturated
     for angles in cases:
         rates = rng.normal(0.0, 2.0, 6)
         want = reference_loop.hold_torques(hold, angles, rates)
         got = np.array(hold.torques_list(angles.tolist(), rates.tolist()))
         assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
-        assert np.array_equal(hold.torques(angles, rates), want)
+        assert np.array_equal(hold.torques(angles, rates), want, equal_nan=True)
     assert np.abs(reference_loop.hold_torques(hold, cases[0] * 100, rates)).max() > 0
 
 

@@ -405,8 +405,9 @@ class JointHold:
         self.kp = inertia * wn * wn
         self.kd = inertia * 2.0 * z * wn
         self.max_torque = np.array([link.max_torque for link in arm.links])
-        # Per joint (set point, kp, kd, limit) as floats for ``torques_list``.
-        self._joints = list(
+        # Per joint (set point, kp, kd, limit) as floats for ``torques_list``: six joints
+        # (Table I; the configuration holds exactly six links).
+        self._joints = tuple(
             zip(
                 self.setpoint_rad.tolist(),
                 self.kp.tolist(),
@@ -428,18 +429,31 @@ class JointHold:
     def torques_list(
         self, angles_rad: Sequence[float], rates_rad_s: Sequence[float]
     ) -> list[float]:
-        """``torques`` on plain floats (the 200 Hz loop): per joint the same IEEE operations
-        as numpy's elementwise form (Python's float ``%`` is numpy's ``remainder``), so the
-        same torques bit for bit; ~1 µs instead of ~3."""
-        two_pi, pi = 2.0 * math.pi, math.pi
-        out = []
-        for (sp, kp, kd, limit), a, r in zip(self._joints, angles_rad, rates_rad_s, strict=True):
-            # Angle error wrapped to [-π, π) so that a set point of 180° is held from either
-            # side.
-            err = (sp - a + pi) % two_pi - pi
-            tau = kp * err - kd * r
-            out.append(min(max(tau, -limit), limit))
-        return out
+        """``torques`` on plain floats for the 200 Hz loop, the six joints unrolled (~0.6 µs
+        against ~3 for numpy or a loop): per joint the same IEEE operations as numpy's
+        elementwise form (Python's float ``%`` is numpy's ``remainder``; the clip keeps
+        NaN as ``np.minimum``/``np.maximum`` do), so the same torques bit for bit."""
+        (s1, p1, d1, l1), (s2, p2, d2, l2), (s3, p3, d3, l3) = self._joints[:3]
+        (s4, p4, d4, l4), (s5, p5, d5, l5), (s6, p6, d6, l6) = self._joints[3:]
+        a1, a2, a3, a4, a5, a6 = angles_rad
+        w1, w2, w3, w4, w5, w6 = rates_rad_s
+        pi, two_pi = math.pi, 2.0 * math.pi
+        # Angle errors wrapped to [-π, π) so that a set point of 180° is held from either
+        # side; PD; saturation.
+        t1 = p1 * ((s1 - a1 + pi) % two_pi - pi) - d1 * w1
+        t2 = p2 * ((s2 - a2 + pi) % two_pi - pi) - d2 * w2
+        t3 = p3 * ((s3 - a3 + pi) % two_pi - pi) - d3 * w3
+        t4 = p4 * ((s4 - a4 + pi) % two_pi - pi) - d4 * w4
+        t5 = p5 * ((s5 - a5 + pi) % two_pi - pi) - d5 * w5
+        t6 = p6 * ((s6 - a6 + pi) % two_pi - pi) - d6 * w6
+        return [
+            -l1 if t1 < -l1 else (l1 if t1 > l1 else t1),
+            -l2 if t2 < -l2 else (l2 if t2 > l2 else t2),
+            -l3 if t3 < -l3 else (l3 if t3 > l3 else t3),
+            -l4 if t4 < -l4 else (l4 if t4 > l4 else t4),
+            -l5 if t5 < -l5 else (l5 if t5 > l5 else t5),
+            -l6 if t6 < -l6 else (l6 if t6 > l6 else t6),
+        ]
 
 
 class TargetController:
