@@ -168,6 +168,8 @@ def measure_from_ring(s: VisionSample, slot: int) -> Measured:
 
 # ---- the processes' loops --------------------------------------------------------------
 
+READY = -1  # the message of a process that is set up (frames count from 0)
+
 
 def _error(e: BaseException) -> str:
     import traceback
@@ -187,9 +189,10 @@ def _next_message(conns: list[Any]) -> list[Any]:
 
 
 def _render_main(scenario: Scenario, ring: ImageRing, jobs: Any, rendered: Any) -> None:
-    """A render worker: samples from ``jobs`` (None: stop) into the ring, each announced
-    on ``rendered`` to the measuring process."""
+    """A render worker: once set up it says READY, then renders the samples from ``jobs``
+    (None: stop) into the ring, each announced on ``rendered`` to the measuring process."""
     init_render_worker(scenario, ring)
+    rendered.send(READY)
     while _next_message([jobs]) and (job := jobs.recv()) is not None:
         s, slot = job
         try:
@@ -210,15 +213,21 @@ def _measure_main(
 ) -> None:
     """The measuring process: the rendered pairs measured in image order (until every
     render worker has said None), each result sent on ``results`` as (frame, measurement
-    or None, error or None)."""
+    or None, error or None); (READY, None, None) first, once it and every render worker
+    are set up."""
     init_measurer(scenario, calibration, algorithm, ring)
     waiting: dict[int, tuple[VisionSample, int, str | None]] = {}
     next_frame = 0
     open_conns = list(rendered)
+    not_ready = set(range(len(rendered)))
     while open_conns and (ready := _next_message(open_conns)):
         for conn in ready:
             if (msg := conn.recv()) is None:
                 open_conns.remove(conn)
+            elif msg == READY:
+                not_ready.discard(rendered.index(conn))
+                if not not_ready:
+                    results.send((READY, None, None))
             else:
                 waiting[msg[0].frame] = msg
         while next_frame in waiting:
@@ -281,6 +290,7 @@ class VisionPipeline:
         self._done: dict[int, Measured] = {}
         self._submitted = 0
         self._collected = 0  # frames before this one have their results
+        self._ready = False
 
     def submit(self, s: VisionSample) -> int:
         """Start sample ``s`` (frames in order from 0); its frame, for ``result``."""
@@ -292,22 +302,37 @@ class VisionPipeline:
         self._submitted += 1
         return s.frame
 
+    def wait_ready(self) -> float:
+        """Wait until every process is set up (imports, renderer, algorithm); the seconds
+        waited."""
+        t0 = time.perf_counter()
+        while not self._ready:
+            self._receive()
+        return time.perf_counter() - t0
+
     def result(self, frame: int) -> Measured:
         """The measurement of ``frame`` (waiting for it)."""
-        from multiprocessing.connection import wait
-
         while frame not in self._done:
-            procs = (*self._renderers, self._measurer)
-            ready = wait([self._results, *(p.sentinel for p in procs)])
-            if self._results not in ready:
-                dead = [f"{p.name} (exit code {p.exitcode})" for p in procs if not p.is_alive()]
-                raise CaptureKitError(f"vision in the loop: {', '.join(dead)} stopped")
-            k, measured, error = self._results.recv()
-            if error is not None:
-                raise CaptureKitError(f"vision in the loop, frame {k}: {error}")
-            self._done[k] = measured
+            self._receive()
         self._collected = max(self._collected, frame + 1)
         return self._done.pop(frame)
+
+    def _receive(self) -> None:
+        """One message from the measuring process (an error if a process has stopped)."""
+        from multiprocessing.connection import wait
+
+        procs = (*self._renderers, self._measurer)
+        ready = wait([self._results, *(p.sentinel for p in procs)])
+        if self._results not in ready:
+            dead = [f"{p.name} (exit code {p.exitcode})" for p in procs if not p.is_alive()]
+            raise CaptureKitError(f"vision in the loop: {', '.join(dead)} stopped")
+        k, measured, error = self._results.recv()
+        if error is not None:
+            raise CaptureKitError(f"vision in the loop, frame {k}: {error}")
+        if k == READY:
+            self._ready = True
+        else:
+            self._done[k] = measured
 
     def close(self) -> None:
         """Stop the processes and remove the ring. Whatever they still do is for results

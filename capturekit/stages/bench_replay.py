@@ -46,6 +46,7 @@ class Speed:
     approach: float | None  # None: the desired pose was not reached
     vision_wait_s: float | None = None  # of the loop's wall time
     loop_wall_s: float = 0.0
+    vision_start_wait_s: float | None = None  # before the loop, the processes' set-up
 
     @staticmethod
     def of(result: Any, duration_s: float, stage_wall_s: float) -> Speed:
@@ -57,6 +58,7 @@ class Speed:
             approach=reached / approach_wall if reached and approach_wall else None,
             vision_wait_s=result.vision_wait_s,
             loop_wall_s=result.loop_wall_s,
+            vision_start_wait_s=result.vision_start_wait_s,
         )
 
 
@@ -106,10 +108,12 @@ class BenchReplayResult:
         ]
         v = self.vision
         if v is not None and v.vision_wait_s is not None and v.loop_wall_s > 0:
+            start = v.vision_start_wait_s or 0.0
             lines += [
                 "",
                 f"vision in the loop: the loop waited {v.vision_wait_s:.2f} s for vision results "
-                f"of its {v.loop_wall_s:.2f} s ({100 * v.vision_wait_s / v.loop_wall_s:.0f} %)",
+                f"of its {v.loop_wall_s:.2f} s ({100 * v.vision_wait_s / v.loop_wall_s:.0f} %); "
+                f"before it, the stage waited {start:.2f} s for the vision processes to start",
             ]
         lines += ["", "vision in the loop, same seed: latency compensation on and off", ""]
         lines += latency_table(self.events_compensated, self.events_uncompensated)

@@ -86,6 +86,7 @@ class ReplayResult:
     loop_wall_s: float | None = None  # the simulation loop alone
     approach_wall_s: float | None = None  # the loop up to the desired pose (None: not reached)
     vision_wait_s: float | None = None  # of the loop's time, waiting for vision results
+    vision_start_wait_s: float | None = None  # before the loop, for the vision processes
 
     @property
     def table_path(self) -> Path:
@@ -240,6 +241,9 @@ def replay(config: ReplayConfig) -> ReplayResult:
         bar.update(k - bar.n)
 
     try:
+        # The vision processes started with the loop's set-up; the loop starts once they are
+        # ready (their start is the stage's, not the loop's).
+        vision_start_s = loop.source.wait_ready() if hasattr(loop.source, "wait_ready") else 0.0
         with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
             result = loop.sim.run(progress=on_progress)
     finally:
@@ -281,6 +285,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
         loop_wall_s=result.wall_time_s,
         approach_wall_s=_wall_at(marks, events.reached_desired_pose_s),
         vision_wait_s=getattr(loop.source, "wait_s", None),
+        vision_start_wait_s=vision_start_s if config.sensing is Sensing.VISION else None,
     )
 
 

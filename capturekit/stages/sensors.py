@@ -82,6 +82,11 @@ class VisionSource(DelayedSource):
                 "algorithm": None,
             }
 
+    def wait_ready(self) -> float:
+        """Wait for the rendering and measuring processes to be set up (so that the loop
+        does not count their start); the seconds waited."""
+        return self._pipeline.wait_ready() if self._pipeline is not None else 0.0
+
     def scene(self, s: VisionSample, rendered: bool = True) -> SceneState:
         """The scene at a sample; ``rendered``: as imaged (the target away in an outage),
         else as the chaser knows it (the truth, for the context and per-frame knowledge)."""

@@ -29,6 +29,7 @@ def test_bench_replay_tables(tmp_path):
     assert data["vision"]["stage"] == data["vision_realtime"]
     assert 0 <= data["vision"]["vision_wait_s"] < data["vision"]["loop_wall_s"]
     assert data["ideal_sensing"]["vision_wait_s"] is None
+    assert data["vision"]["vision_start_wait_s"] >= 0
     assert data["events_compensated"]["latency_compensation"] is True
     assert data["events_uncompensated"]["latency_compensation"] is False
     md = out.with_suffix(".md").read_text()

@@ -170,6 +170,8 @@ def test_vision_pipeline_gives_the_in_process_results_bit_for_bit(run, tmp_path)
         assert r.loop_wall_s is not None and 0 < r.loop_wall_s < r.wall_time_s
         assert r.vision_wait_s is not None and 0 <= r.vision_wait_s < r.loop_wall_s
         assert r.approach_wall_s is None  # 3 s: the desired pose is far
+    assert results[0].vision_start_wait_s == 0.0  # nothing to start in the loop's process
+    assert results[1].vision_start_wait_s is not None and results[1].vision_start_wait_s > 0
 
 
 def test_recorded_errors_are_replayed(run, tmp_path):
