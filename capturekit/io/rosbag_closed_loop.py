@@ -16,6 +16,7 @@ import numpy as np
 
 from capturekit.core.mission.tf_tree import StaticFrame
 from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.core.spatial.frames import rotation_from_quat_wxyz
 from capturekit.io.ros_messages import (
     FLOAT64_ARRAY,
     IMU,
@@ -51,6 +52,7 @@ TOPIC_THRUSTER_ON_MS = "/thrusters/on_ms"  # each thruster's on-time in the step
 TOPIC_NAV_ERROR_POSITION = "/nav/error/position"  # estimate − truth, m, R1 axes
 TOPIC_NAV_ERROR_ATTITUDE = "/nav/error/attitude"  # rotation vector of R_est R_truthᵀ, deg
 TOPIC_GYRO = "/imu/gyro"  # the rate gyro of the base (sensor_msgs/Imu, rates only)
+TOPIC_WRIST_WRENCH = "/wrist/wrench"  # the wrist force/torque sensor, link 6's frame
 
 Table = Mapping[str, np.ndarray]
 Pose = tuple[np.ndarray, np.ndarray]
@@ -67,7 +69,7 @@ def _pose_at(table: Table, prefix: str, i: int) -> Pose | None:
     return (p, q) if np.all(np.isfinite(p)) and np.all(np.isfinite(q)) else None
 
 
-def _add_topics(bag: BagWriter, gyro: bool) -> None:
+def _add_topics(bag: BagWriter, gyro: bool, wrist: bool) -> None:
     bag.add(TOPIC_TARGET_POSE, POSE_STAMPED)
     bag.add(TOPIC_CAPTURE_POSE, POSE_STAMPED)
     bag.add(TOPIC_NAV_POSE, POSE_WITH_COVARIANCE_STAMPED)
@@ -79,6 +81,8 @@ def _add_topics(bag: BagWriter, gyro: bool) -> None:
     bag.add(TOPIC_NAV_ERROR_ATTITUDE, VECTOR3_STAMPED)
     if gyro:
         bag.add(TOPIC_GYRO, IMU)
+    if wrist:
+        bag.add(TOPIC_WRIST_WRENCH, WRENCH_STAMPED)
     bag.add(TOPIC_JOINTS, JOINT_STATE)
     bag.add("/tf", TF_MESSAGE)
 
@@ -113,7 +117,7 @@ def _vision_message(
     bag: BagWriter,
     table: Table,
     i: int,
-    vision_covariance: Callable[[np.ndarray], np.ndarray] | None,
+    vision_covariance: Callable[[int, np.ndarray], np.ndarray] | None,
 ) -> tuple[int, Any] | None:
     """Row ``i``'s measurement, stamped with the image time (the measurement's validity):
     (stamp, message), or None where there is none."""
@@ -122,9 +126,21 @@ def _vision_message(
         return None
     img_ns = bag.stamp(round(float(table["meas_time"][i]) * 1e9))
     T = np.eye(4)
+    T[:3, :3] = rotation_from_quat_wxyz(meas[1]).as_matrix()
     T[:3, 3] = meas[0]
-    R = np.zeros((6, 6)) if vision_covariance is None else vision_covariance(T)
+    R = np.zeros((6, 6)) if vision_covariance is None else vision_covariance(i, T)
     return img_ns, pose_with_covariance_stamped(img_ns, "r1", *meas, R)
+
+
+def _write_wrist(bag: BagWriter, ns: int, table: Table, i: int) -> None:
+    """Row ``i``'s wrist force/torque reading (where there is one) in link 6's frame."""
+    force, torque = _col3(table, "wrist_force", i), _col3(table, "wrist_torque", i)
+    if not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))):
+        return
+    wrench = TYPES["geometry_msgs/msg/Wrench"](force=vector3(force), torque=vector3(torque))
+    bag.write(
+        TOPIC_WRIST_WRENCH, ns, TYPES[WRENCH_STAMPED](header=header(ns, "link6"), wrench=wrench)
+    )
 
 
 def _thruster_layout(n_thr: int) -> Any:
@@ -159,7 +175,7 @@ def write_closed_loop_bag(
     tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
     static_frames: list[StaticFrame],
     *,
-    vision_covariance: Callable[[np.ndarray], np.ndarray] | None = None,
+    vision_covariance: Callable[[int, np.ndarray], np.ndarray] | None = None,
     gyro_variance_rad2_s2: float | None = None,
     epoch_ns: int = 0,
     descriptions: Mapping[str, str] | None = None,
@@ -170,12 +186,15 @@ def write_closed_loop_bag(
 
     ``/nav/target_pose`` and ``/vision/target_pose`` (stamped at the image time) are
     PoseWithCovarianceStamped: the filter's 1σ columns squared on the diagonal, and
-    ``vision_covariance(T_r1_from_r2)`` (the filter's R) for the measurements; without it
+    ``vision_covariance(i, T_r1_from_r2)`` (the filter's R of row i's measurement, its own
+    covariance or the configured model's) for the measurements; without it
     the vision covariance is zero ("unknown" is not representable). The attitude block is in
     the filter's error coordinates (Σ_R2 axes). ``/imu/gyro`` carries the gyro's readings
     (table columns ``gyro_rate_*``) with ``gyro_variance_rad2_s2`` on the diagonal;
     ``/nav/error/position`` (m) and ``/nav/error/attitude`` (deg) the tracking errors of
-    the estimate (``err_*``), for plots.
+    the estimate (``err_*``), for plots; ``/wrist/wrench`` (geometry_msgs/WrenchStamped,
+    frame ``link6``) the wrist force/torque sensor's readings (``wrist_force_*``,
+    ``wrist_torque_*``), where the run had one.
     """
     mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
     gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
@@ -183,7 +202,8 @@ def write_closed_loop_bag(
 
     def fill(bag: BagWriter) -> None:
         gyro = "gyro_rate_x" in table
-        _add_topics(bag, gyro)
+        wrist = "wrist_force_x" in table and bool(np.isfinite(table["wrist_force_x"]).any())
+        _add_topics(bag, gyro, wrist)
         first = bag.stamp(int(mission_ns[0])) if mission_ns.size else bag.stamp(0)
         write_static_tf(bag, first, static_frames, descriptions)
         layout = _thruster_layout(n_thr)
@@ -201,6 +221,8 @@ def write_closed_loop_bag(
             if gyro:
                 gyro_rate = _col3(table, "gyro_rate", i)
                 bag.write(TOPIC_GYRO, ns, imu_rates(ns, "base", gyro_rate, gyro_var))
+            if wrist:
+                _write_wrist(bag, ns, table, i)
             write_joints_and_tf(bag, ns, truth, i, tf_frames, extra)
         for ns, msg in sorted(vision, key=lambda v: v[0]):
             bag.write(TOPIC_VISION_POSE, ns, msg)

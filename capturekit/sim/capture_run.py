@@ -25,8 +25,7 @@ from capturekit.core.spatial.frames import (
     transform_from_pose,
 )
 from capturekit.io.scenario_file import load_scenario
-from capturekit.sim.arm_control import ArmController, CaptureEvents
-from capturekit.sim.contacts import ContactMonitor
+from capturekit.sim.arm_control import ArmController, CaptureEvents, CaptureHooks
 from capturekit.sim.engine import Simulator
 
 
@@ -161,22 +160,15 @@ def run_capture(
     base holds its pose in Σ_O2 (``InertialHold``).
     """
     sc = scenario
-    holder: dict[str, Any] = {}
-
-    def monitor(models: Any) -> ContactMonitor:
-        holder["monitor"] = ContactMonitor(models)
-        return holder["monitor"]
-
-    def arm(models: Any) -> ArmController:
-        holder["arm"] = ArmController(
-            sc, models, planner=planner, auto_start=True, contact_monitor=holder["monitor"]
-        )
-        return holder["arm"]
+    # The contact bookkeeping, the wrist force/torque sensor and the arm on its sensors.
+    hooks = CaptureHooks(sc, planner=planner, auto_start=True)
+    monitor, arm = hooks.step_monitor, hooks.arm_controller
 
     # The run lasts as long as the plan needs (a kinematic plan from the initial state:
     # reach, approach, the settling allowance) and ``after_capture_s``, at most duration_s.
     sim = Simulator(_with_duration(sc, duration_s), contact_monitor=monitor, arm_controller=arm)
-    planned = _planned_duration(sim, holder["arm"])
+    assert hooks.arm is not None
+    planned = _planned_duration(sim, hooks.arm)
     if planned is not None and planned < duration_s:
         sim = Simulator(_with_duration(sc, planned), contact_monitor=monitor, arm_controller=arm)
     if base_hold == "inertial":
@@ -186,8 +178,8 @@ def run_capture(
     t0 = time.perf_counter()
     result = sim.run()
     wall = time.perf_counter() - t0
-    ctrl: ArmController = holder["arm"]
-    mon: ContactMonitor = holder["monitor"]
+    ctrl, mon = hooks.arm, hooks.contacts
+    assert ctrl is not None and mon is not None
     ev = ctrl.events
     end = ev.captured_s if ev.captured_s is not None else ctrl.planner.events.failed_s
     truth = result.truth

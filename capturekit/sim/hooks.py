@@ -44,3 +44,15 @@ class StepMonitor(Protocol):
     """Called after every DART step (``sim.contacts.ContactMonitor``)."""
 
     def after_step(self, time_s: float) -> None: ...
+
+
+class StepMonitors:
+    """Several ``StepMonitor``s as one (the simulator takes one): the contact bookkeeping and
+    the wrist force/torque sensor, called in order after every DART step."""
+
+    def __init__(self, *monitors: StepMonitor):
+        self.monitors = monitors
+
+    def after_step(self, time_s: float) -> None:
+        for m in self.monitors:
+            m.after_step(time_s)

@@ -68,7 +68,33 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
         ColumnSpec(f"joint_command_{k}", "rad", "the arm's joint position command")
         for k in range(1, 7)
     ]
+    specs += vec("wrist_force", "N", "the wrist force/torque sensor's force, link 6 axes")
+    specs += vec("wrist_torque", "N·m", "its torque about link 6's origin, link 6 axes")
+    specs.append(ColumnSpec("wrist_force_peak", "N", "largest |force| read since the last row"))
     return specs
+
+
+def wrist_rows(log: dict[str, FloatArray] | None, times_s: FloatArray, step_s: float) -> FloatArray:
+    """(n, 7) wrist columns at the table's times from the sensor's readings (``log``:
+    time, force, torque, one reading per control step): the reading of the step starting
+    at each time, and the largest |force| read since the previous time; NaN without a
+    sensor or a reading."""
+    out = np.full((len(times_s), 7), np.nan)
+    if log is None or log["time"].size == 0:
+        return out
+    t, f, tau = log["time"], log["force"], log["torque"]
+    f_norm = np.linalg.norm(f, axis=1)
+    tol = 0.25 * step_s
+    prev = -np.inf
+    for i, ti in enumerate(np.asarray(times_s, float)):
+        j = int(np.searchsorted(t, ti - tol))
+        if j < t.size and abs(t[j] - ti) <= tol:
+            out[i, :3], out[i, 3:6] = f[j], tau[j]
+        span = (t > prev + tol) & (t <= ti + tol)
+        if span.any():
+            out[i, 6] = f_norm[span].max()
+        prev = ti
+    return out
 
 
 def _quat(R: FloatArray) -> FloatArray:
@@ -100,8 +126,10 @@ def table_row(
     step_ms: float,
     joint_command: list[float],
     T_cap_from_grasp: FloatArray,
+    wrist: list[float],
 ) -> tuple[list[Any], FloatArray, FloatArray]:
-    """One table row; also the pose error (6,) and its NEES input."""
+    """One table row; also the pose error (6,) and its NEES input. ``wrist``: the row's
+    seven wrist columns (``wrist_rows``)."""
     cols = truth_cols
     T_true = transform_from_columns(cols, "r1_r2", k)
     err = np.full(6, np.nan)
@@ -154,5 +182,6 @@ def table_row(
         rec.propellant_kg,
         *_ee_in_cap(cols, k, T_cap_from_grasp),
         *joint_command,
+        *wrist,
     ]
     return row, err, np.array([nees])

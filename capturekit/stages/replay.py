@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,6 @@ import numpy as np
 from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC
-from capturekit.core.gnc.navigation import vision_measurement_covariance
 from capturekit.core.mission.events import (
     EVENTS_SCHEMA,
     CaptureRecord,
@@ -48,7 +48,7 @@ from capturekit.io.rosbag_closed_loop import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
 from capturekit.io.urdf import robot_descriptions
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
-from capturekit.stages._replay_table import closed_loop_columns, table_row
+from capturekit.stages._replay_table import closed_loop_columns, table_row, wrist_rows
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,6 @@ CLOSED_LOOP_SCHEMA = catalog.CLOSED_LOOP_PARQUET.schema_id
 CLOSED_LOOP_BAG = catalog.CLOSED_LOOP_BAG.path
 EVENTS_JSON = catalog.EVENTS_JSON.path
 WITHIN_RANGE_M = 2.0  # the paper's "closer than 2 m" error bounds
-_GYRO_STREAM = 0x6779  # "gy": the gyro's random stream, apart from the images'
 
 
 @dataclass(frozen=True)
@@ -117,41 +116,31 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
 
 @dataclass
 class _Loop:
-    """The closed loop's parts: DART, the GNC, the measurement source, the capture's hooks."""
+    """The closed loop's parts: DART, the GNC, the measurement source, the capture's hooks
+    (the arm, the contact monitor, the wrist sensor; None without the capture), the gyro."""
 
     sim: Any
     gnc: ClosedLoopGNC
     source: Any
-    holder: dict[str, Any]
+    hooks: Any
+    gyro: Any
 
 
 def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Loop:
-    """DART (with the arm controller and the contact monitor when capturing), the source
-    of measurements and the GNC wired into the simulation loop."""
+    """DART (with the arm, its sensors and the contact bookkeeping when capturing), the
+    source of measurements and the GNC wired into the simulation loop behind the chaser's
+    sensors: the GNC is handed the gyro's readings and the vision's results, the arm its
+    encoders', its wrist sensor's and the navigation's state."""
+    from capturekit.sim.arm_control import CaptureHooks
+    from capturekit.sim.chaser_sensors import Gyro, SensedNavigator, sensor_rng
     from capturekit.sim.engine import Simulator
 
-    holder: dict[str, Any] = {}
-
-    def monitor(models: Any) -> Any:
-        from capturekit.sim.contacts import ContactMonitor
-
-        holder["monitor"] = ContactMonitor(models)
-        return holder["monitor"]
-
-    def arm(models: Any) -> Any:
-        from capturekit.sim.arm_control import ArmController
-
-        holder["arm"] = ArmController(
-            sc, models, planner=planner, contact_monitor=holder["monitor"]
-        )
-        return holder["arm"]
-
-    if config.capture:
-        sim = Simulator(sc, contact_monitor=monitor, arm_controller=arm)
+    hooks = CaptureHooks(sc, planner=planner) if config.capture else None
+    if hooks is not None:
+        sim = Simulator(sc, contact_monitor=hooks.step_monitor, arm_controller=hooks.arm_controller)
     else:
         sim = Simulator(sc)
     source = _source(config, sim, sc)
-    rng = np.random.default_rng(np.random.SeedSequence([sc.seed, _GYRO_STREAM]))
     gnc = ClosedLoopGNC(
         sc,
         source,
@@ -159,14 +148,14 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
         sim.T_target_from_r2,
         sim.chaser_mass_kg,
         sim.chaser_inertia_base,
-        rng,
         latency_compensation=config.latency_compensation,
     )
-    sim.navigator = gnc
+    gyro = Gyro(sc.navigation.gyro, gnc.period_s, sensor_rng(sc.seed, "gyro"))
+    sim.navigator = SensedNavigator(gnc, gyro)
     sim.controller = gnc
-    gnc.arm = holder.get("arm")
+    gnc.arm = hooks.arm if hooks is not None else None
     sim.samplers = [source]
-    return _Loop(sim, gnc, source, holder)
+    return _Loop(sim, gnc, source, hooks, gyro)
 
 
 def _tabulate(
@@ -180,11 +169,17 @@ def _tabulate(
     ks = []
     hold = loop.sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
     T_grasp = T_cap_from_grasp(sc.capture)
-    for rec in loop.gnc.records:
+    wrist_sensor = loop.hooks.wrist if loop.hooks is not None else None
+    wrist = wrist_rows(
+        wrist_sensor.log() if wrist_sensor is not None else None,
+        np.array([rec.time_s for rec in loop.gnc.records]),
+        step_s,
+    )
+    for i, rec in enumerate(loop.gnc.records):
         k = round(rec.time_s / step_s)
         ks.append(k)
         jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
-        row, err, ne = table_row(rec, cols, k, n_thr, step_s * 1e3, jc, T_grasp)
+        row, err, ne = table_row(rec, cols, k, n_thr, step_s * 1e3, jc, T_grasp, wrist[i].tolist())
         rows.append(row)
         errs.append(err)
         nees.append(ne[0])
@@ -219,7 +214,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
     cols = result.truth.to_columns()
     table, specs, ks, errors = _tabulate(sc, loop, cols)
     times = (loop_wall, duration)
-    events = _mission_events(config, sc, loop.gnc, table, errors, loop.holder, planner, times)
+    events = _mission_events(config, sc, loop.gnc, table, errors, loop.hooks, planner, times)
     sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
     with staging(run_dir, "replay") as staged:
         _write_outputs(config, sc0, sc, loop, staged, (table, specs, sub, events))
@@ -281,12 +276,26 @@ def _write_outputs(
         table,
         dynamic,
         statics,
-        vision_covariance=lambda T: vision_measurement_covariance(sc.navigation, T),
-        gyro_variance_rad2_s2=loop.gnc.gyro.noise_variance_rad2_s2,
+        vision_covariance=_fused_covariance(loop.gnc),
+        gyro_variance_rad2_s2=loop.gyro.noise_variance_rad2_s2,
         epoch_ns=sc.simulation.epoch_ns,
         descriptions=robot_descriptions(sc),
     )
     write_events(staged.path(EVENTS_JSON), events)
+
+
+def _fused_covariance(gnc: ClosedLoopGNC) -> Callable[[int, FloatArray], FloatArray]:
+    """The R the filter gave the measurement of table row i (its own covariance, or the
+    configured model's: ``RelativeNavigationFilter.measurement_covariance``)."""
+    records = gnc.records
+
+    def R(i: int, T_r1_from_r2: FloatArray) -> FloatArray:
+        a = records[i].arrival
+        return gnc.filter.measurement_covariance(
+            T_r1_from_r2, a.covariance if a is not None else None
+        )
+
+    return R
 
 
 def _log_outcome(config: ReplayConfig, events: MissionEvents) -> None:
@@ -307,7 +316,7 @@ def _mission_events(
     gnc: ClosedLoopGNC,
     table: dict[str, np.ndarray],
     errors: tuple[FloatArray, FloatArray],
-    holder: dict[str, Any],
+    hooks: Any,
     planner: PlannerKind,
     times_s: tuple[float, float],
 ) -> MissionEvents:
@@ -316,7 +325,7 @@ def _mission_events(
     loop_wall_s, duration_s = times_s
     events = _events(config, sc, gnc, table, err, nees, loop_wall_s, duration_s)
     if config.capture:
-        events = _capture_events(events, holder, planner)
+        events = _capture_events(events, hooks, planner)
     return replace(events, capture_attempts=gnc.capture_attempts)
 
 
@@ -410,12 +419,11 @@ def _approach_failure(gnc: ClosedLoopGNC, approach: np.ndarray, statuses: list[s
     return f"desired pose not reached by the end of the run ({ok} of {len(statuses)} results ok)"
 
 
-def _capture_events(
-    events: MissionEvents, holder: dict[str, Any], planner: PlannerKind
-) -> MissionEvents:
-    """The capture's part of events.json: the arm's events and the contact monitor's."""
-    arm = record_from_dict(CaptureRecord, holder["arm"].events.to_dict(), "capture")
-    contacts = dict(holder["monitor"].summary())
+def _capture_events(events: MissionEvents, hooks: Any, planner: PlannerKind) -> MissionEvents:
+    """The capture's part of events.json: the arm's events and the contact monitor's (the
+    simulator's record of every contact, for the report)."""
+    arm = record_from_dict(CaptureRecord, hooks.arm.events.to_dict(), "capture")
+    contacts = dict(hooks.contacts.summary())
     collisions = contacts.pop("collisions")
     if arm.success:
         failure = None

@@ -123,7 +123,9 @@ class VisionSource(DelayedSource):
         self.measure_ms.append((time.perf_counter() - t0) * 1e3)
         if not m.ok:
             return Arrival(s.frame, s.time_s, m.status.value, None)
-        return Arrival(s.frame, s.time_s, "ok", m.T_r1_from_r2, m.T_r1_from_cap)
+        # With the algorithm's own covariance of the pose (NaN where it has none: the
+        # filter then uses its configured model).
+        return Arrival(s.frame, s.time_s, "ok", m.T_r1_from_r2, m.T_r1_from_cap, m.covariance)
 
     def close(self) -> None:
         super().close()

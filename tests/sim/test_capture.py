@@ -13,7 +13,7 @@ from capturekit.core.spatial.frames import invert_transform, rotation_from_quat_
 
 dart = pytest.importorskip("dartpy")
 
-from capturekit.sim.arm_control import ArmController, ArmStatus  # noqa: E402
+from capturekit.sim.arm_control import ArmController, ArmStatus, CaptureHooks  # noqa: E402
 from capturekit.sim.capture_run import capture_scenario, run_capture  # noqa: E402
 from capturekit.sim.contacts import ContactMonitor  # noqa: E402
 from capturekit.sim.engine import Simulator  # noqa: E402
@@ -116,15 +116,38 @@ def test_rendezvous_start_state(paper, at_rendezvous):
 # ---- hold, feed-forward -------------------------------------------------------------
 
 
-def test_arm_controller_on_hold_is_bit_identical_to_joint_hold(at_rendezvous):
+def test_arm_controller_on_hold_with_ideal_encoders_is_bit_identical_to_joint_hold(
+    at_rendezvous,
+):
+    """The servo holds Θ0 on the encoders' readings: with ideal encoders (no quantisation,
+    no rate noise) it is the ground-truth loop's JointHold on DART's joints, bit for bit."""
+    ideal = capture_scenario(
+        at_rendezvous,
+        "chaser.encoders.counts_per_revolution=0",
+        "chaser.encoders.rate_noise_deg_s=0.0",
+        settle_target=False,
+    )
+    ref = Simulator(ideal).run().truth
+    sim = Simulator(ideal, arm_controller=lambda m: ArmController(ideal, m, auto_start=False))
+    got = sim.run().truth
+    assert sim.arm_controller.status is ArmStatus.HOLD
+    for name, value in ref.__dict__.items():
+        np.testing.assert_array_equal(getattr(got, name), value, err_msg=name)
+
+
+def test_arm_controller_on_hold_with_the_scenarios_encoders(at_rendezvous):
+    """With the scenario's 20-bit encoders and rate noise the hold differs from the ideal
+    one by about a count (6 µrad) in the joints, and not at all in what it holds."""
     ref = Simulator(at_rendezvous).run().truth
     sim = Simulator(
         at_rendezvous, arm_controller=lambda m: ArmController(at_rendezvous, m, auto_start=False)
     )
     got = sim.run().truth
-    assert sim.arm_controller.status is ArmStatus.HOLD
-    for name, value in ref.__dict__.items():
-        np.testing.assert_array_equal(getattr(got, name), value, err_msg=name)
+    diff = np.abs(got.joint_angles_rad - ref.joint_angles_rad).max()
+    step = 2 * np.pi / at_rendezvous.chaser.encoders.counts_per_revolution
+    assert 0.0 < diff < 2 * step, diff
+    hold = np.radians(at_rendezvous.chaser.arm.initial_joint_angles_deg)
+    assert np.abs(got.joint_angles_rad[-1] - hold).max() < 2 * step
 
 
 @pytest.mark.parametrize("planner", ["cpc", "separated"])
@@ -187,42 +210,54 @@ def test_capture_of_the_three_axis_target(paper):
     assert run.base_position_disturbance_m < 5e-3
 
 
-class BiasedArm(ArmController):
+def _biased(estimate_from_nav):
     """The arm believes the support is 8 cm further along the grasp axis than it is."""
 
-    def estimate_from_nav(self, nav):
-        est = super().estimate_from_nav(nav)
+    def biased(nav):
+        est = estimate_from_nav(nav)
         T = est.T_r1_from_cap.copy()
         T[:3, 3] += 0.08 * T[:3, 1]  # along o_Cap = the tool axis at the grasp
         return type(est)(est.time_s, T, est.velocity_in_r1, est.omega_in_r1, est.centre_in_cap)
 
+    return biased
 
-def test_driving_the_arm_into_the_target_reports_the_contact(paper):
+
+def test_driving_the_arm_into_the_target_is_felt_at_the_wrist_and_aborts(paper):
+    """The hand driven into the bar: the simulator's contact monitor records the contact
+    (bookkeeping), the wrist force/torque sensor feels it, and the servo, which sees only
+    the sensor, aborts the capture on that reading within the control step."""
     sc = capture_scenario(paper, "simulation.duration_s=40.0")
-    holder = {}
+    hooks = CaptureHooks(sc, planner="cpc", auto_start=True)
 
-    def monitor(m):
-        holder["mon"] = ContactMonitor(m)
-        return holder["mon"]
+    def arm(m):
+        ctrl = hooks.arm_controller(m)
+        ctrl.servo.estimate_from_nav = _biased(ctrl.servo.estimate_from_nav)
+        return ctrl
 
-    sim = Simulator(
-        sc,
-        contact_monitor=monitor,
-        arm_controller=lambda m: BiasedArm(
-            sc, m, planner="cpc", auto_start=True, contact_monitor=holder["mon"]
-        ),
-    )
+    sim = Simulator(sc, contact_monitor=hooks.step_monitor, arm_controller=arm)
     sim.run()
-    mon, arm = holder["mon"], sim.arm_controller
+    mon, arm_ctrl, wrist = hooks.contacts, hooks.arm, hooks.wrist
     assert mon.contacts, "no contact reported"
     first = mon.contacts[0]
     assert first.body_a == "B6" and first.body_b == "target"
     assert first.shape_b == "bar_lower" and first.shape_a in ("B6_1", "finger_left", "finger_right")
     assert first.depth_m > 0.0
-    assert arm.events.reach_end_s < first.time_s < arm.events.reach_end_s + 12.0
-    assert arm.status is ArmStatus.FAILED
-    assert arm.events.failure_reason.startswith(f"contact {first.shape_a}–bar_lower")
-    assert not arm.events.success
+    ev = arm_ctrl.events
+    assert ev.reach_end_s < first.time_s < ev.reach_end_s + 12.0
+    assert arm_ctrl.status is ArmStatus.FAILED and not ev.success
+    # The abort came from the wrist sensor's reading of the step the contact began in.
+    t_abort, reading = arm_ctrl.servo.contact
+    dt = 1.0 / sc.simulation.control_rate_hz
+    assert first.time_s <= t_abort + 1e-9 <= first.time_s + dt + 1e-9
+    c = sc.capture.contact
+    assert reading.force_magnitude_n > c.force_threshold_n or (
+        reading.torque_magnitude_nm > c.torque_threshold_nm
+    )
+    assert ev.failure_reason.startswith("contact: wrist force")
+    # Before the contact the sensor read its noise only.
+    log = wrist.log()
+    quiet = log["time"] < first.time_s - 1e-9
+    assert np.linalg.norm(log["force"][quiet], axis=1).max() < 0.5 * c.force_threshold_n
     assert mon.summary()["collisions"][0]["depth_m"] == first.depth_m
 
 

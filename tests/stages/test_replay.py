@@ -195,6 +195,7 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     from rosbags.rosbag2 import Reader
 
     from capturekit.io.parquet import read_table
+    from capturekit.io.ros_messages import TYPESTORE
     from capturekit.io.rosbag import read_joint_states, read_pose_series
     from capturekit.stages._replay_table import closed_loop_columns
     from capturekit.stages.replay import CLOSED_LOOP_SCHEMA
@@ -219,9 +220,23 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     assert set(counts) == {
         "/truth/target_pose", "/truth/capture_pose", "/nav/target_pose", "/vision/target_pose",
         "/thrusters/wrench", "/thrusters/command", "/thrusters/on_ms", "/imu/gyro",
-        "/nav/error/position", "/nav/error/attitude",
+        "/nav/error/position", "/nav/error/attitude", "/wrist/wrench",
         "/joint_states", "/tf", "/tf_static", "/robot_description", "/target_description",
     }  # fmt: skip
+    # The wrist force/torque sensor: one reading per row, the table's, in link 6's frame.
+    assert counts["/wrist/wrench"] == time.size
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/wrist/wrench"]
+        wrenches = [
+            TYPESTORE.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages(conns)
+        ]
+    assert {w.header.frame_id for w in wrenches} == {"link6"}
+    forces = np.array([[w.wrench.force.x, w.wrench.force.y, w.wrench.force.z] for w in wrenches])
+    np.testing.assert_array_equal(forces, _xyz(columns, "wrist_force"))
+    # No contact in these 6 s: the sensor's noise only, well under the contact threshold.
+    noise = _short(6.0).chaser.wrist_sensor.force_noise_n
+    assert 0.0 < np.abs(forces).max() < 6 * noise
+    assert np.all(columns["wrist_force_peak"] < 10 * noise)
     assert meta["epoch_utc"] == _short(6.0).simulation.epoch_utc
     epoch_ns = _short(6.0).simulation.epoch_ns
     stamps_ns = np.round(time * 1e9).astype(np.int64) + epoch_ns
@@ -250,7 +265,6 @@ def test_the_table_bag_and_events_read_back_and_agree(truth_run):
     assert columns["meas_accepted"].sum() == events["measurements"]["accepted"]
     # The covariances: the filter's 1σ columns squared on the diagonal, the filter's R.
     from capturekit.core.gnc.navigation import vision_measurement_covariance
-    from capturekit.io.ros_messages import TYPESTORE
 
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if c.topic.endswith("target_pose")]

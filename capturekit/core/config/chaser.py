@@ -103,12 +103,32 @@ class GripperConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class EncodersConfig:
+    """The arm's joint encoders (docs/capture.md): absolute angle encoders and rate sensors."""
+
+    counts_per_revolution: int = param(
+        1_048_576, ge=0, doc="angle quantisation (20 bit); 0: ideal angles"
+    )
+    rate_noise_deg_s: float = param(0.01, ge=0.0, le=10.0, doc="1σ white noise of the rates")
+
+
+@dataclass(frozen=True, kw_only=True)
+class WristSensorConfig:
+    """Six-axis force/torque sensor at the wrist (link 6's frame), read at the control rate."""
+
+    force_noise_n: float = param(0.05, ge=0.0, le=100.0, doc="1σ white noise per axis, N")
+    torque_noise_nm: float = param(0.005, ge=0.0, le=10.0, doc="1σ white noise per axis, N·m")
+
+
+@dataclass(frozen=True, kw_only=True)
 class ChaserConfig:
     base: BaseConfig = param()
     arm: ArmConfig = param()
     initial: InitialState = param()
     thrusters: ThrustersConfig = param()
     gripper: GripperConfig = param(GripperConfig())
+    encoders: EncodersConfig = param(EncodersConfig())
+    wrist_sensor: WristSensorConfig = param(WristSensorConfig())
 
     def validate(self, prefix: str) -> None:
         last = float(np.linalg.norm(self.arm.links[-1].b))

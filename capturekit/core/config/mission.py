@@ -115,6 +115,15 @@ class GraspConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ContactConfig:
+    """When the wrist force/torque sensor's reading means a contact: the capture is aborted
+    (before the gripper has closed on the bar)."""
+
+    force_threshold_n: float = param(2.0, gt=0.0, le=1000.0, doc="|F| at the wrist, N")
+    torque_threshold_nm: float = param(0.5, gt=0.0, le=100.0, doc="|τ| at the wrist, N·m")
+
+
+@dataclass(frozen=True, kw_only=True)
 class CaptureConfig:
     position_threshold: float = param(0.05, gt=0.0, doc="m (Section 6.2.2)")
     attitude_threshold_deg: float = param(3.0, gt=0.0, le=180.0)
@@ -127,6 +136,7 @@ class CaptureConfig:
     )
     arm: CaptureArmConfig = param(CaptureArmConfig())
     grasp: GraspConfig = param(GraspConfig())
+    contact: ContactConfig = param(ContactConfig())
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -136,6 +146,13 @@ class GyroConfig:
     noise_density_deg_sqrt_s: float = param(0.001, ge=0.0, doc="angle random walk")
     bias_initial_deg_s: float = param(0.005, ge=0.0, doc="1σ of the initial bias")
     bias_walk_deg_s_sqrt_s: float = param(1e-5, ge=0.0, doc="rate random walk of the bias")
+
+
+class MeasurementNoise(enum.Enum):
+    """Which covariance the navigation filter gives a pose measurement."""
+
+    MEASUREMENT = "measurement"  # the measurement's own 6×6 (the vision's), else the model
+    MODEL = "model"  # always the configured model (position_std_m, attitude_std_deg)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -148,6 +165,10 @@ class NavigationConfig:
     position_std_m: Vec3 = param(shape=(3,), gt=0.0, doc="vision 1σ in Σ_R1 at that range")
     attitude_std_deg: Vec3 = param(shape=(3,), gt=0.0, doc="vision 1σ in Σ_R2 at that range")
     min_std_scale: float = param(0.2, gt=0.0, le=1.0, doc="floor of the range scaling")
+    measurement_noise: MeasurementNoise = param(
+        MeasurementNoise.MEASUREMENT,
+        doc="measurement: each pose's own covariance when it has one; model: the above",
+    )
     acceleration_noise: float = param(2e-4, ge=0.0, doc="relative acceleration, m/s²/√Hz")
     target_rate_noise: float = param(3e-4, ge=0.0, doc="target angular rate, rad/s²/√Hz")
     initial_velocity_std: float = param(0.05, gt=0.0, doc="m/s")

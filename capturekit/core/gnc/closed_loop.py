@@ -1,33 +1,32 @@
 """The chaser's closed-loop GNC: sensors → navigation filter → guidance → control → thrusters.
 
-``ClosedLoopGNC`` is both the simulator's ``Navigator`` and its ``ChaserController``. At each
-GNC instant it samples the gyro, propagates the filter, fuses the vision results that have
-arrived, decides the phase, and commands the thrusters (Section 5.1, Fig. 13). Everything
-it knows of the truth is what its sensors give: the gyro's rate and the measurement
-source's poses.
+``ClosedLoopGNC`` is the simulator's ``ChaserController`` and, behind the simulator's
+sensors (``sim.chaser_sensors.SensedNavigator`` reads the rate gyro), its navigation. At each
+GNC instant it takes the gyro's reading, propagates the filter, fuses the vision results
+that have arrived, decides the phase, and commands the thrusters (Section 5.1, Fig. 13).
+Everything it knows of the truth is what its sensors give: ``update`` takes a
+``core.gnc.readings.GyroReading`` and the measurement source's results, nothing else.
 """
 
 from __future__ import annotations
 
 import enum
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.config.scenario import GyroConfig, Scenario
+from capturekit.core.config.scenario import Scenario
 from capturekit.core.gnc.control import (
     ApproachController,
     ChaserCommand,
     NavState,
-    RigidState,
     StraightLineGuidance,
 )
 from capturekit.core.gnc.navigation import FusionResult, PoseMeasurement, RelativeNavigationFilter
+from capturekit.core.gnc.readings import GyroReading
 from capturekit.core.gnc.thrusters import ThrusterCommand, ThrusterSet
 from capturekit.core.spatial.frames import FloatArray, rotation_from_euler_zyx_deg
 
@@ -51,6 +50,7 @@ class Arrival:
     status: str
     T_r1_from_r2: FloatArray | None
     T_r1_from_cap: FloatArray | None = None
+    covariance: FloatArray | None = None  # (6, 6) of T_r1_from_r2, the algorithm's; None: none
 
 
 class MeasurementSource(Protocol):
@@ -83,27 +83,6 @@ class CaptureArm(Protocol):
 
     @property
     def failed(self) -> bool: ...
-
-
-class Gyro:
-    """Rate gyro: truth + bias (random walk) + white noise, sampled at the GNC rate."""
-
-    def __init__(self, config: GyroConfig, sample_s: float, rng: np.random.Generator):
-        self.sample_s = float(sample_s)
-        self._rng = rng
-        self._sigma_n = math.radians(config.noise_density_deg_sqrt_s) / math.sqrt(sample_s)
-        self._sigma_walk = math.radians(config.bias_walk_deg_s_sqrt_s) * math.sqrt(sample_s)
-        self.bias = rng.normal(0.0, math.radians(config.bias_initial_deg_s), 3)
-
-    @property
-    def noise_variance_rad2_s2(self) -> float:
-        """Variance of one sample's white noise (the bias aside), per axis."""
-        return self._sigma_n**2
-
-    def sample(self, omega_body_true: ArrayLike) -> FloatArray:
-        out = np.asarray(omega_body_true, float) + self.bias + self._rng.normal(0, self._sigma_n, 3)
-        self.bias = self.bias + self._rng.normal(0.0, self._sigma_walk, 3)
-        return np.asarray(out)
 
 
 @dataclass
@@ -145,7 +124,6 @@ class ClosedLoopGNC:
         T_target_from_r2: FloatArray,
         mass_kg: float,
         inertia_base: FloatArray,
-        rng: np.random.Generator,
         latency_compensation: bool | None = None,
     ):
         sc = scenario
@@ -165,7 +143,6 @@ class ClosedLoopGNC:
         self.filter = RelativeNavigationFilter(
             nav_cfg, T_base_from_r1, T_target_from_r2, sc.vision.latency_s, self.period_s
         )
-        self.gyro = Gyro(nav_cfg.gyro, self.period_s, rng)
         self.thrusters = ThrusterSet(sc.chaser.thrusters, gnc_every, ctrl_dt)
         self.mass_kg = float(mass_kg)
         self.inertia_base = np.asarray(inertia_base, dtype=float)
@@ -211,11 +188,14 @@ class ClosedLoopGNC:
         )
         return d <= c.position_threshold and ang <= c.attitude_threshold_deg
 
-    # ---- Navigator -------------------------------------------------------------------
+    # ---- navigation ------------------------------------------------------------------
 
-    def update(self, time_s: float, base: RigidState, target: RigidState) -> NavState:
-        omega_body = base.R_o2_from_body.T @ base.omega_xyz
-        self._gyro = self.gyro.sample(omega_body)
+    def update(self, gyro: GyroReading) -> NavState:
+        """The navigation state at the gyro reading's instant (the GNC's rate): the filter
+        propagated with the reading, the vision results arrived by then fused, the phase
+        decided. The reading and those results are all it is given."""
+        time_s = gyro.time_s
+        self._gyro = np.array(gyro.rate_rad_s)
         f = self.filter
         last: Arrival | None = None
         accepted = False
@@ -235,7 +215,7 @@ class ClosedLoopGNC:
             self.arrivals.append(arrival)
             if arrival.T_r1_from_r2 is None:
                 continue
-            m = PoseMeasurement(arrival.image_time_s, arrival.T_r1_from_r2)
+            m = PoseMeasurement(arrival.image_time_s, arrival.T_r1_from_r2, arrival.covariance)
             res = f.fuse(m, time_s, self._gyro, self._accel_body)
             self.fusions.append((arrival, res))
             accepted = accepted or res.accepted
@@ -245,7 +225,7 @@ class ClosedLoopGNC:
             return nav
         T = f.T_r1_from_r2()
         vel, omega, w_b = f.relative_rates(self._gyro)
-        nav = NavState(time_s, T, vel, omega, w_b)
+        nav = NavState(time_s, T, vel, omega, w_b, base_velocity_in_base=f.base_velocity())
         if self.guidance is None and self._converged():
             self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)
             self.controller = ApproachController(

@@ -51,7 +51,10 @@ class NavState:
     """What the chaser's controller may use: the relative state of Σ_R2 seen from Σ_R1.
 
     ``velocity_in_r1`` and ``omega_in_r1`` are the rates of R2 relative to R1, in R1 axes;
-    ``omega_base_in_base`` is the gyro-measured base rate.
+    ``omega_base_in_base`` is the gyro-measured base rate (less the estimated bias);
+    ``base_velocity_in_base`` the base CM's velocity in the target's orbital frame, base
+    axes (the navigation's: the relative velocity of the CMs, the target's CM being the
+    orbital frame's origin), None where the navigator gives none (taken as zero).
     """
 
     time_s: float
@@ -60,6 +63,7 @@ class NavState:
     omega_in_r1: FloatArray  # (3,)
     omega_base_in_base: FloatArray  # (3,)
     valid: bool = True
+    base_velocity_in_base: FloatArray | None = None  # (3,)
 
 
 @dataclass(frozen=True)
@@ -224,6 +228,7 @@ def _relative_state(
         velocity_in_r1=np.array(mat3_t_vec(R_o2_from_r1, d_dot_rel)),
         omega_in_r1=np.array(mat3_t_vec(R_o2_from_r1, _sub3(w_t, w_b))),
         omega_base_in_base=np.array(mat3_t_vec(R_b, w_b)),
+        base_velocity_in_base=np.array(mat3_t_vec(R_b, vb)),
     )
 
 

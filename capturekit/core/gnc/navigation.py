@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from capturekit.core.config.scenario import NavigationConfig
+from capturekit.core.config.scenario import MeasurementNoise, NavigationConfig
 from capturekit.core.spatial.frames import FloatArray, cross3, mat3_array, mat3_from_rotvec, skew
 
 log = logging.getLogger(__name__)
@@ -87,10 +87,13 @@ class FilterState:
 
 @dataclass(frozen=True)
 class PoseMeasurement:
-    """A stereo pose of Σ_R2 in Σ_R1 taken at ``image_time_s``."""
+    """A stereo pose of Σ_R2 in Σ_R1 taken at ``image_time_s``, with its own 6×6 covariance
+    when the measuring algorithm gives one (position in Σ_R1, m²; attitude residual
+    Log(R_trueᵀ R_meas) in Σ_R2, rad²; ``core.camera.measurement.PoseNoise``)."""
 
     image_time_s: float
     T_r1_from_r2: FloatArray  # (4, 4)
+    covariance: FloatArray | None = None  # (6, 6); None, or not finite: none given
 
 
 @dataclass(frozen=True)
@@ -176,6 +179,13 @@ class RelativeNavigationFilter:
         lever_dot = cross3(w_t_b - w_b, lever)
         return self.R_b1.T @ (p_dot + lever_dot), self.R_b1.T @ (w_t_b - w_b), w_b
 
+    def base_velocity(self) -> FloatArray:
+        """The base CM's velocity, base axes, relative to the target's CM: −u. The target's
+        CM is the origin of its orbital frame (it moves on its orbit; its controller acts
+        by torques only), so this is the base's velocity in that frame."""
+        out: FloatArray = -self._require().u
+        return out
+
     def pose_covariance(self, s: FilterState | None = None) -> FloatArray:
         """6×6 covariance of the estimated Σ_R1→Σ_R2 pose: position (Σ_R1), attitude (Σ_R2)."""
         s = s or self._require()
@@ -203,9 +213,23 @@ class RelativeNavigationFilter:
         r[3:] = _log(T_hat[:3, :3].T @ T_meas[:3, :3])
         return r
 
-    def measurement_covariance(self, T_meas: ArrayLike) -> FloatArray:
-        """R of a stereo pose (``vision_measurement_covariance``)."""
+    def measurement_covariance(
+        self, T_meas: ArrayLike, covariance: ArrayLike | None = None
+    ) -> FloatArray:
+        """R of a stereo pose: its own ``covariance`` where it has a usable one and the
+        configuration says so (``navigation.measurement_noise = "measurement"``), else the
+        configured model (``vision_measurement_covariance``)."""
+        if covariance is not None and self.config.measurement_noise is MeasurementNoise.MEASUREMENT:
+            C = np.asarray(covariance, dtype=float)
+            if C.shape == (6, 6) and np.all(np.isfinite(C)):
+                C = 0.5 * (C + C.T)
+                if np.linalg.eigvalsh(C)[0] > 0.0:
+                    return C
         return vision_measurement_covariance(self.config, T_meas)
+
+    def covariance_of(self, m: PoseMeasurement) -> FloatArray:
+        """R of a measurement (``measurement_covariance``)."""
+        return self.measurement_covariance(m.T_r1_from_r2, m.covariance)
 
     # ---- initialisation --------------------------------------------------------------
 
@@ -214,7 +238,7 @@ class RelativeNavigationFilter:
         R_bt = self.R_b1 @ T[:3, :3] @ self.R_t2.T
         p = self.R_b1 @ T[:3, 3] + self.l_b1 - R_bt @ self.l_t2
         c = self.config
-        Rm = self.measurement_covariance(T)
+        Rm = self.covariance_of(m)
         H = self._H(FilterState(time_s, p, np.zeros(3), R_bt, np.zeros(3), np.zeros(3), np.eye(15)))
         cov = np.zeros((N_STATE, N_STATE))
         # Pose errors as the measurement's, mapped back through the (invertible) pose block.
@@ -273,10 +297,13 @@ class RelativeNavigationFilter:
             s.time_s + dt, p, u, R_bt, w_t.copy(), s.bias.copy(), 0.5 * (cov + cov.T)
         )
 
-    def _update(self, s: FilterState, T_meas: FloatArray) -> tuple[FilterState, FusionResult]:
+    def _update(self, s: FilterState, m: PoseMeasurement) -> tuple[FilterState, FusionResult]:
+        """Fuse ``m`` into ``s`` with its covariance (``covariance_of``), which the χ² gate
+        of the innovation uses too."""
         H = self._H(s)
-        r = self._residual(s, T_meas)
-        S = H @ s.cov @ H.T + self.measurement_covariance(T_meas)
+        r = self._residual(s, np.asarray(m.T_r1_from_r2, dtype=float))
+        R_m = self.covariance_of(m)
+        S = H @ s.cov @ H.T + R_m
         S_inv = np.linalg.inv(S)
         d2 = float(r @ S_inv @ r)
         if d2 > self._gate:
@@ -284,7 +311,7 @@ class RelativeNavigationFilter:
         K = s.cov @ H.T @ S_inv
         dx = K @ r
         IKH = np.eye(N_STATE) - K @ H
-        cov = IKH @ s.cov @ IKH.T + K @ self.measurement_covariance(T_meas) @ K.T  # Joseph
+        cov = IKH @ s.cov @ IKH.T + K @ R_m @ K.T  # Joseph
         out = FilterState(
             s.time_s,
             s.p + dx[P],
@@ -344,7 +371,7 @@ class RelativeNavigationFilter:
             log.info("navigation initialised at %.2f s from the image of %.2f s", now_s, t0)
             return FusionResult(True, 0.0, reinitialised=True)
         if not comp or m.image_time_s >= self.state.time_s:
-            self.state, res = self._update(self.state, m.T_r1_from_r2)
+            self.state, res = self._update(self.state, m)
             if self._history:
                 self._history[-1].state = self.state.copy()
         else:
@@ -396,7 +423,7 @@ class RelativeNavigationFilter:
             j, t_img = 0, hist[0].state.time_s
         base = hist[j]
         s = self._propagate(base.state, t_img - base.state.time_s, base.gyro_rad_s, base.accel_body)
-        s, res = self._update(s, m.T_r1_from_r2)
+        s, res = self._update(s, m)
         if not res.accepted:
             return res
         for i in range(j + 1, len(hist)):

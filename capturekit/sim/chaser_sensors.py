@@ -1,0 +1,166 @@
+"""The chaser's own sensors, synthesised from the simulator's truth: the base's rate gyro,
+the arm's joint encoders and the wrist force/torque sensor.
+
+These are the simulator's side of the line that ``core.gnc.readings`` draws: each reads
+the truth (DART's state, its contacts) and hands out a reading record with the sensor's
+errors; the navigation, the guidance, the control and the arm's servo get those records
+and nothing else.
+
+- ``Gyro``: true rate + bias (random walk) + white noise, at the GNC rate
+  (``navigation.gyro``).
+- ``JointEncoders``: the joint angles quantised to ``counts_per_revolution`` and the rates
+  with white noise (``chaser.encoders``), at the control rate.
+- ``WristForceTorqueSensor``: the contact forces DART's constraint solver applied to link
+  6 (its cylinders, the palm and the fingers: everything beyond the wrist) in each physics
+  step, as a wrench about the origin of link 6's frame in its axes, averaged over the
+  control step, plus white noise (``chaser.wrist_sensor``). Contacts on links 1–5 or the
+  base do not load the wrist and are not in it (a real wrist sensor does not feel them
+  either); the simulator's ``ContactMonitor`` still records every contact for the report.
+- ``SensedNavigator``: the simulator's ``Navigator`` for the closed loop: at each GNC
+  instant the gyro reads the base's true rate and ``ClosedLoopGNC.update`` gets the reading.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from capturekit.core.config.scenario import EncodersConfig, GyroConfig, WristSensorConfig
+from capturekit.core.gnc.closed_loop import ClosedLoopGNC
+from capturekit.core.gnc.control import NavState, RigidState
+from capturekit.core.gnc.readings import GyroReading, WristWrench
+from capturekit.core.spatial.frames import FloatArray
+from capturekit.sim.models import Models
+
+SENSOR_STREAMS = {"gyro": 0x6779, "encoders": 0x656E, "wrist": 0x7772}
+"""Each sensor's random stream, spawned from the scenario seed with this key ("gy", "en",
+"wr"): apart from one another and from the images'."""
+
+
+def sensor_rng(seed: int, sensor: str) -> np.random.Generator:
+    """The random stream of one of ``SENSOR_STREAMS``."""
+    return np.random.default_rng(np.random.SeedSequence([seed, SENSOR_STREAMS[sensor]]))
+
+
+class Gyro:
+    """Rate gyro: truth + bias (random walk) + white noise, sampled at the GNC rate."""
+
+    def __init__(self, config: GyroConfig, sample_s: float, rng: np.random.Generator):
+        self.sample_s = float(sample_s)
+        self._rng = rng
+        self._sigma_n = math.radians(config.noise_density_deg_sqrt_s) / math.sqrt(sample_s)
+        self._sigma_walk = math.radians(config.bias_walk_deg_s_sqrt_s) * math.sqrt(sample_s)
+        self.bias = rng.normal(0.0, math.radians(config.bias_initial_deg_s), 3)
+
+    @property
+    def noise_variance_rad2_s2(self) -> float:
+        """Variance of one sample's white noise (the bias aside), per axis."""
+        return self._sigma_n**2
+
+    def sample(self, omega_body_true: ArrayLike) -> FloatArray:
+        out = np.asarray(omega_body_true, float) + self.bias + self._rng.normal(0, self._sigma_n, 3)
+        self.bias = self.bias + self._rng.normal(0.0, self._sigma_walk, 3)
+        return np.asarray(out)
+
+
+class SensedNavigator:
+    """The closed loop's navigation as the simulator calls it (``core.gnc.control.Navigator``):
+    the gyro reads the base's true rate, and the GNC is handed the reading only."""
+
+    def __init__(self, gnc: ClosedLoopGNC, gyro: Gyro):
+        self.gnc = gnc
+        self.gyro = gyro
+
+    def update(self, time_s: float, base: RigidState, target: RigidState) -> NavState:
+        omega_body = base.R_o2_from_body.T @ base.omega_xyz
+        return self.gnc.update(GyroReading(time_s, self.gyro.sample(omega_body)))
+
+
+class JointEncoders:
+    """The arm's joint encoders (``chaser.encoders``): angles quantised to the nearest
+    count, rates with white noise."""
+
+    def __init__(self, config: EncodersConfig, rng: np.random.Generator):
+        self.config = config
+        n = config.counts_per_revolution
+        self._step = 2.0 * math.pi / n if n > 0 else 0.0
+        self._rate_sigma = math.radians(config.rate_noise_deg_s)
+        self._rng = rng
+
+    @property
+    def angle_step_rad(self) -> float:
+        """One count (0: ideal angles)."""
+        return self._step
+
+    def read(self, angles_rad: ArrayLike, rates_rad_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(angles, rates) as the encoders give them, from the true ones (6,)."""
+        q = np.array(angles_rad, dtype=float)
+        qd = np.array(rates_rad_s, dtype=float)
+        if self._step:
+            q = np.round(q / self._step) * self._step
+        if self._rate_sigma:
+            qd = qd + self._rng.normal(0.0, self._rate_sigma, qd.shape)
+        return q, qd
+
+
+@dataclass
+class WristForceTorqueSensor:
+    """The wrist force/torque sensor (module docstring): a simulator ``StepMonitor``
+    (``after_step`` after every DART step) read once per control step (``read``)."""
+
+    models: Models
+    config: WristSensorConfig
+    rng: np.random.Generator
+    readings: list[tuple[float, FloatArray, FloatArray]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        link6 = self.models.links[5]
+        self._body = link6
+        self._shapes = {link6.getShapeNode(i).getName() for i in range(link6.getNumShapeNodes())}
+        self._sum = np.zeros(6)  # force (world axes), torque about link 6's origin (world)
+        self._steps = 0
+
+    def contact_wrench_world(self) -> FloatArray:
+        """[force; torque about link 6's origin] the last DART step's contacts applied to
+        link 6, world axes (DART's ``Contact.force`` acts on ``collisionObject1``'s body)."""
+        out = np.zeros(6)
+        result = self.models.world.getLastCollisionResult()
+        if not result.getNumContacts():
+            return out
+        origin = np.asarray(self._body.getWorldTransform().translation(), dtype=float)
+        for c in result.getContacts():
+            first = c.collisionObject1.getShapeFrame().getName() in self._shapes
+            second = c.collisionObject2.getShapeFrame().getName() in self._shapes
+            if first == second:  # not link 6's, or link 6 against itself
+                continue
+            f = np.asarray(c.force, dtype=float) * (1.0 if first else -1.0)
+            out[:3] += f
+            out[3:] += np.cross(np.asarray(c.point, dtype=float) - origin, f)
+        return out
+
+    def after_step(self, time_s: float) -> None:
+        self._sum += self.contact_wrench_world()
+        self._steps += 1
+
+    def read(self, time_s: float) -> WristWrench:
+        """The reading for the control step that ended at ``time_s``: the mean contact wrench
+        over its physics steps, in link 6's frame, with the sensor's noise."""
+        mean = self._sum / self._steps if self._steps else np.zeros(6)
+        self._sum, self._steps = np.zeros(6), 0
+        R_w6 = np.asarray(self._body.getWorldTransform().rotation(), dtype=float)
+        c = self.config
+        force = R_w6.T @ mean[:3] + self.rng.normal(0.0, c.force_noise_n, 3)
+        torque = R_w6.T @ mean[3:] + self.rng.normal(0.0, c.torque_noise_nm, 3)
+        self.readings.append((time_s, force, torque))
+        return WristWrench(force, torque)
+
+    def log(self) -> dict[str, Any]:
+        """The readings so far as arrays: time (n,), force (n, 3), torque (n, 3)."""
+        if not self.readings:
+            return {"time": np.zeros(0), "force": np.zeros((0, 3)), "torque": np.zeros((0, 3))}
+        t, f, tau = zip(*self.readings, strict=True)
+        return {"time": np.array(t), "force": np.array(f), "torque": np.array(tau)}
