@@ -52,6 +52,7 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
     specs.append(ColumnSpec("meas_time", "s", "image time of the measurement arrived now"))
     specs.append(ColumnSpec("meas_status", "", "its vision status, none when none", "str"))
     specs.append(ColumnSpec("meas_accepted", "1", "1 when fused", "int64"))
+    specs.append(ColumnSpec("meas_noise_scale", "1", "the filter's scale on the poses' R"))
     specs += pose("meas_r1_r2", "the measurement")
     specs += vec("cmd_force", "N", "force asked of the thrusters, base axes")
     specs += vec("cmd_torque", "N·m", "torque asked of the thrusters, base axes")
@@ -173,6 +174,7 @@ def table_row(
         a.image_time_s if a is not None else np.nan,
         a.status if a is not None else "none",
         int(rec.accepted),
+        rec.noise_scale,
         *(_pose_values(meas_T) if meas_T is not None else [np.nan] * 7),
         *rec.cmd_force.tolist(),
         *rec.cmd_torque.tolist(),

@@ -326,6 +326,13 @@ def test_the_paper_mission_is_captured_on_ideal_measurements(tmp_path):
     assert phases.index("capture") < phases.index("captured") and phases[-1] == "captured"
     during = df[df["phase"] == "capture"]
     assert np.ptp(during["joint_command_2"]) > 0.1  # the arm moved
+    # Exact poses: the scale matched to their innovations falls to its bound before the
+    # capture; with the arm in front of the cameras each R is used as given.
+    lo = load_scenario().navigation.noise_scale_bounds[0]
+    assert df[df["phase"] == "station_keep"]["meas_noise_scale"].min() == pytest.approx(lo)
+    assert (during["meas_noise_scale"] == 1.0).all()
+    # No contact: the wrist sensor read its noise only.
+    assert during["wrist_force_peak"].max() < 10 * load_scenario().chaser.wrist_sensor.force_noise_n
     # Captured: the base's relative control stops, the thrusters are off.
     after = df[df["phase"] == "captured"]
     assert (after[[f"thruster_on_ms_{i:02d}" for i in range(1, 13)]].to_numpy() == 0).all()

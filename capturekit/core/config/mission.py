@@ -169,6 +169,12 @@ class NavigationConfig:
         MeasurementNoise.MEASUREMENT,
         doc="measurement: each pose's own covariance when it has one; model: the above",
     )
+    noise_scale_window: int = param(
+        40, ge=0, le=100_000, doc="measurements whose innovations scale R (0: R as given)"
+    )
+    noise_scale_bounds: Vec3 = param(
+        (0.1, 10.0), shape=(2,), gt=0.0, le=1e6, doc="smallest and largest scale of R"
+    )
     acceleration_noise: float = param(2e-4, ge=0.0, doc="relative acceleration, m/s²/√Hz")
     target_rate_noise: float = param(3e-4, ge=0.0, doc="target angular rate, rad/s²/√Hz")
     initial_velocity_std: float = param(0.05, gt=0.0, doc="m/s")
@@ -179,6 +185,13 @@ class NavigationConfig:
         0.4, gt=0.0, doc="the approach starts once the attitude 1σ is below this"
     )
     converged_velocity_std: float = param(0.002, gt=0.0, doc="… and the velocity 1σ, m/s")
+
+    def validate(self, prefix: str) -> None:
+        lo, hi = self.noise_scale_bounds
+        if lo > hi:
+            raise ScenarioError(
+                f"{prefix}.noise_scale_bounds: expected the smallest scale first, got [{lo}, {hi}]"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)

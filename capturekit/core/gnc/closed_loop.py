@@ -107,6 +107,7 @@ class GncRecord:
     thrusters: ThrusterCommand | None
     propellant_kg: float
     gyro_rate: FloatArray = field(default_factory=lambda: np.full(3, np.nan))  # base axes, rad/s
+    noise_scale: float = 1.0  # the filter's scale on the measurements' R (noise_scale.py)
 
 
 def _nan_T() -> FloatArray:
@@ -250,6 +251,7 @@ class ClosedLoopGNC:
                 self.phase = Phase.CAPTURE
                 self.capture_started_s = time_s
                 f.allow_reinitialisation = False
+                f.match_noise_scale = False
         if self.phase is Phase.CAPTURE and self.arm is not None and self.arm.captured:
             self.phase = Phase.CAPTURED
             self._T_grasped = T.copy()
@@ -302,6 +304,7 @@ class ClosedLoopGNC:
             thrusters=None,
             propellant_kg=self.propellant_kg,
             gyro_rate=self._gyro.copy(),  # the reading the filter was given at this instant
+            noise_scale=f.noise_scale_used,
         )
 
     # ---- ChaserController ------------------------------------------------------------

@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from capturekit.core.config.scenario import MeasurementNoise, NavigationConfig
+from capturekit.core.gnc.noise_scale import MeasurementNoiseScale
 from capturekit.core.spatial.frames import FloatArray, cross3, mat3_array, mat3_from_rotvec, skew
 
 log = logging.getLogger(__name__)
@@ -147,9 +148,15 @@ class RelativeNavigationFilter:
         self._history: list[_Step] = []
         self._inputs: list[tuple[float, FloatArray, FloatArray]] = []
         self._rejections = 0
+        # One scale on every R, matched to the accepted innovations (core.gnc.noise_scale).
+        lo, hi = config.noise_scale_bounds
+        self.noise_scale = MeasurementNoiseScale(config.noise_scale_window, (lo, hi))
         # Cleared by the GNC while the arm works in front of the cameras: its edges can
         # make wrong poses look valid, and a restart from one of them is worse than coasting.
         self.allow_reinitialisation = True
+        # Cleared with it: the scale matched on the unobstructed views does not hold for
+        # the partly hidden support; each R is then used as given.
+        self.match_noise_scale = True
 
     # ---- outputs ---------------------------------------------------------------------
 
@@ -227,8 +234,22 @@ class RelativeNavigationFilter:
                     return C
         return vision_measurement_covariance(self.config, T_meas)
 
+    @property
+    def noise_scale_used(self) -> float:
+        """The scale on each R now (1 while ``match_noise_scale`` is off)."""
+        return self._scale()
+
     def covariance_of(self, m: PoseMeasurement) -> FloatArray:
-        """R of a measurement (``measurement_covariance``)."""
+        """R of a measurement as the filter uses it: ``measurement_covariance`` times the
+        scale matched to the innovations (``noise_scale``; 1 until its window is full, and
+        while ``match_noise_scale`` is off)."""
+        out: FloatArray = self._scale() * self._unscaled(m)
+        return out
+
+    def _scale(self) -> float:
+        return self.noise_scale.scale if self.match_noise_scale else 1.0
+
+    def _unscaled(self, m: PoseMeasurement) -> FloatArray:
         return self.measurement_covariance(m.T_r1_from_r2, m.covariance)
 
     # ---- initialisation --------------------------------------------------------------
@@ -302,12 +323,16 @@ class RelativeNavigationFilter:
         of the innovation uses too."""
         H = self._H(s)
         r = self._residual(s, np.asarray(m.T_r1_from_r2, dtype=float))
-        R_m = self.covariance_of(m)
-        S = H @ s.cov @ H.T + R_m
+        R_given = self._unscaled(m)
+        R_m = self._scale() * R_given
+        HPHt = H @ s.cov @ H.T
+        S = HPHt + R_m
         S_inv = np.linalg.inv(S)
         d2 = float(r @ S_inv @ r)
         if d2 > self._gate:
             return s, FusionResult(False, d2)
+        if self.match_noise_scale:
+            self.noise_scale.add(r, HPHt, R_given)
         K = s.cov @ H.T @ S_inv
         dx = K @ r
         IKH = np.eye(N_STATE) - K @ H

@@ -84,14 +84,27 @@ def test_the_update_and_the_gate_weigh_by_the_measurements_covariance(paper):
     assert d2["tight"] > d2["model"] > 5.0 * d2["loose"]
 
 
-def approach(paper, seed, noise_scale, mode=MeasurementNoise.MEASUREMENT, duration=40.0):
-    """NEES (n,) of the filter over an approach from ~5 m to ~2 m: poses drawn from, and
-    handed with, ``noise_scale`` × the subpixel covariance at their range."""
+def approach(
+    paper,
+    seed,
+    noise_scale,
+    mode=MeasurementNoise.MEASUREMENT,
+    duration=40.0,
+    handed_scale=None,
+    window=None,
+):
+    """NEES (n,) of the filter over an approach from ~5 m to ~2 m: poses drawn from
+    ``noise_scale`` × the subpixel covariance (1σ) at their range, handed with
+    ``handed_scale`` × it (default: the same, their true covariance); ``window``: the
+    filter's ``noise_scale_window`` (default: the scenario's)."""
     rng = np.random.default_rng(seed)
     truth = Truth(paper, rng)
     truth.p_t0 = np.array([5.0, 0.2, -0.1]) + rng.normal(0, 0.1, 3)
     truth.v_rel = np.array([-0.08, 0.004, 0.002])  # closing at 8 cm/s
+    handed = noise_scale if handed_scale is None else handed_scale
     cfg = replace(paper.navigation, measurement_noise=mode)
+    if window is not None:
+        cfg = replace(cfg, noise_scale_window=window)
     f = RelativeNavigationFilter(cfg, truth.T_base_from_r1, truth.T_target_from_r2, LATENCY, GNC_DT)
     bias = np.radians(cfg.gyro.bias_initial_deg_s) * rng.normal(size=3)
     sigma_g = np.radians(cfg.gyro.noise_density_deg_sqrt_s) / np.sqrt(GNC_DT)
@@ -105,7 +118,7 @@ def approach(paper, seed, noise_scale, mode=MeasurementNoise.MEASUREMENT, durati
             meas = T.copy()
             meas[:3, 3] += e[:3]
             meas[:3, :3] = T[:3, :3] @ Rotation.from_rotvec(e[3:]).as_matrix()
-            images.append(PoseMeasurement(n_img * VISION_DT, meas, C))
+            images.append(PoseMeasurement(n_img * VISION_DT, meas, C * (handed / noise_scale) ** 2))
             n_img += 1
         gyro = truth.w_b + bias + rng.normal(0, sigma_g, 3)
         f.advance(t, gyro, np.zeros(3))
@@ -134,12 +147,52 @@ def test_nees_is_consistent_over_the_approach_whatever_the_noise(paper, seed, no
 
 @pytest.mark.parametrize("noise_scale", [0.3, 3.0])
 def test_the_configured_model_alone_is_not_consistent_there(paper, noise_scale):
-    """The same approaches fused with the configured model instead: the NEES leaves the
-    band, below for quiet measurements, above for noisy ones (what the covariance fixes)."""
+    """The same approaches fused with the configured model instead, R as given (no scale
+    matched): the NEES leaves the band, below for quiet measurements, above for noisy ones
+    (what each measurement's covariance fixes)."""
     nees = np.concatenate(
-        [approach(paper, 100 + i, noise_scale, MeasurementNoise.MODEL) for i in range(2)]
+        [approach(paper, 100 + i, noise_scale, MeasurementNoise.MODEL, window=0) for i in range(2)]
     )
     if noise_scale < 1.0:
         assert nees.mean() < 3.0, nees.mean()
     else:
         assert nees.mean() > 12.0, nees.mean()
+
+
+def test_a_too_large_covariance_is_matched_by_the_innovations(paper):
+    """Poses handed a covariance 2.5 times (σ) too large — the vision's fitted model is
+    about that in the paper's case (docs/closed-loop.md): as given, the NEES falls below the
+    band; with the scale matched to the innovations it is back in it. (Too small a
+    covariance gates good poses out before the window fills; the scale's own test covers
+    that direction.)"""
+    as_given, matched = (
+        np.concatenate(
+            [approach(paper, 200 + i, 1.0, handed_scale=2.5, window=w) for i in range(2)]
+        ).mean()
+        for w in (0, 40)
+    )
+    assert as_given < 3.0, as_given
+    assert 3.0 <= matched <= 12.0, matched
+
+
+def test_the_scale_is_the_ratio_of_the_innovations_to_the_given_covariance():
+    from capturekit.core.gnc.noise_scale import MeasurementNoiseScale
+
+    rng = np.random.default_rng(4)
+    for k in (0.2, 1.0, 5.0):
+        ns = MeasurementNoiseScale(400, (0.1, 10.0))
+        for _ in range(400):
+            A = rng.normal(size=(6, 6))
+            R = A @ A.T + 0.5 * np.eye(6)
+            B = rng.normal(size=(6, 6)) * 0.3
+            HPHt = B @ B.T
+            r = np.linalg.cholesky(HPHt + k * R) @ rng.normal(size=6)
+            ns.add(r, HPHt, R)
+        assert ns.scale == pytest.approx(k, rel=0.15)
+    ns = MeasurementNoiseScale(40, (0.5, 2.0))
+    for _ in range(40):
+        ns.add(rng.normal(size=6) * 10.0, np.zeros((6, 6)), np.eye(6))
+    assert ns.scale == 2.0  # clipped at its bound
+    off = MeasurementNoiseScale(0, (0.1, 10.0))
+    off.add(np.ones(6) * 100, np.zeros((6, 6)), np.eye(6))
+    assert off.scale == 1.0
