@@ -51,6 +51,7 @@ from capturekit.core.gnc.control import NavState
 from capturekit.core.gnc.readings import ArmReadings
 from capturekit.core.spatial.frames import FloatArray, invert_transform
 from capturekit.core.spatial.geometry import target_support_frames
+from capturekit.sim.arm_model import ArmModel
 from capturekit.sim.chaser_sensors import JointEncoders, WristForceTorqueSensor, sensor_rng
 from capturekit.sim.contacts import ContactMonitor
 from capturekit.sim.hooks import StepMonitors
@@ -129,6 +130,7 @@ class ArmController:
             np.diag(M)[6:],
             auto_start=auto_start,
             close_gripper=self._close_gripper,
+            dynamics=ArmModel(scenario),  # the servo's own model, fed its readings only
         )
         frames = target_support_frames(scenario.target)
         self.T_target_from_cap = frames.T_points_from_cap

@@ -123,6 +123,9 @@ class WristForceTorqueSensor:
         self._shapes = {link6.getShapeNode(i).getName() for i in range(link6.getNumShapeNodes())}
         self._sum = np.zeros(6)  # force (world axes), torque about link 6's origin (world)
         self._steps = 0
+        self._touched = False  # a contact on link 6 since the last reading
+        c = self.config
+        self._sigma = np.array([c.force_noise_n] * 3 + [c.torque_noise_nm] * 3)
 
     def contact_wrench_world(self) -> FloatArray:
         """[force; torque about link 6's origin] the last DART step's contacts applied to
@@ -143,18 +146,23 @@ class WristForceTorqueSensor:
         return out
 
     def after_step(self, time_s: float) -> None:
-        self._sum += self.contact_wrench_world()
         self._steps += 1
+        if self.models.world.getLastCollisionResult().getNumContacts():
+            self._sum += self.contact_wrench_world()
+            self._touched = True
 
     def read(self, time_s: float) -> WristWrench:
         """The reading for the control step that ended at ``time_s``: the mean contact wrench
         over its physics steps, in link 6's frame, with the sensor's noise."""
-        mean = self._sum / self._steps if self._steps else np.zeros(6)
-        self._sum, self._steps = np.zeros(6), 0
-        R_w6 = np.asarray(self._body.getWorldTransform().rotation(), dtype=float)
-        c = self.config
-        force = R_w6.T @ mean[:3] + self.rng.normal(0.0, c.force_noise_n, 3)
-        torque = R_w6.T @ mean[3:] + self.rng.normal(0.0, c.torque_noise_nm, 3)
+        noise = self.rng.normal(0.0, 1.0, 6) * self._sigma
+        if self._touched:
+            mean = self._sum / max(self._steps, 1)
+            R_6w = np.asarray(self._body.getWorldTransform().rotation(), dtype=float).T
+            noise[:3] += R_6w @ mean[:3]
+            noise[3:] += R_6w @ mean[3:]
+            self._sum, self._touched = np.zeros(6), False
+        self._steps = 0
+        force, torque = noise[:3], noise[3:]
         self.readings.append((time_s, force, torque))
         return WristWrench(force, torque)
 

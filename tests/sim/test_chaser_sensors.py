@@ -12,6 +12,7 @@ from capturekit.core.spatial.geometry import target_support_frames
 
 pytest.importorskip("dartpy")
 
+from capturekit.sim.arm_model import ArmModel
 from capturekit.sim.chaser_sensors import (
     Gyro,
     JointEncoders,
@@ -118,3 +119,27 @@ def test_the_wrist_sensors_noise_and_mean_over_the_substeps(paper):
     assert np.std(f) == pytest.approx(cfg.force_noise_n, rel=0.05)
     assert np.std(tau) == pytest.approx(cfg.torque_noise_nm, rel=0.05)
     assert np.abs(f.mean(axis=0)).max() < 4 * cfg.force_noise_n / np.sqrt(3000)
+
+
+def test_the_servos_dart_model_is_the_reference_dynamics_and_not_the_world(paper):
+    """The arm servo's model on DART (a skeleton of its own) gives joint_space_dynamics's
+    numbers from the readings alone, and posing it leaves the simulated world alone."""
+    from capturekit.core.arm.dynamics import joint_space_dynamics
+    from capturekit.core.arm.momentum import MomentumModel
+
+    models = build_models(paper)
+    before = models.chaser.getPositions().copy(), models.chaser.getVelocities().copy()
+    model, ref = ArmModel(paper), MomentumModel(paper.chaser)
+    assert model.skeleton is not models.chaser and models.world.getNumSkeletons() == 2
+    rng = np.random.default_rng(9)
+    for _ in range(10):
+        q, qd, w = rng.uniform(-np.pi, np.pi, 6), rng.normal(size=6), rng.normal(size=3) * 0.1
+        inertia, c_m = model(q, qd, w)
+        inertia_ref, c_ref = joint_space_dynamics(ref, q, qd, w)
+        np.testing.assert_allclose(c_m, c_ref, atol=1e-12)
+        for name in ("H_b", "H_bm", "H_m"):
+            np.testing.assert_allclose(
+                getattr(inertia, name), getattr(inertia_ref, name), atol=1e-10
+            )
+    np.testing.assert_array_equal(models.chaser.getPositions(), before[0])
+    np.testing.assert_array_equal(models.chaser.getVelocities(), before[1])

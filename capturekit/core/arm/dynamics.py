@@ -20,6 +20,7 @@ link rates and accelerations; inward: the forces and moments each joint carries)
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -90,6 +91,20 @@ def _mat3_mat3(A: Mat3, B: Mat3) -> Mat3:
         a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
         a20 * b02 + a21 * b12 + a22 * b22,
     )  # fmt: skip
+
+
+class JointSpaceDynamics(Protocol):
+    """What the arm's servo evaluates each control step: (mass-matrix blocks, c_m) at the
+    measured joints, joint rates and base rate (``joint_space_dynamics``'s signature, the
+    model bound). The simulator hands the servo a faster one on a dynamics library
+    (``sim.arm_model.ArmModel``); this module's is the reference and the default."""
+
+    def __call__(
+        self,
+        joint_angles_rad: ArrayLike,
+        joint_rates_rad_s: ArrayLike,
+        base_rate_body_rad_s: ArrayLike,
+    ) -> tuple[ChaserInertia, FloatArray]: ...
 
 
 _CHAINS: dict[int, tuple[MomentumModel, _Chain]] = {}

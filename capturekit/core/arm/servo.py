@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.arm.dynamics import joint_space_dynamics
+from capturekit.core.arm.dynamics import JointSpaceDynamics, joint_space_dynamics
 from capturekit.core.arm.momentum import MomentumModel
 from capturekit.core.arm.planner import CapturePhase, CapturePlanner
 from capturekit.core.arm.target_motion import TargetEstimate
@@ -74,7 +74,9 @@ class ArmServo:
     """Joint torques of the arm from its sensors (module docstring).
 
     ``hold_joint_inertia`` (6,) sets the hold servo's gains (the joints' inertia at Θ0, a
-    design constant); ``close_gripper(time_s)`` is called once when the planner is ready.
+    design constant); ``close_gripper(time_s)`` is called once when the planner is ready;
+    ``dynamics`` evaluates the arm's model at the readings (default
+    ``core.arm.dynamics.joint_space_dynamics`` on Table I's chain).
     """
 
     def __init__(
@@ -86,6 +88,7 @@ class ArmServo:
         *,
         auto_start: bool = False,
         close_gripper: Callable[[float], None] | None = None,
+        dynamics: JointSpaceDynamics | None = None,
     ):
         self.scenario = scenario
         self.kind = planner
@@ -95,6 +98,10 @@ class ArmServo:
         self._hold = JointHold(scenario.chaser.arm, np.asarray(hold_joint_inertia, float))
         self.planner = CapturePlanner(scenario, self.kind, self.dt)
         self.model = MomentumModel(scenario.chaser)
+        model = self.model
+        self.dynamics: JointSpaceDynamics = dynamics or (
+            lambda q, qd, w: joint_space_dynamics(model, q, qd, w)
+        )
         frames = target_support_frames(scenario.target)
         self.T_r2_from_cap = invert_transform(frames.T_points_from_r2) @ frames.T_points_from_cap
         cfg = scenario.capture.arm
@@ -211,7 +218,7 @@ class ArmServo:
             return self._hold.torques(q, qd)
         time_s = readings.time_s
         V_b = self.base_twist()
-        inertia, c_m = joint_space_dynamics(self.model, q, qd, V_b[:3])
+        inertia, c_m = self.dynamics(q, qd, V_b[:3])
         self._check_wrist(readings)
         q_d, qd_d, qdd_d = self.planner.step(
             time_s, q, qd, None if self.kind is PlannerKind.SEPARATED else inertia, V_b

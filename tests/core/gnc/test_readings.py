@@ -49,6 +49,7 @@ def test_the_gnc_and_the_arm_servo_are_handed_readings_only():
         "hold_joint_inertia",
         "auto_start",
         "close_gripper",
+        "dynamics",
     }
 
 
