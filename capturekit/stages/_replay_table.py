@@ -56,6 +56,7 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
     specs.append(ColumnSpec("meas_time", "s", "image time of the measurement arrived now"))
     specs.append(ColumnSpec("meas_status", "", "its vision status, none when none", "str"))
     specs.append(ColumnSpec("meas_accepted", "1", "1 when fused", "int64"))
+    specs.append(ColumnSpec("meas_noise_scale", "1", "the filter's scale on the poses' R"))
     specs += pose("meas_r1_r2", "the measurement")
     specs += vec("cmd_force", "N", "force asked of the thrusters, base axes")
     specs += vec("cmd_torque", "N·m", "torque asked of the thrusters, base axes")
@@ -72,7 +73,33 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
         ColumnSpec(f"joint_command_{k}", "rad", "the arm's joint position command")
         for k in range(1, 7)
     ]
+    specs += vec("wrist_force", "N", "the wrist force/torque sensor's force, link 6 axes")
+    specs += vec("wrist_torque", "N·m", "its torque about link 6's origin, link 6 axes")
+    specs.append(ColumnSpec("wrist_force_peak", "N", "largest |force| read since the last row"))
     return specs
+
+
+def wrist_rows(log: dict[str, FloatArray] | None, times_s: FloatArray, step_s: float) -> FloatArray:
+    """(n, 7) wrist columns at the table's times from the sensor's readings (``log``:
+    time, force, torque, one reading per control step): the reading of the step starting
+    at each time, and the largest |force| read since the previous time; NaN without a
+    sensor or a reading."""
+    out = np.full((len(times_s), 7), np.nan)
+    if log is None or log["time"].size == 0:
+        return out
+    t, f, tau = log["time"], log["force"], log["torque"]
+    f_norm = np.linalg.norm(f, axis=1)
+    tol = 0.25 * step_s
+    prev = -np.inf
+    for i, ti in enumerate(np.asarray(times_s, float)):
+        j = int(np.searchsorted(t, ti - tol))
+        if j < t.size and abs(t[j] - ti) <= tol:
+            out[i, :3], out[i, 3:6] = f[j], tau[j]
+        span = (t > prev + tol) & (t <= ti + tol)
+        if span.any():
+            out[i, 6] = f_norm[span].max()
+        prev = ti
+    return out
 
 
 def _quats(R: FloatArray) -> FloatArray:
@@ -138,10 +165,12 @@ def closed_loop_table(
     step_ms: float,
     hold_command: list[float],
     T_cap_from_grasp: FloatArray,
+    wrist: FloatArray,
 ) -> tuple[dict[str, np.ndarray], FloatArray, FloatArray]:
     """The table's columns (``closed_loop_columns``), one row per GNC record, record i at
     truth row ``rows[i]``; also the pose errors (n, 6) and the NEES (n,). Computed for all
-    records at once: scipy's and numpy's batched forms give each row what they give it
+    records at once (``wrist``: the rows' seven wrist columns, ``wrist_rows``):
+    scipy's and numpy's batched forms give each row what they give it
     alone, bit for bit (tests/stages/test_replay_table.py)."""
     k = np.asarray(rows, dtype=int)
     n = k.size
@@ -185,30 +214,68 @@ def closed_loop_table(
         [a.status if a is not None else "none" for a in arrivals], dtype=object
     )
     table["meas_accepted"] = np.array([int(r.accepted) for r in records])
+    table["meas_noise_scale"] = np.array([r.noise_scale for r in records], dtype=float)
     meas = [a.T_r1_from_r2 if a is not None else None for a in arrivals]
     T_meas = np.array([np.full((4, 4), np.nan) if T is None else T for T in meas])
     _pose_columns(table, "meas_r1_r2", T_meas.reshape(n, 4, 4))
     _xyz_columns(table, "cmd_force", stack(lambda r: r.cmd_force, 3))
     _xyz_columns(table, "cmd_torque", stack(lambda r: r.cmd_torque, 3))
-    ths = [r.thrusters for r in records]
+    _thruster_columns(table, records, n_thr, step_ms)
+    table["propellant_kg"] = np.array([r.propellant_kg for r in records], dtype=float)
+    jc = stack(lambda r: r.joint_command if r.joint_command is not None else hold_command, 6)
+    _arm_columns(
+        table,
+        _transforms(cols, "r1_cap", k),
+        _transforms(cols, "r1_ee", k),
+        T_cap_from_grasp,
+        jc,
+        wrist,
+    )
+    return {s.name: table[s.name] for s in closed_loop_columns(n_thr)}, err, nees
+
+
+def _thruster_columns(
+    table: dict[str, Any], records: list[GncRecord], n_thr: int, step_ms: float
+) -> None:
+    """Mean thrust force and torque over each record's step, and each thruster's on-time."""
     zero3 = [0.0, 0.0, 0.0]
-    _xyz_columns(table, "thrust_force", stack(lambda r: _mean(r, "force", zero3), 3))
-    _xyz_columns(table, "thrust_torque", stack(lambda r: _mean(r, "torque", zero3), 3))
+    for what in ("force", "torque"):
+        mean = np.array([_mean(r, what, zero3) for r in records], dtype=float).reshape(-1, 3)
+        _xyz_columns(table, f"thrust_{what}", mean)
     on_ms = np.array(
-        [[s * step_ms for s in th.on_steps] if th is not None else [0.0] * n_thr for th in ths],
+        [
+            [s * step_ms for s in r.thrusters.on_steps]
+            if r.thrusters is not None
+            else [0.0] * n_thr
+            for r in records
+        ],
         dtype=float,
-    ).reshape(n, n_thr)
+    ).reshape(-1, n_thr)
     for i in range(n_thr):
         table[f"thruster_on_ms_{i + 1:02d}"] = on_ms[:, i]
-    table["propellant_kg"] = np.array([r.propellant_kg for r in records], dtype=float)
-    T_cap_from_ee = np.linalg.inv(_transforms(cols, "r1_cap", k)) @ _transforms(cols, "r1_ee", k)
-    e = _grasp_errors(T_cap_from_ee, np.asarray(T_cap_from_grasp, dtype=float))
+
+
+def _arm_columns(
+    table: dict[str, Any],
+    T_r1_from_cap: FloatArray,
+    T_r1_from_ee: FloatArray,
+    T_cap_from_grasp: FloatArray,
+    joint_command: FloatArray,
+    wrist: FloatArray,
+) -> None:
+    """The end effector's error from the grasp pose, the joint commands (n, 6) and the
+    wrist sensor's seven columns (n, 7)."""
+    e = _grasp_errors(
+        np.linalg.inv(T_r1_from_cap) @ T_r1_from_ee, np.asarray(T_cap_from_grasp, dtype=float)
+    )
     _xyz_columns(table, "ee_cap_position", e[:, :3])
     _xyz_columns(table, "ee_cap_attitude", np.degrees(e[:, 3:]))
-    jc = stack(lambda r: r.joint_command if r.joint_command is not None else hold_command, 6)
     for j in range(6):
-        table[f"joint_command_{j + 1}"] = jc[:, j]
-    return {s.name: table[s.name] for s in closed_loop_columns(n_thr)}, err, nees
+        table[f"joint_command_{j + 1}"] = joint_command[:, j]
+    w = np.asarray(wrist, dtype=float).reshape(-1, 7)
+    _xyz_columns(table, "wrist_force", w[:, :3])
+    _xyz_columns(table, "wrist_torque", w[:, 3:6])
+    table["wrist_force_peak"] = w[:, 6]
 
 
 def _grasp_errors(T_cap_from_ee: FloatArray, G: FloatArray) -> FloatArray:

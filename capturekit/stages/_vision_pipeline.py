@@ -40,7 +40,8 @@ from capturekit.sim.sensors import VisionSample
 # Where an out-of-view target is put for rendering: far outside every frustum.
 AWAY_XYZ = np.array([1.0e4, 1.0e4, 1.0e4])
 
-Measured = tuple[str, FloatArray | None, FloatArray | None, float]
+# status, T_r1_from_r2, T_r1_from_cap, the pose's 6×6 covariance (NaN: none), ms measuring
+Measured = tuple[str, FloatArray | None, FloatArray | None, FloatArray | None, float]
 """A measurement: status, T_r1_from_r2 and T_r1_from_cap (None unless ok), its time in ms."""
 
 
@@ -157,8 +158,8 @@ def measure_pair(
     m = state["algorithm"].measure(left, right, frame_info(sc, known))
     ms = (time.perf_counter() - t0) * 1e3
     if not m.ok:
-        return m.status.value, None, None, ms
-    return "ok", m.T_r1_from_r2, m.T_r1_from_cap, ms
+        return m.status.value, None, None, None, ms
+    return "ok", m.T_r1_from_r2, m.T_r1_from_cap, m.covariance, ms
 
 
 def measure_from_ring(s: VisionSample, slot: int) -> Measured:

@@ -44,8 +44,10 @@ def table_row(
     step_ms: float,
     joint_command: list[float],
     T_cap_from_grasp: FloatArray,
+    wrist: list[float],
 ) -> tuple[list[Any], FloatArray, FloatArray]:
-    """One table row; also the pose error (6,) and its NEES input."""
+    """One table row; also the pose error (6,) and its NEES input. ``wrist``: the row's
+    seven wrist columns (``wrist_rows``)."""
     cols = truth_cols
     T_true = transform_from_columns(cols, "r1_r2", k)
     err = np.full(6, np.nan)
@@ -89,6 +91,7 @@ def table_row(
         a.image_time_s if a is not None else np.nan,
         a.status if a is not None else "none",
         int(rec.accepted),
+        rec.noise_scale,
         *(_pose_values(meas_T) if meas_T is not None else [np.nan] * 7),
         *rec.cmd_force.tolist(),
         *rec.cmd_torque.tolist(),
@@ -98,6 +101,7 @@ def table_row(
         rec.propellant_kg,
         *_ee_in_cap(cols, k, T_cap_from_grasp),
         *joint_command,
+        *wrist,
     ]
     return row, err, np.array([nees])
 
@@ -110,11 +114,12 @@ def reference_table(
     step_ms: float,
     hold: list[float],
     T_grasp: FloatArray,
+    wrist: FloatArray,
 ) -> tuple[dict[str, np.ndarray], FloatArray, FloatArray]:
     rows, errs, nees = [], [], []
-    for rec, k in zip(records, ks, strict=True):
+    for i, (rec, k) in enumerate(zip(records, ks, strict=True)):
         jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
-        row, err, ne = table_row(rec, cols, k, n_thr, step_ms, jc, T_grasp)
+        row, err, ne = table_row(rec, cols, k, n_thr, step_ms, jc, T_grasp, wrist[i].tolist())
         rows.append(row)
         errs.append(err)
         nees.append(ne[0])

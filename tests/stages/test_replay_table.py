@@ -24,7 +24,7 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
 def test_batched_table_is_the_row_by_row_table(capture):
     from capturekit.core.arm.capture import T_cap_from_grasp
     from capturekit.core.mission.events import Sensing
-    from capturekit.stages._replay_table import closed_loop_table
+    from capturekit.stages._replay_table import closed_loop_table, wrist_rows
     from capturekit.stages.replay import ReplayConfig, _build_loop
     from tests.stages.reference_table import reference_table
 
@@ -44,6 +44,11 @@ def test_batched_table_is_the_row_by_row_table(capture):
         step_s * 1e3,
         loop.sim.joint_hold.setpoint_rad.tolist(),
         T_cap_from_grasp(sc.capture),
+        wrist_rows(
+            loop.hooks.wrist.log() if loop.hooks is not None else None,
+            np.array([r.time_s for r in loop.gnc.records]),
+            step_s,
+        ),
     )
     got, err, nees = closed_loop_table(*args)
     want, err_ref, nees_ref = reference_table(*args)
