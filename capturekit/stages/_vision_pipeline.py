@@ -105,18 +105,21 @@ def init_render_worker(scenario: Scenario, ring: ImageRing) -> None:
     _RENDER["ring"] = ring.open()
 
 
-def render_into_ring(s: VisionSample, slot: int) -> None:
-    """Render sample ``s``'s noisy pair into ``slot`` of the ring."""
+def render_into_ring(s: VisionSample, slot: int) -> SceneState:
+    """Render sample ``s``'s noisy pair into ``slot`` of the ring; the scene as the chaser
+    knows it (the rendered one but in an outage), for the measuring process."""
     from capturekit.render.worker import render_pair
 
     scenario, buf = _RENDER["scenario"], _RENDER["ring"]
-    _, noisy, _ = render_pair(s.frame, scene_at(scenario, s), False)
+    state = scene_at(scenario, s)
+    _, noisy, _ = render_pair(s.frame, state, False)
     for cam, img in enumerate(noisy):
         if img.dtype != np.uint8 or img.shape != buf.shape[2:]:
             raise CaptureKitError(
                 f"render_pair: expected {buf.shape[2:]} uint8 images, got {img.shape} {img.dtype}"
             )
         buf[slot, cam] = img
+    return scene_at(scenario, s, rendered=False) if in_outage(scenario, s.time_s) else state
 
 
 # ---- the measuring process -------------------------------------------------------------
@@ -141,15 +144,20 @@ def init_measurer(
 
 
 def measure_pair(
-    state: dict[str, Any], s: VisionSample, left: np.ndarray, right: np.ndarray
+    state: dict[str, Any],
+    s: VisionSample,
+    left: np.ndarray,
+    right: np.ndarray,
+    known: SceneState | None = None,
 ) -> Measured:
     """Undistort and measure one pair with the algorithm in ``state`` (made at the first
     pair, with the operator's reference points and the lighting of its scene, as the
-    offline stage does)."""
+    offline stage does); ``known``: the sample's scene as the chaser knows it, if at hand."""
     from capturekit.vision.context import frame_info, vision_context
 
     sc = state["scenario"]
-    known = scene_at(sc, s, rendered=False)
+    if known is None:
+        known = scene_at(sc, s, rendered=False)
     if state["algorithm"] is None:
         state["algorithm"] = state["factory"](vision_context(sc, state["calibration"], known))
     left, right = state["undistort"].pair(left, right)
@@ -161,9 +169,9 @@ def measure_pair(
     return "ok", m.T_r1_from_r2, m.T_r1_from_cap, ms
 
 
-def measure_from_ring(s: VisionSample, slot: int) -> Measured:
+def measure_from_ring(s: VisionSample, slot: int, known: SceneState) -> Measured:
     buf = _MEASURE["ring"]
-    return measure_pair(_MEASURE, s, np.array(buf[slot, 0]), np.array(buf[slot, 1]))
+    return measure_pair(_MEASURE, s, np.array(buf[slot, 0]), np.array(buf[slot, 1]), known)
 
 
 # ---- the processes' loops --------------------------------------------------------------
@@ -196,10 +204,10 @@ def _render_main(scenario: Scenario, ring: ImageRing, jobs: Any, rendered: Any) 
     while _next_message([jobs]) and (job := jobs.recv()) is not None:
         s, slot = job
         try:
-            render_into_ring(s, slot)
-            rendered.send((s, slot, None))
+            known = render_into_ring(s, slot)
+            rendered.send((s, slot, known, None))
         except Exception as e:
-            rendered.send((s, slot, _error(e)))
+            rendered.send((s, slot, None, _error(e)))
     rendered.send(None)
 
 
@@ -216,7 +224,7 @@ def _measure_main(
     or None, error or None); (READY, None, None) first, once it and every render worker
     are set up."""
     init_measurer(scenario, calibration, algorithm, ring)
-    waiting: dict[int, tuple[VisionSample, int, str | None]] = {}
+    waiting: dict[int, tuple[VisionSample, int, SceneState | None, str | None]] = {}
     next_frame = 0
     open_conns = list(rendered)
     not_ready = set(range(len(rendered)))
@@ -231,15 +239,15 @@ def _measure_main(
             else:
                 waiting[msg[0].frame] = msg
         while next_frame in waiting:
-            s, slot, error = waiting.pop(next_frame)
+            s, slot, known, error = waiting.pop(next_frame)
             next_frame += 1
-            if error is None:
+            if error is None and known is not None:
                 try:
-                    results.send((s.frame, measure_from_ring(s, slot), None))
+                    results.send((s.frame, measure_from_ring(s, slot, known), None))
                     continue
                 except Exception as e:
                     error = _error(e)
-            results.send((s.frame, None, error))
+            results.send((s.frame, None, error or "the render worker gave no scene"))
 
 
 # ---- the loop's side -------------------------------------------------------------------
