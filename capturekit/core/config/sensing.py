@@ -87,6 +87,13 @@ class VisionConfig:
     pr2_right: Vec3 | None = param(None, shape=(2,), doc="on the panel, right image")
 
 
+class NoiseGenerator(enum.Enum):
+    """Where each image's noise comes from (``core.camera.noise``)."""
+
+    COUNTER = "counter"  # Philox4x32-10 per pixel: any region equals the full frame's
+    NUMPY = "numpy"  # numpy's PCG64 stream per frame and camera (capturekit ≤ 2026-12)
+
+
 @dataclass(frozen=True, kw_only=True)
 class NoiseConfig:
     """Image noise: Eqs. 16–17's additive Gaussian plus dark current and read noise."""
@@ -96,6 +103,10 @@ class NoiseConfig:
     dark_current_dn_s: float = param(0.0, ge=0.0, le=1e5, doc="mean dark signal rate, DN/s")
     integration_time_s: float = param(0.01, gt=0.0, le=10.0, doc="exposure time")
     read_noise_dn: float = param(0.0, ge=0.0, le=255.0, doc="σ of the read-out noise, DN")
+    generator: NoiseGenerator = param(
+        NoiseGenerator.COUNTER,
+        doc='"counter": per pixel, in the renderer\'s shader; "numpy": a stream per image',
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,6 +121,13 @@ class AlbedoConfig:
     board_marker: float = param(0.04, ge=0.0, le=1.0, doc="calibration markers")
 
 
+class Antialiasing(enum.Enum):
+    """How triangle edges are anti-aliased (docs/rendering.md)."""
+
+    ANALYTIC = "analytic"  # each edge pixel's exact coverage, from the geometry
+    MSAA = "msaa"  # render.msaa_samples× multisampling and its resolve
+
+
 @dataclass(frozen=True, kw_only=True)
 class RenderConfig:
     """Illumination and rendering (docs/rendering.md)."""
@@ -118,7 +136,10 @@ class RenderConfig:
     sun_irradiance: float = param(1.3, ge=0.0, le=100.0, doc="relative units")
     ambient: float = param(0.03, ge=0.0, le=10.0, doc="diffuse fill (Earthshine), relative")
     exposure: float = param(1.0, gt=0.0, le=100.0, doc="grey levels per unit radiance / 255")
-    msaa_samples: int = param(4, ge=0, le=16, doc="multisample anti-aliasing of edges")
+    antialiasing: Antialiasing = param(
+        Antialiasing.ANALYTIC, doc='"analytic": exact edge coverage; "msaa": multisampling'
+    )
+    msaa_samples: int = param(4, ge=0, le=16, doc='samples per pixel of "msaa"')
     panel_cell: float = param(0.10, gt=0.0, le=1.0, doc="solar-cell pitch, m")
     panel_grid_line_width_m: float = param(0.008, ge=0.0, le=0.1, doc="grid line width, m")
     stars: int = param(400, ge=0, le=100000, doc="stars on the sky")
