@@ -7,9 +7,12 @@ code runs on the GPU. No display is needed. The illumination model (docs/renderi
 
 with n the outward surface normal and s the unit vector towards the Sun, both in Σ_O2:
 Lambertian surfaces lit by a directional Sun and a uniform diffuse fill. Stars are point
-sources at infinity; the optional Earth is a Lambertian sphere at nadir. Output images are
-float32 grey levels before noise and quantization (``core.camera.noise``). A camera with lens
-distortion gets the ideal image resampled through its lens model (``render.distortion``).
+sources at infinity; the optional Earth is a Lambertian sphere at nadir. ``render`` gives
+float32 grey levels before noise and quantization (``core.camera.noise``); ``render_noisy``
+the camera's 8-bit image, its noise drawn in the last shader pass (``render.shaders``). A
+camera with lens distortion gets the ideal image resampled through its lens model
+(``render.distortion``). Edges are anti-aliased analytically (``render.edges``) or by
+multisampling (``render.antialiasing``).
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ from typing import Any, cast
 import moderngl
 import numpy as np
 
+from capturekit.core.camera.noise import noise_moments, philox_key
 from capturekit.core.camera.pinhole import PinholeCamera
-from capturekit.core.config.scenario import RenderConfig, Scenario
+from capturekit.core.config.scenario import Antialiasing, NoiseConfig, RenderConfig, Scenario
 from capturekit.core.mission.scene import SceneState
 from capturekit.core.spatial.frames import FloatArray, invert_transform
 from capturekit.core.spatial.mesh import (
@@ -33,104 +37,15 @@ from capturekit.core.spatial.mesh import (
     sphere_mesh,
     target_mesh,
 )
-from capturekit.errors import CaptureKitError
+from capturekit.errors import CaptureKitError, ScenarioError
+from capturekit.render import shaders
 from capturekit.render.distortion import distortion_maps, ideal_margin_px
+from capturekit.render.edges import mesh_edges
+from capturekit.render.targets import Targets
 
 log = logging.getLogger(__name__)
 
-_VERTEX = """
-#version 330
-uniform mat4 mvp;
-uniform mat4 model;
-in vec3 in_pos;
-in vec3 in_normal;
-in vec2 in_uv;
-in float in_material;
-out vec3 v_world;
-out vec3 v_normal;
-out vec2 v_uv;
-flat out int v_material;
-void main() {
-    vec4 world = model * vec4(in_pos, 1.0);
-    v_world = world.xyz;
-    v_normal = mat3(model) * in_normal;
-    v_uv = in_uv;
-    v_material = int(in_material + 0.5);
-    gl_Position = mvp * vec4(in_pos, 1.0);
-}
-"""
-
-_FRAGMENT = """
-#version 330
-uniform vec3 eye;
-uniform vec3 sun;
-uniform float sun_irradiance;
-uniform float ambient;
-uniform float gain;
-uniform float albedo[8];
-uniform float panel_grid_albedo;
-uniform float panel_cell;
-uniform float panel_grid_line_width_m;
-uniform float marker_albedo;
-uniform vec2 marker_origin;
-uniform float marker_spacing;
-uniform float marker_radius;
-uniform int marker_rows;
-uniform int marker_cols;
-in vec3 v_world;
-in vec3 v_normal;
-in vec2 v_uv;
-flat in int v_material;
-out float grey;
-
-// Analytic coverage of a shape with signed distance d (negative inside), in uv units:
-// the fraction of the pixel footprint inside, for straight or gently curved edges.
-float coverage(float d, float footprint) {
-    return clamp(0.5 - d / max(footprint, 1e-9), 0.0, 1.0);
-}
-
-void main() {
-    vec3 n = normalize(v_normal);
-    // Closed opaque solids: the visible side of a face looks at the eye.
-    if (dot(n, eye - v_world) < 0.0) n = -n;
-    float a = albedo[v_material];
-    float fw = length(fwidth(v_uv));
-    if (v_material == 1) {  // solar panel: cells in a metal grid
-        vec2 c = v_uv / panel_cell;
-        vec2 f = abs(fract(c + 0.5) - 0.5) * panel_cell;  // distance to nearest grid line
-        float d = min(f.x, f.y) - 0.5 * panel_grid_line_width_m;
-        a = mix(a, panel_grid_albedo, coverage(d, fw));
-    } else if (v_material == 5) {  // calibration board: circular markers on white
-        vec2 g = (v_uv - marker_origin) / marker_spacing;
-        vec2 k = clamp(floor(g + 0.5), vec2(0.0), vec2(marker_cols - 1, marker_rows - 1));
-        float d = length(v_uv - (marker_origin + k * marker_spacing)) - marker_radius;
-        a = mix(a, marker_albedo, coverage(d, fw));
-    }
-    float light = ambient + sun_irradiance * max(dot(n, sun), 0.0);
-    grey = gain * a * light;
-}
-"""
-
-_STAR_VERTEX = """
-#version 330
-uniform mat4 view_projection;
-in vec3 in_dir;
-in float in_level;
-out float v_level;
-void main() {
-    v_level = in_level;
-    vec4 p = view_projection * vec4(in_dir, 0.0);  // a point at infinity
-    gl_Position = vec4(p.xy, p.w * 0.999999, p.w);
-    gl_PointSize = 1.0;
-}
-"""
-
-_STAR_FRAGMENT = """
-#version 330
-in float v_level;
-out float grey;
-void main() { grey = v_level; }
-"""
+_FACE_IDS = 1 << 16  # faces a renderer's meshes may have
 
 
 def gl_projection(K: FloatArray, width: int, height: int, near: float, far: float) -> FloatArray:
@@ -181,7 +96,8 @@ def create_context() -> moderngl.Context:
 
 
 class Renderer:
-    """Renders float32 grey-level images of the scenario's scene for one camera model."""
+    """Renders images of the scenario's scene for one camera model: float32 grey levels
+    (``render``) or the camera's noisy 8-bit image (``render_noisy``)."""
 
     def __init__(
         self,
@@ -193,11 +109,25 @@ class Renderer:
         self.config: RenderConfig = scenario.render
         self.camera = camera or PinholeCamera.from_config(scenario.cameras)
         self.ctx = ctx or create_context()
+        self.make_current()
         log.debug("OpenGL renderer: %s", self.ctx.info.get("GL_RENDERER"))
         ctx = self.ctx
-        self.program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
-        self.star_program = ctx.program(vertex_shader=_STAR_VERTEX, fragment_shader=_STAR_FRAGMENT)
+        self.analytic = self.config.antialiasing is Antialiasing.ANALYTIC
+        self.program = ctx.program(
+            vertex_shader=shaders.SCENE_VERTEX, fragment_shader=shaders.SCENE_FRAGMENT
+        )
+        self.star_program = ctx.program(
+            vertex_shader=shaders.STAR_VERTEX, fragment_shader=shaders.STAR_FRAGMENT
+        )
+        self.edge_program = ctx.program(
+            vertex_shader=shaders.EDGE_VERTEX,
+            geometry_shader=shaders.EDGE_GEOMETRY,
+            fragment_shader=shaders.EDGE_FRAGMENT,
+        )
+        self._post_noisy: moderngl.Program | None = None  # compiled on first use
         self._vaos: dict[str, moderngl.VertexArray] = {}
+        self._edge_vaos: dict[str, moderngl.VertexArray] = {}
+        self._solids = self._faces = 1  # solids and faces of the meshes so far (0: space)
         self.add_mesh("target", target_mesh(scenario.target))
         for i, mesh in enumerate(chaser_meshes(scenario.chaser)):
             self.add_mesh("base" if i == 0 else f"link{i}", mesh)
@@ -218,29 +148,80 @@ class Renderer:
             K[0, 2] += m
             K[1, 2] += m
         self._size = (w, h)
-        samples = min(self.config.msaa_samples, ctx.max_samples)
-        self._fbo_ms = ctx.framebuffer(
-            [ctx.renderbuffer((w, h), components=1, samples=samples, dtype="f4")],
-            ctx.depth_renderbuffer((w, h), samples=samples),
+        samples = 0 if self.analytic else min(self.config.msaa_samples, ctx.max_samples)
+        self._targets = Targets(
+            ctx, self._size, (self.camera.width_px, self.camera.height_px), samples, self.analytic
         )
-        self._fbo = ctx.framebuffer([ctx.renderbuffer((w, h), components=1, dtype="f4")])
         self.P = gl_projection(K, w, h, self.config.near, self.config.far)
+        self._post_vaos: dict[int, moderngl.VertexArray] = {}
         self._set_lighting()
+        _set(self.star_program, "viewport", self._size)
+        _set(self.star_program, "point_size", 2.0 if self.analytic else 1.0)
+        _set(self.star_program, "box_filter", self.analytic)
+        _set(self.edge_program, "viewport", self._size)
+        _set(self.edge_program, "size", self._size)
+        _set(self.edge_program, "grey_face_tex", 0)
+
+    def make_current(self) -> None:
+        """Make this renderer's context the thread's current one (a no-op if it is): a
+        process may hold several renderers, each with its own context, and GL calls go to
+        the current context whatever object they name."""
+        self.ctx.__enter__()
 
     def add_mesh(self, name: str, mesh: Mesh) -> None:
-        """Upload a mesh (in its body frame) under a name."""
+        """Upload a mesh (in its body frame) under a name, with its solids, faces and
+        feature edges (``render.edges``) for the analytic anti-aliasing: each pixel of pass 1
+        gets the id ``solid · 2¹⁶ + face`` (both numbered across the renderer's meshes from
+        1; 0 is space), exact in float32."""
+        self.make_current()
+        edges = mesh_edges(mesh)
+        solid0, face0 = self._solids, self._faces
+        self._solids += edges.n_solids
+        self._faces += edges.n_faces
+        if self._solids > 256 or self._faces > _FACE_IDS:
+            raise CaptureKitError(
+                f"render: {self._solids} solids and {self._faces} faces, more than the "
+                f"256 and {_FACE_IDS} the face ids hold"
+            )
+
+        def ids(solid: np.ndarray, face: np.ndarray) -> np.ndarray:
+            return ((solid0 + solid) * _FACE_IDS + face0 + face).astype("f4")
+
+        face = np.repeat(ids(edges.triangle_solid, edges.triangle_face), 3)
         data = np.hstack(
-            [mesh.positions_xyz, mesh.normals_xyz, mesh.uv, mesh.material[:, None]]
+            [mesh.positions_xyz, mesh.normals_xyz, mesh.uv, mesh.material[:, None], face[:, None]]
         ).astype("f4")
         vbo = self.ctx.buffer(data.tobytes())
         self._vaos[name] = self.ctx.vertex_array(
-            self.program, [(vbo, "3f 3f 2f 1f", "in_pos", "in_normal", "in_uv", "in_material")]
+            self.program,
+            [(vbo, "3f 3f 2f 1f 1f", "in_pos", "in_normal", "in_uv", "in_material", "in_face")],
+        )
+        e = edges.edges_xyz.shape[0]
+        if e == 0:
+            return
+        per_edge = np.hstack(
+            [
+                ids(edges.edge_solid[:, None], edges.edge_faces),
+                (solid0 + edges.edge_solid)[:, None],
+                edges.edge_normals.reshape(e, 6),
+                edges.edge_inner_xyz.reshape(e, 6),
+                edges.edge_materials,
+            ]
+        )
+        lines = np.hstack([edges.edges_xyz.reshape(-1, 3), np.repeat(per_edge, 2, axis=0)])
+        layout = "3f 2f 1f 3f 3f 3f 3f 2f"
+        names = "in_pos in_faces in_solid in_normal_a in_normal_b in_inner_a in_inner_b"
+        names += " in_materials"
+        self._edge_vaos[name] = self.ctx.vertex_array(
+            self.edge_program,
+            [(self.ctx.buffer(lines.astype("f4").tobytes()), layout, *names.split())],
         )
 
     def add_calibration_board(
         self, rows: int, cols: int, spacing_m: float, diameter_m: float, margin_m: float
     ) -> None:
         """A planar board of rows × cols circular markers (docs/rendering.md)."""
+        self.make_current()
         width = 2 * margin_m + (cols - 1) * spacing_m
         height = 2 * margin_m + (rows - 1) * spacing_m
         self.add_mesh("board", board_mesh(width, height))
@@ -253,18 +234,18 @@ class Renderer:
 
     def _set_lighting(self) -> None:
         c, prog = self.config, self.program
-        sun = np.asarray(c.sun_direction, dtype=float)
-        _set(prog, "sun", tuple(sun / np.linalg.norm(sun)))
-        _set(prog, "sun_irradiance", c.sun_irradiance)
-        _set(prog, "ambient", c.ambient)
-        _set(prog, "gain", 255.0 * c.exposure)
         alb = c.albedo
         values = [0.0] * 8
         values[Material.BUS], values[Material.PANEL] = alb.bus, alb.panel
         values[Material.SUPPORT], values[Material.ARM] = alb.support, alb.arm
         values[Material.BASE], values[Material.BOARD] = alb.base, alb.board_white
         values[Material.EARTH] = c.earth_albedo
-        _set(prog, "albedo", values)
+        for program in (prog, self.edge_program):  # the scene, and the edges' face shades
+            _set(program, "sun_irradiance", c.sun_irradiance)
+            _set(program, "ambient", c.ambient)
+            _set(program, "gain", 255.0 * c.exposure)
+            _set(program, "albedo", values)
+        self.set_sun_direction(np.asarray(c.sun_direction, dtype=float))
         _set(prog, "panel_grid_albedo", alb.panel_grid)
         _set(prog, "panel_cell", c.panel_cell)
         _set(prog, "panel_grid_line_width_m", c.panel_grid_line_width_m)
@@ -273,8 +254,10 @@ class Renderer:
     def set_sun_direction(self, sun_direction_o2: FloatArray) -> None:
         """Light the next images from another direction (Σ_O2; normalised here), without a
         new context: the viewpoint sweep of ``bench vision``."""
+        self.make_current()
         sun = np.asarray(sun_direction_o2, dtype=float)
-        _set(self.program, "sun", tuple(float(x) for x in sun / np.linalg.norm(sun)))
+        for program in (self.program, self.edge_program):
+            _set(program, "sun", tuple(float(x) for x in sun / np.linalg.norm(sun)))
 
     def _make_stars(self) -> moderngl.VertexArray | None:
         n = self.config.stars
@@ -290,12 +273,14 @@ class Renderer:
         vbo = self.ctx.buffer(data.tobytes())
         return self.ctx.vertex_array(self.star_program, [(vbo, "3f 1f", "in_dir", "in_level")])
 
-    def render(self, T_o2_from_camera: FloatArray, items: list[RenderItem]) -> np.ndarray:
-        """A (height, width) float32 image in grey levels, row 0 at the top."""
-        ctx = self.ctx
+    def _draw(self, T_o2_from_camera: FloatArray, items: list[RenderItem]) -> None:
+        """Pass 1 (the scene) and, analytic, pass 2 (the edges' coverage), or the
+        multisampled scene and its resolve: the grey levels in ``Targets.grey``."""
+        self.make_current()
+        ctx, targets = self.ctx, self._targets
         view = _CV_TO_GL @ invert_transform(T_o2_from_camera)
         vp = self.P @ view
-        self._fbo_ms.use()
+        targets.scene.use()
         ctx.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         if self._stars is not None:
             ctx.disable(moderngl.DEPTH_TEST)
@@ -304,16 +289,38 @@ class Renderer:
             self._stars.render(moderngl.POINTS)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE)
-        _set(self.program, "eye", tuple(T_o2_from_camera[:3, 3]))
+        eye = tuple(float(x) for x in T_o2_from_camera[:3, 3])
+        _set(self.program, "eye", eye)
         if self.config.earth:
             items = [RenderItem("earth", self._earth_model(T_o2_from_camera)), *items]
+        mvps = []
         for item in items:
-            model = item.T_o2_from_body
-            _write(self.program, "model", model.T.astype("f4").tobytes())
-            _write(self.program, "mvp", (vp @ model).T.astype("f4").tobytes())
+            model = item.T_o2_from_body.T.astype("f4").tobytes()
+            mvp = (vp @ item.T_o2_from_body).T.astype("f4").tobytes()
+            mvps.append((item.name, model, mvp))
+            _write(self.program, "model", model)
+            _write(self.program, "mvp", mvp)
             self._vaos[item.name].render(moderngl.TRIANGLES)
-        ctx.copy_framebuffer(self._fbo, self._fbo_ms)
-        raw = self._fbo.read(components=1, dtype="f4")
+        ctx.disable(moderngl.DEPTH_TEST)
+        if not self.analytic:
+            ctx.copy_framebuffer(targets.resolved, targets.scene)
+            return
+        targets.resolved.use()
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.ONE, moderngl.ONE
+        targets.grey_face.use(location=0)
+        _set(self.edge_program, "eye", eye)
+        for name, model, mvp in mvps:
+            if name in self._edge_vaos:
+                _write(self.edge_program, "model", model)
+                _write(self.edge_program, "mvp", mvp)
+                self._edge_vaos[name].render(moderngl.LINES)
+        ctx.disable(moderngl.BLEND)
+
+    def render(self, T_o2_from_camera: FloatArray, items: list[RenderItem]) -> np.ndarray:
+        """A (height, width) float32 image in grey levels, row 0 at the top."""
+        self._draw(T_o2_from_camera, items)
+        raw = self._targets.resolved.read(components=1, dtype="f4")
         img = np.frombuffer(raw, dtype=np.float32).reshape(self._size[1], self._size[0])
         if self._maps is None:
             return np.ascontiguousarray(img[::-1])
@@ -328,6 +335,58 @@ class Renderer:
                 borderValue=0.0,
             )
         )
+
+    def render_noisy(
+        self,
+        T_o2_from_camera: FloatArray,
+        items: list[RenderItem],
+        noise: NoiseConfig,
+        stream: tuple[int, int, int],
+    ) -> np.ndarray:
+        """The camera's (height, width) uint8 image, row 0 at the top: ``render``'s image
+        with the ``counter`` generator's noise of ``stream`` = (seed, frame index, camera
+        index) drawn in pass 3, bit for bit ``core.camera.noise.counter_noise`` of it
+        (tests/render/test_noise.py)."""
+        self.make_current()
+        targets = self._targets
+        program = self._noisy_program()
+        seed, frame, camera = stream
+        for name, value in (("frame", frame), ("camera", camera)):
+            if not 0 <= value < 1 << 32:
+                raise ScenarioError(f"noise: the {name} index {value} is outside 0 ... 2**32 - 1")
+        mean, sigma = noise_moments(noise)
+        _set(program, "key", philox_key(seed))
+        _set(program, "stream", (frame, camera))
+        _set(program, "noise_mean", mean)
+        _set(program, "noise_sigma", sigma)
+        if self._maps is None:
+            self._draw(T_o2_from_camera, items)
+            targets.grey.use(location=0)
+        else:
+            clean = self.render(T_o2_from_camera, items)
+            targets.upload.write(np.ascontiguousarray(clean[::-1]).tobytes())
+            targets.upload.use(location=0)
+        _set(program, "grey_tex", 0)
+        _set(program, "size", targets.out_size)
+        targets.noisy.use()
+        self._post_vao(program).render(moderngl.TRIANGLES, vertices=3)
+        raw = targets.noisy.read(components=4, dtype="u1")
+        w, h = targets.out_size
+        img = np.frombuffer(raw, dtype=np.uint8).reshape(h, 4 * targets.noisy_texels[0])
+        return np.ascontiguousarray(img[::-1, :w])
+
+    def _noisy_program(self) -> moderngl.Program:
+        if self._post_noisy is None:
+            self._post_noisy = self.ctx.program(
+                vertex_shader=shaders.POST_VERTEX, fragment_shader=shaders.POST_NOISY_FRAGMENT
+            )
+        return self._post_noisy
+
+    def _post_vao(self, program: moderngl.Program) -> moderngl.VertexArray:
+        """A full-screen triangle (no vertex buffer) for ``program``."""
+        if id(program) not in self._post_vaos:
+            self._post_vaos[id(program)] = self.ctx.vertex_array(program, [])
+        return self._post_vaos[id(program)]
 
     def _earth_model(self, T_o2_from_camera: FloatArray) -> FloatArray:
         """The Earth at nadir (+z of Σ_O2) with its true angular size, drawn as a sphere far
@@ -345,6 +404,13 @@ class Renderer:
         """The image of one of the scene's cameras (see ``core.mission.scene``)."""
         items = [RenderItem(name, T) for name, T in state.bodies.items()]
         return self.render(state.cameras[camera], items)
+
+    def render_state_noisy(
+        self, state: SceneState, camera: str, noise: NoiseConfig, stream: tuple[int, int, int]
+    ) -> np.ndarray:
+        """``render_noisy`` of one of the scene's cameras."""
+        items = [RenderItem(name, T) for name, T in state.bodies.items()]
+        return self.render_noisy(state.cameras[camera], items, noise, stream)
 
     def release(self) -> None:
         self.ctx.release()

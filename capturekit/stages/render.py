@@ -23,7 +23,7 @@ from capturekit.core.mission.vision_frames import frame_columns, scene_at, visio
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ScenarioError
 from capturekit.io import catalog
-from capturekit.io.atomic import die_with_parent, ensure_run_folder, fault_point
+from capturekit.io.atomic import ensure_run_folder, fault_point
 from capturekit.io.images import write_png
 from capturekit.io.parquet import read_truth, write_table
 from capturekit.io.ros_messages import camera_info_message, image_message
@@ -35,7 +35,7 @@ from capturekit.io.rosbag import (
     write_frames_tf,
 )
 from capturekit.io.urdf import robot_descriptions
-from capturekit.render.worker import PairResult, init_worker, render_pair
+from capturekit.render.worker import PairResult, init_pooled_worker, init_worker, render_pair
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 
 log = logging.getLogger(__name__)
@@ -68,12 +68,6 @@ class RenderImagesResult:
         return self.frames / self.wall_time_s if self.wall_time_s > 0 else float("inf")
 
 
-def _init_child(scenario: Scenario, pooled: bool) -> None:
-    """A render worker: killed with the stage's process, then the renderer set up."""
-    die_with_parent()
-    init_worker(scenario, pooled)
-
-
 def _pairs(
     scenario: Scenario, states: list[SceneState], keep: set[int], workers: int
 ) -> Iterator[PairResult]:
@@ -86,8 +80,8 @@ def _pairs(
     with ProcessPoolExecutor(
         workers,
         mp_context=get_context("spawn"),
-        initializer=_init_child,
-        initargs=(scenario, True),
+        initializer=init_pooled_worker,
+        initargs=(scenario,),
     ) as pool:
         window: deque[Future[PairResult]] = deque()
         it = iter(enumerate(states))

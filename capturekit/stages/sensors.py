@@ -23,7 +23,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.camera.calibration import StereoCalibration
-from capturekit.core.config.scenario import Scenario
 from capturekit.core.gnc.closed_loop import Arrival
 from capturekit.core.mission.scene import SceneState, scene_state
 from capturekit.core.spatial.frames import quat_wxyz_from_rotation
@@ -78,10 +77,12 @@ class VisionSource(DelayedSource):
         self.workers = workers
         self._pool: ProcessPoolExecutor | None = None
         if workers >= 1:
+            from capturekit.render.worker import init_pooled_worker
+
             self._pool = ProcessPoolExecutor(
                 workers,
                 mp_context=get_context("spawn"),
-                initializer=_init_worker,
+                initializer=init_pooled_worker,
                 initargs=(sc,),
             )
         else:
@@ -101,17 +102,17 @@ class VisionSource(DelayedSource):
         return scene_state(self.scenario, q_c[3:6], base_quat, q_c[6:12], target_xyz, target_quat)
 
     def _submit(self, s: VisionSample) -> Any:
-        from capturekit.render.worker import render_pair
+        from capturekit.render.worker import render_noisy_pair
 
         state = self.scene(s)
         if self._pool is None:
-            return render_pair(s.frame, state, False)
-        return self._pool.submit(_render_noisy, s.frame, state)
+            return render_noisy_pair(s.frame, state)
+        return self._pool.submit(render_noisy_pair, s.frame, state)
 
     def _resolve(self, s: VisionSample, job: Any) -> Arrival:
         from capturekit.vision.context import frame_info, vision_context
 
-        noisy = job.result() if isinstance(job, Future) else job[1]
+        noisy = job.result() if isinstance(job, Future) else job
         known = self.scene(s, rendered=False)
         if self._algorithm is None:
             # The operator's reference points and the lighting from the first frame, as in
@@ -130,18 +131,6 @@ class VisionSource(DelayedSource):
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
-
-
-def _init_worker(scenario: Scenario) -> None:
-    from capturekit.render.worker import init_worker
-
-    init_worker(scenario, pooled=True)
-
-
-def _render_noisy(index: int, state: SceneState) -> list[np.ndarray]:
-    from capturekit.render.worker import render_pair
-
-    return render_pair(index, state, False)[1]
 
 
 def default_workers(requested: int) -> int:
