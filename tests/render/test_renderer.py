@@ -1,11 +1,15 @@
 """The renderer draws the scene where the camera model says it is."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
+from scipy.spatial.transform import Rotation
 
 from capturekit.core.camera.noise import add_noise, frame_rng, noisy_float
 from capturekit.core.camera.pinhole import PinholeCamera, project, projection_matrix
+from capturekit.core.config.scenario import Antialiasing
 from capturekit.core.mission.scene import initial_state
 from capturekit.core.spatial.geometry import target_corner_points
 from capturekit.io.scenario_file import load_scenario
@@ -47,6 +51,13 @@ def renderer(thin):
     r.release()
 
 
+@pytest.fixture(scope="module")
+def msaa_renderer(thin):
+    r = Renderer(replace(thin, render=replace(thin.render, antialiasing=Antialiasing.MSAA)))
+    yield r
+    r.release()
+
+
 def edge_points(img, a, b, visible):
     """Sub-pixel edge points along the segment a→b: the gradient peak across it."""
     d = (b - a) / np.linalg.norm(b - a)
@@ -81,10 +92,17 @@ def intersect(l1, l2):
     return np.linalg.solve(A, [n1 @ c1, n2 @ c2])
 
 
+# The support-line test (docs/rendering.md, geometry fidelity): analytic anti-aliasing, the
+# default, to 0.05 px; 4× multisampling (the previous path) as before, to 0.5 px.
 @pytest.mark.parametrize("camera", ["base_left", "base_right"])
-def test_corners_in_the_image_match_the_projection(thin, renderer, camera):
+@pytest.mark.parametrize("antialiasing,tolerance_px", [("analytic", 0.05), ("msaa", 0.5)])
+def test_corners_in_the_image_match_the_projection(
+    thin, renderer, msaa_renderer, camera, antialiasing, tolerance_px
+):
     state = initial_state(thin)
-    img = renderer.render_state(state, camera).astype(np.float64)
+    r = renderer if antialiasing == "analytic" else msaa_renderer
+    assert r.config.antialiasing.value == antialiasing
+    img = r.render_state(state, camera).astype(np.float64)
     K = PinholeCamera.from_config(thin.cameras).K
     C = projection_matrix(K, state.cameras[camera])
     T_t = state.bodies["target"]
@@ -105,7 +123,82 @@ def test_corners_in_the_image_match_the_projection(thin, renderer, camera):
         lines[name] = fit_line(pts)
     measured = np.array([intersect(lines[a], lines[b]) for a, b in CORNERS])
     err = np.linalg.norm(measured - uv_true, axis=1)
-    assert err.max() < 0.5, err
+    assert err.max() < tolerance_px, err
+
+
+def _pixel_coverage(quad, rows, cols):
+    """Area of each pixel's unit square (centred on (cols, rows)) inside the convex polygon
+    ``quad`` (counter-clockwise in (x, y)): Sutherland-Hodgman clipping, then the shoelace."""
+    out = []
+    for r, c in zip(rows, cols, strict=True):
+        poly = [(c - 0.5, r - 0.5), (c + 0.5, r - 0.5), (c + 0.5, r + 0.5), (c - 0.5, r + 0.5)]
+        for a, b in zip(quad, np.roll(quad, -1, axis=0), strict=True):
+            side = [(b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) for p in poly]
+            clipped = []
+            for k in range(len(poly)):
+                p, q, sp, sq = (
+                    poly[k],
+                    poly[(k + 1) % len(poly)],
+                    side[k],
+                    side[(k + 1) % len(poly)],
+                )
+                if sp >= 0:
+                    clipped.append(p)
+                if sp * sq < 0:
+                    t = sp / (sp - sq)
+                    clipped.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
+            poly = clipped
+            if not poly:
+                break
+        xy = np.asarray(poly).reshape(-1, 2)
+        x, y = xy[:, 0], xy[:, 1]
+        out.append(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    return np.asarray(out)
+
+
+@pytest.mark.parametrize("antialiasing", ["analytic", "msaa"])
+def test_edge_pixels_take_their_exact_coverage(antialiasing):
+    """A uniformly lit board, tilted 17° in the image: each pixel along its edges is the
+    board's grey level times the exact area of the pixel inside the board's projection
+    (a box filter). Analytic to 1 % of the level; 4× multisampling, with 5 coverage levels,
+    is off by more than 5 % on some pixels."""
+    from capturekit.core.spatial.frames import transform
+    from capturekit.render.renderer import RenderItem
+
+    sc = load_scenario(None, ["render.stars=0", f'render.antialiasing="{antialiasing}"'])
+    r = Renderer(sc)
+    # Markers of 1 mm, 0.12 m inside the 0.4 m board, far from its edges.
+    r.add_calibration_board(2, 2, 0.16, 0.001, 0.12)
+    R = Rotation.from_euler("z", 17.0, degrees=True).as_matrix()
+    T_board = transform(R, R @ np.array([-0.2, -0.2, 0.0]) + np.array([0.013, -0.021, 1.3]))
+    img = r.render(np.eye(4), [RenderItem("board", T_board)]).astype(np.float64)
+    r.release()
+    K = PinholeCamera.from_config(sc.cameras).K
+    corners = (
+        np.array([[0, 0, 0], [0.4, 0, 0], [0.4, 0.4, 0], [0, 0.4, 0]]) @ T_board[:3, :3].T
+    ) + T_board[:3, 3]
+    quad = project(projection_matrix(K, np.eye(4)), corners)
+    (ax, ay), (bx, by) = quad[1] - quad[0], quad[2] - quad[1]
+    if ax * by - ay * bx < 0:
+        quad = quad[::-1]
+    level = float(np.median(img[img > 1.0]))
+    rows, cols = np.mgrid[0:512, 0:512]
+    # Pixels within 1 px of an edge and over 3 px from every corner.
+    near, far_from_corners = np.zeros(img.shape, bool), np.ones(img.shape, bool)
+    for a, b in zip(quad, np.roll(quad, -1, axis=0), strict=True):
+        d = b - a
+        t = ((cols - a[0]) * d[0] + (rows - a[1]) * d[1]) / (d @ d)
+        dist = np.abs((cols - a[0]) * d[1] - (rows - a[1]) * d[0]) / np.linalg.norm(d)
+        near |= (dist < 1.0) & (t > 0) & (t < 1)
+        far_from_corners &= np.hypot(cols - a[0], rows - a[1]) > 3.0
+    band = near & far_from_corners
+    assert band.sum() > 500
+    expected = level * _pixel_coverage(quad, rows[band], cols[band])
+    err = np.abs(img[band] - expected) / level
+    if antialiasing == "analytic":
+        assert err.max() < 0.01, err.max()
+    else:
+        assert err.max() > 0.05, err.max()
 
 
 def test_flat_field_noise_statistics(thin):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from capturekit.core.camera.noise import add_noise, frame_rng
+from capturekit.core.camera.noise import counter_noise
 from capturekit.core.mission.vision_frames import scene_at
 from capturekit.errors import ArtifactError
 from capturekit.io.images import read_png
@@ -56,8 +56,9 @@ def test_any_reader_decodes_the_rendered_pixels(rendered):
 
     renderer = Renderer(sc)
     state = scene_at(sc, truth, 200)  # frame 4, t = 1.0 s
-    expected_left = add_noise(
-        renderer.render_state(state, "base_left"), sc.noise, frame_rng(sc.seed, 4, 0)
+    # The counter generator's noise, from its numpy twin (the shader draws it in the stage).
+    expected_left = counter_noise(
+        renderer.render_state(state, "base_left"), sc.noise, sc.seed, 4, 0
     )
     renderer.release()
     with AnyReader([storage_file(run / "images")]) as reader:
