@@ -75,7 +75,7 @@ def bench_replay(scenario: Scenario, quiet: bool, algorithm: str, out: Path) -> 
 @click.option(
     "--frames",
     type=click.IntRange(min=2),
-    default=60,
+    default=240,
     show_default=True,
     help="Stereo pairs to render.",
 )

@@ -50,14 +50,9 @@ def init_worker(scenario: Scenario, pooled: bool = False) -> Renderer:
     return renderer
 
 
-def init_pooled_worker(scenario: Scenario) -> None:
-    """The initializer of a pool's rendering process: killed with its parent, then its
-    renderer made. Named here, so that a spawned process imports only this module's
-    light dependencies (not the stage that started it) before its first pair."""
-    from capturekit.io.atomic import die_with_parent
-
-    die_with_parent()
-    init_worker(scenario, pooled=True)
+def worker_ready() -> bool:
+    """A task that returns once its process has started (its initializer has run)."""
+    return True
 
 
 def _scene_key(scenario: Scenario) -> str:

@@ -35,7 +35,13 @@ from capturekit.io.rosbag import (
     write_frames_tf,
 )
 from capturekit.io.urdf import robot_descriptions
-from capturekit.render.worker import PairResult, init_pooled_worker, init_worker, render_pair
+from capturekit.render.process import start_render_process
+from capturekit.render.worker import (
+    PairResult,
+    init_worker,
+    render_pair,
+    worker_ready,
+)
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
 
 log = logging.getLogger(__name__)
@@ -71,26 +77,39 @@ class RenderImagesResult:
 def _pairs(
     scenario: Scenario, states: list[SceneState], keep: set[int], workers: int
 ) -> Iterator[PairResult]:
-    """Rendered pairs in frame order; a bounded window of work in flight keeps memory flat."""
+    """Rendered pairs in frame order; a bounded window of work in flight keeps memory flat.
+    With several processes, this one renders the first pairs itself while they start (a
+    spawned process takes about a second to import and make its context), and does not
+    wait for them to exit."""
     if workers <= 1:
         init_worker(scenario)
         for i, st in enumerate(states):
             yield render_pair(i, st, i in keep)
         return
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         workers,
         mp_context=get_context("spawn"),
-        initializer=init_pooled_worker,
-        initargs=(scenario,),
-    ) as pool:
-        window: deque[Future[PairResult]] = deque()
+        initializer=start_render_process,
+        initargs=(os.getpid(), scenario),
+    )
+    try:
+        started = [pool.submit(worker_ready) for _ in range(workers)]  # starts them all
         it = iter(enumerate(states))
+        if not all(f.done() for f in started):
+            init_worker(scenario)
+            for i, st in it:
+                yield render_pair(i, st, i in keep)
+                if all(f.done() for f in started):
+                    break
+        window: deque[Future[PairResult]] = deque()
         for i, st in it:
             window.append(pool.submit(render_pair, i, st, i in keep))
             if len(window) >= 2 * workers:
                 yield window.popleft().result()
         while window:
             yield window.popleft().result()
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _stereo_projections(sc: Scenario, K: FloatArray) -> dict[str, FloatArray]:

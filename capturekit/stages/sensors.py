@@ -76,15 +76,19 @@ class VisionSource(DelayedSource):
         self._algorithm: Algorithm | None = None
         self.workers = workers
         self._pool: ProcessPoolExecutor | None = None
+        self._started: list[Future[bool]] = []
         if workers >= 1:
-            from capturekit.render.worker import init_pooled_worker
+            from capturekit.render.process import start_render_process
+            from capturekit.render.worker import worker_ready
 
             self._pool = ProcessPoolExecutor(
                 workers,
                 mp_context=get_context("spawn"),
-                initializer=init_pooled_worker,
-                initargs=(sc,),
+                initializer=start_render_process,
+                initargs=(os.getpid(), sc),
             )
+            # Start them all now; until they have, the pairs render here (``_submit``).
+            self._started = [self._pool.submit(worker_ready) for _ in range(workers)]
         else:
             from capturekit.render.worker import init_worker
 
@@ -105,9 +109,14 @@ class VisionSource(DelayedSource):
         from capturekit.render.worker import render_noisy_pair
 
         state = self.scene(s)
-        if self._pool is None:
-            return render_noisy_pair(s.frame, state)
-        return self._pool.submit(render_noisy_pair, s.frame, state)
+        if self._started and not all(f.done() for f in self._started):
+            from capturekit.render.worker import init_worker
+
+            init_worker(self.scenario)  # this process's renderer, made once
+        elif self._pool is not None:
+            self._started = []
+            return self._pool.submit(render_noisy_pair, s.frame, state)
+        return render_noisy_pair(s.frame, state)
 
     def _resolve(self, s: VisionSample, job: Any) -> Arrival:
         from capturekit.vision.context import frame_info, vision_context
@@ -129,7 +138,8 @@ class VisionSource(DelayedSource):
     def close(self) -> None:
         super().close()
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            # The processes exit on their own (once started): no waiting for them.
+            self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
 
 
