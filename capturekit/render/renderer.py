@@ -127,6 +127,7 @@ class Renderer:
         self._post_noisy: moderngl.Program | None = None  # compiled on first use
         self._vaos: dict[str, moderngl.VertexArray] = {}
         self._edge_vaos: dict[str, moderngl.VertexArray] = {}
+        self._closed: set[str] = set()
         self._solids = self._faces = 1  # solids and faces of the meshes so far (0: space)
         self.add_mesh("target", target_mesh(scenario.target))
         for i, mesh in enumerate(chaser_meshes(scenario.chaser)):
@@ -197,6 +198,8 @@ class Renderer:
             [(vbo, "3f 3f 2f 1f 1f", "in_pos", "in_normal", "in_uv", "in_material", "in_face")],
         )
         e = edges.edges_xyz.shape[0]
+        if e and not np.any(edges.edge_faces[:, 0] == edges.edge_faces[:, 1]):
+            self._closed.add(name)  # no boundary edge: a closed surface, wound outwards
         if e == 0:
             return
         per_edge = np.hstack(
@@ -288,7 +291,6 @@ class Renderer:
             _write(self.star_program, "view_projection", vp.T.astype("f4").tobytes())
             self._stars.render(moderngl.POINTS)
         ctx.enable(moderngl.DEPTH_TEST)
-        ctx.disable(moderngl.CULL_FACE)
         eye = tuple(float(x) for x in T_o2_from_camera[:3, 3])
         _set(self.program, "eye", eye)
         if self.config.earth:
@@ -300,8 +302,15 @@ class Renderer:
             mvps.append((item.name, model, mvp))
             _write(self.program, "model", model)
             _write(self.program, "mvp", mvp)
+            # A closed solid's faces turned away are behind its others: analytic, not drawn
+            # (the multisampled path draws them, as it always has).
+            if self.analytic and item.name in self._closed:
+                ctx.enable(moderngl.CULL_FACE)
+            else:
+                ctx.disable(moderngl.CULL_FACE)
             self._vaos[item.name].render(moderngl.TRIANGLES)
         ctx.disable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.CULL_FACE)
         if not self.analytic:
             ctx.copy_framebuffer(targets.resolved, targets.scene)
             return
