@@ -7,7 +7,11 @@ dict into a tree of frozen dataclasses, and every error names the dotted key and
 A field declares its constraints with ``param(...)`` metadata: bounds, vector shape.
 Supported field types: ``float``, ``int``, ``bool``, ``str``, ``Enum`` subclasses,
 fixed-shape numeric vectors and matrices (``tuple[float, ...]`` with ``shape=``),
-nested dataclasses and tuples of dataclasses.
+nested dataclasses and tuples of dataclasses. A class with a ``from_plain(value, key)``
+classmethod builds itself (a record whose keys depend on one of its values, such as a
+target feature's ``kind``); a dataclass with a ``prepare_plain(data, prefix)`` classmethod
+rewrites its table before it is built (an older form of its keys), and a ``finish_plain(table)``
+method gives ``to_plain`` the form to write back.
 """
 
 from __future__ import annotations
@@ -99,6 +103,9 @@ def _convert(key: str, tp: Any, value: Any, meta: Mapping[str, Any]) -> Any:
         if value is None:
             return None
         return _convert(key, args[0], value, meta)
+    from_plain = getattr(tp, "from_plain", None) if isinstance(tp, type) else None
+    if from_plain is not None:
+        return from_plain(value, key)
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         return build(tp, value, key)
     if origin is tuple:
@@ -140,6 +147,9 @@ def build(cls: type[T], data: Any, prefix: str = "") -> T:
     where = prefix or "scenario"
     if not isinstance(data, Mapping):
         raise _fail(where, "expected a table", data)
+    prepare = getattr(cls, "prepare_plain", None)
+    if prepare is not None:
+        data = prepare(data, prefix)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
@@ -165,11 +175,13 @@ def build(cls: type[T], data: Any, prefix: str = "") -> T:
 def to_plain(obj: Any) -> Any:
     """The inverse of ``build``: plain dicts, lists and scalars (TOML- and JSON-ready)."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {
+        out = {
             f.name: to_plain(getattr(obj, f.name))
             for f in dataclasses.fields(obj)
             if getattr(obj, f.name) is not None
         }
+        finish = getattr(obj, "finish_plain", None)  # a record's own form of its table
+        return finish(out) if finish is not None else out
     if isinstance(obj, enum.Enum):
         return obj.value
     if isinstance(obj, tuple | list):

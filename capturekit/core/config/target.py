@@ -1,15 +1,23 @@
-"""The target's records: its panel support, attitude modes and mass properties."""
+"""The target's records: its features (the panel support among them), attitude modes and
+mass properties."""
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 
 from capturekit.core.config.chaser import InitialState
-from capturekit.core.config.records import Vec3, check_inertia, param
+from capturekit.core.config.features import Face, FeatureConfig, FeatureMaterial
+from capturekit.core.config.records import Vec3, build, check_inertia, param
 from capturekit.errors import ScenarioError
+
+TRIANGULAR_SUPPORT = "triangular_support"
+"""The paper's feature: the kind that defines Σ_R2 and the capture (Eqs. 18–31)."""
 
 
 class TargetMode(enum.Enum):
@@ -68,8 +76,103 @@ class TargetConfig:
     initial: InitialState = param()
     three_axis: ThreeAxisConfig = param()
     spin: SpinConfig = param(SpinConfig())
-    support: SupportConfig = param()
+    features: tuple[FeatureConfig, ...] = param(
+        (), doc="[[target.features]]: exactly one triangular_support, and any others"
+    )
     panel: PanelConfig = param(PanelConfig())
+
+    @classmethod
+    def prepare_plain(cls, data: Mapping[str, Any], prefix: str) -> Mapping[str, Any]:
+        """The older form: a ``[target.support]`` table is the triangular support, the
+        first entry of ``features`` (its errors keep naming ``target.support``)."""
+        if "support" not in data:
+            return data
+        key = f"{prefix}.support" if prefix else "support"
+        build(SupportConfig, data["support"], key)
+        features = data.get("features", [])
+        if isinstance(features, list | tuple):
+            for i, entry in enumerate(features):
+                if isinstance(entry, Mapping) and entry.get("kind") == TRIANGULAR_SUPPORT:
+                    raise ScenarioError(
+                        f"{key}: the triangular support is also {prefix}.features[{i}]; "
+                        f"give it once, got both"
+                    )
+            features = [{"kind": TRIANGULAR_SUPPORT, "dimensions": data["support"]}, *features]
+        out = {k: v for k, v in data.items() if k != "support"}
+        out["features"] = features
+        return out
+
+    def finish_plain(self, table: dict[str, Any]) -> dict[str, Any]:
+        """The resolved target written back in the older form when that says it all (the
+        paper's: one triangular support in the body frame), so that such a scenario keeps
+        its digest; else the list."""
+        if len(self.features) != 1:
+            return table
+        (f,) = self.features
+        legacy = (
+            f.kind == f.name == TRIANGULAR_SUPPORT
+            and f.identity_placement
+            and f.material is FeatureMaterial.SUPPORT
+            and f.capture is None
+        )
+        if not legacy:
+            return table
+        out: dict[str, Any] = {}
+        for k, v in table.items():  # the same key order: "support" where "features" was
+            if k == "features":
+                out["support"] = v[0]["dimensions"]
+            else:
+                out[k] = v
+        return out
 
     def validate(self, prefix: str) -> None:
         check_inertia(f"{prefix}.moments", self.moments, self.products)
+        key = f"{prefix}.features"
+        triangles = [f for f in self.features if f.kind == TRIANGULAR_SUPPORT]
+        if len(triangles) != 1:
+            raise ScenarioError(
+                f"{key}: expected exactly one {TRIANGULAR_SUPPORT} (Σ_R2 and the capture are "
+                f"defined on it), got {len(triangles)}"
+            )
+        names = [f.name for f in self.features]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ScenarioError(f"{key}[{i}].name: expected a unique name, got {name!r}")
+        self._check_faces(key)
+
+    def _check_faces(self, key: str) -> None:
+        from capturekit.core.target.kinds import feature_kind
+
+        for i, f in enumerate(self.features):
+            if f.face is Face.BODY:
+                continue
+            axis = "xyz".index(f.face.value[1])
+            half = 0.5 * min(s for k, s in enumerate(self.body_size) if k != axis)
+            extent = feature_kind(f.kind).extent_m(f)
+            if extent > half:
+                raise ScenarioError(
+                    f"{key}[{i}]: a {f.kind} {2 * extent:g} m across does not fit on face "
+                    f"{f.face.value} of the {list(self.body_size)} m bus, got {f.name!r}"
+                )
+
+    @cached_property
+    def support(self) -> SupportConfig:
+        """The triangular support with its vertices in the target body frame."""
+        (feature,) = (f for f in self.features if f.kind == TRIANGULAR_SUPPORT)
+        dims: SupportConfig = feature.dimensions
+        if feature.identity_placement:
+            return dims
+        T = feature.T_body_from_feature(self.body_size)
+
+        def place(p: Vec3) -> Vec3:
+            return tuple(float(x) for x in T[:3, :3] @ np.asarray(p, float) + T[:3, 3])
+
+        return replace(
+            dims,
+            apex=place(dims.apex),
+            upper_vertex=place(dims.upper_vertex),
+            lower_vertex=place(dims.lower_vertex),
+        )
+
+    def features_of_kind(self, kind: str) -> tuple[FeatureConfig, ...]:
+        return tuple(f for f in self.features if f.kind == kind)

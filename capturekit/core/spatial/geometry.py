@@ -44,6 +44,7 @@ class Solid:
     T_body_from_solid: FloatArray
     size: FloatArray
     material: str  # "bus", "panel", "support", "arm", "base"
+    feature: str = ""  # the [[target.features]] entry it stands for (its collision shape)
 
 
 def _frame_along(p0: FloatArray, p1: FloatArray) -> FloatArray:
@@ -81,7 +82,8 @@ def target_support_frames(target: TargetConfig) -> SupportFrames:
 
 
 def target_solids(target: TargetConfig) -> list[Solid]:
-    """The bus (a box), the unfolded panel on +y, and the support's three bars."""
+    """The bus (a box), the unfolded panel on +y, the support's three bars, and the other
+    features' collision solids (``core.target.features``), in that order."""
     solids = [Solid("bus", SolidKind.BOX, np.eye(4), np.asarray(target.body_size, float), "bus")]
     Q1, Q2, Q3 = support_centre_triangle(target)
     sup = target.support
@@ -109,6 +111,9 @@ def target_solids(target: TargetConfig) -> list[Solid]:
             "panel",
         )
     )
+    from capturekit.core.target.features import feature_solids  # it builds on this module
+
+    solids.extend(feature_solids(target))
     return solids
 
 

@@ -188,9 +188,14 @@ def support_frame_mesh(target: TargetConfig) -> Mesh:
 
 
 def target_mesh(target: TargetConfig) -> Mesh:
-    """Bus, panel (with uv for its cell grid) and the mitred support, target body frame."""
-    parts = [solid_mesh(s) for s in target_solids(target) if s.material != "support"]
+    """Bus, panel (with uv for its cell grid), the mitred support and the other features'
+    own meshes (not their collision solids), target body frame."""
+    from capturekit.core.target.features import feature_meshes  # it builds on this module
+
+    solids = target_solids(target)
+    parts = [solid_mesh(s) for s in solids if s.material != "support" and not s.feature]
     parts.append(support_frame_mesh(target))
+    parts.extend(feature_meshes(target, _MATERIAL_OF))
     return Mesh.concat(parts)
 
 
