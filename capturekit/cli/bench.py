@@ -141,3 +141,50 @@ def bench_vision(
     for path in result.paths:
         if path.suffix == ".md":
             click.echo(path.read_text())
+
+
+@stage_command(bench, "features", run_folder=False)
+@click.option(
+    "--algorithm",
+    "algorithms",
+    multiple=True,
+    metavar="NAME",
+    help="Feature algorithms (repeatable; default: every one that measures a feature).",
+)
+@click.option(
+    "--per-bin",
+    type=click.IntRange(min=1),
+    default=20,
+    show_default=True,
+    help="Viewpoints per range bin (1.5–2–3–4–5–6 m).",
+)
+@click.option("--seed", type=int, default=2010, show_default=True, help="Viewpoints' seed.")
+@click.option(
+    "--track-frames",
+    type=click.IntRange(min=2),
+    default=12,
+    show_default=True,
+    help="Frames of each tracked sequence (two per range bin).",
+)
+@bench_out_option(
+    catalog.BENCH_FEATURES_JSON, "JSON result file (the Markdown and CSV tables beside it)."
+)
+def bench_features(
+    scenario: Scenario,
+    quiet: bool,
+    algorithms: tuple[str, ...],
+    per_bin: int,
+    seed: int,
+    track_frames: int,
+    out: Path,
+) -> None:
+    """The feature algorithms (a PAF ring's ``ring`` …) on rendered viewpoints of the
+    scenario's features: recognition, wrong poses, errors and speed per range bin
+    (e.g. --scenario pipelines/paf-ring.toml)."""
+    from capturekit.stages.bench_features import BenchFeaturesConfig
+    from capturekit.stages.bench_features import bench_features as run_bench
+
+    config = BenchFeaturesConfig(
+        scenario, out, algorithms, per_bin, seed, track_frames=track_frames, quiet=quiet
+    )
+    click.echo(run_bench(config).markdown())

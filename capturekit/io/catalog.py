@@ -429,6 +429,27 @@ BENCH_CAMPAIGN_JSON = Artifact(
     "json:loads",
     root=Root.BENCH,
 )
+BENCH_FEATURES_JSON = Artifact(
+    "bench_features",
+    "features.json",
+    _K.JSON,
+    "bench features",
+    _BYTES_W,
+    "json:loads",
+    root=Root.BENCH,
+)
+BENCH_FEATURES_MD = Artifact(
+    "bench_features_md", "features.md", _K.MARKDOWN, "bench features", _BYTES_W, root=Root.BENCH
+)
+BENCH_FEATURES_CSV = Artifact(
+    "bench_features_csv",
+    "features.csv",
+    _K.CSV,
+    "bench features",
+    _BYTES_W,
+    "csv:DictReader",
+    root=Root.BENCH,
+)
 
 CATALOG: tuple[Artifact, ...] = tuple(
     value for value in tuple(globals().values()) if isinstance(value, Artifact)

@@ -42,6 +42,10 @@ def register(name: str) -> Callable[[AlgorithmFactory], AlgorithmFactory]:
 
 def get_algorithm(name: str) -> AlgorithmFactory:
     """A registered algorithm, or ``module:Class`` imported from the user's code."""
+    from capturekit.vision.plugins import feature_algorithm_refusal, load_algorithm_plugins
+
+    load_algorithm_plugins()  # the entry points of other packages (vision.plugins)
+    feature_algorithm_refusal(name)
     if name in REGISTRY:
         return REGISTRY[name]
     if ":" in name:

@@ -204,4 +204,4 @@ def test_the_paper_scenario_is_written_back_in_its_own_form(paper, raw):
     assert "features" not in target and target["support"] == raw["target"]["support"]
     assert list(target).index("support") == list(raw["target"]).index("support")
     ring = load_scenario(REPO / "pipelines" / "paf-ring.toml").to_dict()["target"]
-    assert "support" not in ring and [f["kind"] for f in ring["features"]][0] == TRIANGULAR_SUPPORT
+    assert "support" not in ring and ring["features"][0]["kind"] == TRIANGULAR_SUPPORT

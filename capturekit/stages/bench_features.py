@@ -1,0 +1,304 @@
+"""``capturekit bench features``: the feature algorithms on rendered viewpoints of their
+features, per range bin, and their speed against a baseline measured in the same run.
+
+For each feature of the scenario that a registered feature algorithm measures
+(``vision.features``), ``per_bin`` seeded viewpoints per range bin (``vision.features.views``:
+range, direction in the field of view, tilt of the feature's axis, roll, the Sun, the noise)
+are rendered once and measured from scratch (detection included); the first
+``track_sequences`` viewpoints of each bin also start a short sequence of ``track_frames``
+frames in slow relative motion, measured by one algorithm instance (tracking). The
+baseline: ``subpixel``, the support's tracked algorithm, on the paper's initial stereo pair,
+in the same process. Speeds are for one core (OpenCV on one thread). Results: JSON at
+``out``, Markdown and CSV beside it (the catalog's ``bench features`` artifacts).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from capturekit.core.camera.calibration import true_calibration
+from capturekit.core.camera.feature_measurement import FeatureMeasurement
+from capturekit.core.camera.noise import add_noise, frame_rng
+from capturekit.core.config.features import FeatureConfig
+from capturekit.core.config.scenario import Scenario
+from capturekit.core.spatial.frames import FloatArray, transform
+from capturekit.errors import ScenarioError
+from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
+from capturekit.io.manifest import machine, versions
+from capturekit.vision.features.views import (
+    FeatureBinScore,
+    FeatureViewConfig,
+    FeatureViewpoint,
+    feature_error,
+    sample_views,
+    score_views,
+    view_scenario,
+    view_scene,
+)
+
+log = logging.getLogger(__name__)
+
+STEREO = ("base_left", "base_right")
+
+
+@dataclass(frozen=True)
+class BenchFeaturesConfig:
+    scenario: Scenario
+    out: Path  # the JSON result; the Markdown and CSV tables beside it
+    algorithms: tuple[str, ...] = ()  # default: every one that measures a feature here
+    per_bin: int = 20
+    seed: int = 2010
+    track_sequences: int = 2  # per range bin
+    track_frames: int = 12
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class TrackScore:
+    """One algorithm on the tracked sequences of one range bin."""
+
+    algorithm: str
+    feature: str
+    range_lo_m: float
+    range_hi_m: float
+    frames: int
+    ok: int
+    position_rms_mm: float
+    axis_rms_deg: float
+    ms_median: float  # per stereo pair, the frames after each sequence's first
+
+    @property
+    def pairs_per_s(self) -> float:
+        return 1000.0 / self.ms_median if self.ms_median > 0 else float("nan")
+
+
+@dataclass(frozen=True)
+class FeatureScores:
+    feature: str
+    kind: str
+    algorithm: str
+    bins: list[FeatureBinScore]
+    tracked: list[TrackScore]
+
+
+@dataclass(frozen=True)
+class BenchFeaturesResult:
+    machine: str
+    scenario: str
+    per_bin: int
+    seed: int
+    baseline_ms: float  # subpixel, tracked, on the paper's initial pair
+    scores: list[FeatureScores] = field(default_factory=list)
+    paths: list[Path] = field(default_factory=list)
+
+    def markdown(self) -> str:
+        from capturekit.stages._bench_features_table import markdown
+
+        return markdown(self)
+
+    def csv(self) -> str:
+        buf = io.StringIO()
+        rows = [
+            {"feature": s.feature, "kind": s.kind, **asdict(b)} for s in self.scores for b in s.bins
+        ]
+        if rows:
+            writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        return buf.getvalue()
+
+
+def _pairs(config: BenchFeaturesConfig) -> list[tuple[FeatureConfig, str]]:
+    from capturekit.vision.features.interface import algorithms_for, get_feature_algorithm
+
+    for name in config.algorithms:
+        get_feature_algorithm(name)  # an unknown name is one line naming the known ones
+    pairs = [
+        (f, name)
+        for f in config.scenario.target.features
+        for name in algorithms_for(f.kind)
+        if not config.algorithms or name in config.algorithms
+    ]
+    if not pairs:
+        kinds = sorted({f.kind for f in config.scenario.target.features})
+        raise ScenarioError(
+            f"scenario {config.scenario.scenario.name}: no feature algorithm measures its "
+            f"features ({', '.join(kinds)}); e.g. --scenario pipelines/paf-ring.toml"
+        )
+    return pairs
+
+
+class _Images:
+    """One renderer for every viewpoint (the Sun a uniform), the scenario's noise scaled."""
+
+    def __init__(self, sc: Scenario):
+        from capturekit.render.renderer import Renderer
+
+        self.sc = sc
+        self.renderer = Renderer(sc)
+
+    def pair(self, state: object, vp: FeatureViewpoint, seed: int, frame: int) -> list[np.ndarray]:
+        self.renderer.set_sun_direction(vp.sun_direction_o2)
+        noise = view_scenario(self.sc, vp).noise
+        return [
+            add_noise(self.renderer.render_state(state, cam), noise, frame_rng(seed, frame, c))  # type: ignore[arg-type]
+            for c, cam in enumerate(STEREO)
+        ]
+
+    def release(self) -> None:
+        self.renderer.release()
+
+
+def _timed(alg: object, left: np.ndarray, right: np.ndarray) -> tuple[FeatureMeasurement, float]:
+    t0 = time.perf_counter()
+    m = alg.measure(left, right)  # type: ignore[attr-defined]
+    return m, (time.perf_counter() - t0) * 1e3
+
+
+def _moving(
+    vp: FeatureViewpoint, T_body_from_feature: FloatArray, k: int, rng_seed: int
+) -> tuple[FloatArray, FloatArray]:
+    """Frame k of a sequence from ``vp``: 10 mm and 0.25° per frame (4 Hz: 40 mm/s, 1°/s)
+    along a seeded direction and about a seeded axis; (T_r1_from_feature, T_o2_from_target)."""
+    rng = np.random.default_rng(np.random.SeedSequence([rng_seed, vp.index, 23]))
+    v, w = rng.normal(size=3), rng.normal(size=3)
+    v *= 0.010 / np.linalg.norm(v)
+    w *= np.radians(0.25) / np.linalg.norm(w)
+    dT = transform(Rotation.from_rotvec(k * w).as_matrix(), k * v)
+    T_r1_from_feature = vp.T_r1_from_feature @ dT
+    T_o2_from_target = (
+        vp.T_o2_from_target @ T_body_from_feature @ dT @ np.linalg.inv(T_body_from_feature)
+    )
+    return T_r1_from_feature, T_o2_from_target
+
+
+def _study(
+    config: BenchFeaturesConfig, images: _Images, feature: FeatureConfig, name: str
+) -> FeatureScores:
+    from dataclasses import replace
+
+    from capturekit.vision.features.interface import feature_context, get_feature_algorithm
+
+    sc = config.scenario
+    factory = get_feature_algorithm(name)
+    ctx = feature_context(sc, true_calibration(sc), feature.name)
+    view_cfg = FeatureViewConfig(per_bin=config.per_bin, seed=config.seed)
+    first, views = sample_views(sc, feature, view_cfg)
+    results, ms = [], []
+    for vp in views:
+        left, right = images.pair(view_scene(first, vp), vp, config.seed + 3_000_017, vp.index)
+        m, t = _timed(factory(ctx), left, right)
+        results.append(m)
+        ms.append(t)
+    bins = score_views(name, views, results, ms, view_cfg.range_bins_m)
+    T_bf = ctx.T_body_from_feature
+    tracked = []
+    for b in bins:
+        seq = [v for v in views if b.range_lo_m <= v.range_m < b.range_hi_m][
+            : config.track_sequences
+        ]
+        errs, times, n, ok = [], [], 0, 0
+        for vp in seq:
+            alg = factory(ctx)
+            for k in range(config.track_frames):
+                T_f, T_t = _moving(vp, T_bf, k, config.seed)
+                step = replace(vp, T_r1_from_feature=T_f, T_o2_from_target=T_t)
+                left, right = images.pair(
+                    view_scene(first, step), vp, config.seed + 5_000_011 + vp.index, k
+                )
+                m, t = _timed(alg, left, right)
+                n += 1
+                if k > 0:
+                    times.append(t)
+                if m.ok:
+                    ok += 1
+                    errs.append(feature_error(m, T_f))
+        e = np.array(errs) if errs else np.full((1, 6), np.nan)
+        tracked.append(
+            TrackScore(
+                name,
+                feature.name,
+                b.range_lo_m,
+                b.range_hi_m,
+                n,
+                ok,
+                float(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1)))) * 1e3,
+                float(np.degrees(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1))))),
+                float(np.median(times)) if times else float("nan"),
+            )
+        )
+    return FeatureScores(feature.name, feature.kind, name, bins, tracked)
+
+
+def _baseline_ms(pairs: int = 30) -> float:
+    """``subpixel`` tracking the support on the paper's initial pair (its first detection
+    excluded): the median ms per pair, one core."""
+    from capturekit.core.mission.scene import initial_state
+    from capturekit.io.scenario_file import load_scenario
+    from capturekit.render.renderer import Renderer
+    from capturekit.vision.algorithms import get_algorithm
+    from capturekit.vision.context import frame_info, vision_context
+
+    paper = load_scenario()
+    state = initial_state(paper)
+    renderer = Renderer(paper)
+    clean = [renderer.render_state(state, cam) for cam in STEREO]
+    renderer.release()
+    alg = get_algorithm("subpixel")(vision_context(paper, true_calibration(paper), state))
+    info = frame_info(paper, state)
+    times = []
+    for k in range(pairs + 1):
+        left, right = (
+            add_noise(img, paper.noise, frame_rng(paper.seed + 7, k, c))
+            for c, img in enumerate(clean)
+        )
+        t0 = time.perf_counter()
+        alg.measure(left, right, info)
+        if k > 0:
+            times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def bench_features(config: BenchFeaturesConfig) -> BenchFeaturesResult:
+    """Every (feature, algorithm) of the scenario on its viewpoints; results written."""
+    import cv2
+
+    pairs = _pairs(config)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # speed is quoted for one core
+    t0 = time.perf_counter()
+    images = _Images(config.scenario)
+    try:
+        scores = [_study(config, images, f, name) for f, name in pairs]
+        baseline = _baseline_ms()
+    finally:
+        images.release()
+        cv2.setNumThreads(threads)
+    log.info("bench features: %d studies in %.1f s", len(scores), time.perf_counter() - t0)
+    out = config.out
+    paths = [out, out.with_suffix(".md"), out.with_suffix(".csv")]
+    result = BenchFeaturesResult(
+        machine(),
+        config.scenario.scenario.name,
+        config.per_bin,
+        config.seed,
+        baseline,
+        scores,
+        paths,
+    )
+    ensure_run_folder(out.parent)
+    payload = {"benchmark": "features", **asdict(result), "versions": versions()}
+    payload["paths"] = [str(p) for p in paths]
+    atomic_write_bytes(out, (json.dumps(payload, indent=2, default=float) + "\n").encode())
+    atomic_write_bytes(paths[1], (result.markdown() + "\n").encode())
+    atomic_write_bytes(paths[2], result.csv().encode())
+    return result
