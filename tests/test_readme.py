@@ -23,6 +23,7 @@ PYTHON_BLOCK = re.compile(r"^```python\n(.*?)^```", re.DOTALL | re.MULTILINE)
 FRAGMENTS = {
     ("docs/capture.md", 0): "the factories the closed loop hands to Simulator",
     ("docs/report.md", 0): "one entry of capturekit.stages.run.STAGES",
+    ("docs/features.md", 0): "a plugin's module, built and run by tests/test_feature_plugins.py",
 }
 
 

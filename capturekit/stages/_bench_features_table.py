@@ -48,7 +48,8 @@ def _study(s: FeatureScores, baseline_ms: float) -> list[str]:
         ),
         ("tracked: ms per pair (median)", [_f(x.ms_median) for x in t]),
         ("tracked: pairs/s, one core", [_f(x.pairs_per_s, 0) for x in t]),
-        ("tracked: time / baseline's", [_f(x.ms_median / baseline_ms) for x in t]),
+        ("baseline between them: ms per pair", [_f(x.baseline_ms) for x in t]),
+        ("tracked: time / baseline's", [_f(x.ratio) for x in t]),
     ]
     lines = [
         f"## {s.feature} ({s.kind}), `{s.algorithm}`",
@@ -69,8 +70,8 @@ def markdown(r: BenchFeaturesResult) -> str:
         "scratch; tracked: sequences of frames in slow relative motion (10 mm and 0.25° per "
         "frame), one algorithm instance each. Errors of Σ_F's origin and of the observed axes "
         "(a ring's roll is unobserved); the cameras' exact model. Baseline, same process: "
-        f"`subpixel` tracking the paper's support, {r.baseline_ms:.2f} ms per pair "
-        f"({1000.0 / r.baseline_ms:.0f} pairs/s).",
+        "`subpixel` tracking the paper's support, one call after each tracked frame, "
+        f"{r.baseline_ms:.2f} ms per pair over the run ({1000.0 / r.baseline_ms:.0f} pairs/s).",
         "",
     ]
     for s in r.scores:

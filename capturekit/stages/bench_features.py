@@ -8,8 +8,9 @@ are rendered once and measured from scratch (detection included); the first
 ``track_sequences`` viewpoints of each bin also start a short sequence of ``track_frames``
 frames in slow relative motion, measured by one algorithm instance (tracking). The
 baseline: ``subpixel``, the support's tracked algorithm, on the paper's initial stereo pair,
-in the same process. Speeds are for one core (OpenCV on one thread). Results: JSON at
-``out``, Markdown and CSV beside it (the catalog's ``bench features`` artifacts).
+in the same process, one call after each tracked frame (the same load for both). Speeds are
+for one core (OpenCV on one thread). Results: JSON at ``out``, Markdown and CSV beside it
+(the catalog's ``bench features`` artifacts).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import io
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -30,6 +32,7 @@ from capturekit.core.camera.feature_measurement import FeatureMeasurement
 from capturekit.core.camera.noise import add_noise, frame_rng
 from capturekit.core.config.features import FeatureConfig
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.mission.scene import SceneState
 from capturekit.core.spatial.frames import FloatArray, transform
 from capturekit.errors import ScenarioError
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
@@ -75,6 +78,8 @@ class TrackScore:
     position_rms_mm: float
     axis_rms_deg: float
     ms_median: float  # per stereo pair, the frames after each sequence's first
+    baseline_ms: float  # the baseline's median, timed between those frames
+    ratio: float  # the median of each frame's time over the baseline's call right after it
 
     @property
     def pairs_per_s(self) -> float:
@@ -96,7 +101,7 @@ class BenchFeaturesResult:
     scenario: str
     per_bin: int
     seed: int
-    baseline_ms: float  # subpixel, tracked, on the paper's initial pair
+    baseline_ms: float  # subpixel, tracked, on the paper's initial pair (median of all ticks)
     scores: list[FeatureScores] = field(default_factory=list)
     paths: list[Path] = field(default_factory=list)
 
@@ -146,11 +151,13 @@ class _Images:
         self.sc = sc
         self.renderer = Renderer(sc)
 
-    def pair(self, state: object, vp: FeatureViewpoint, seed: int, frame: int) -> list[np.ndarray]:
+    def pair(
+        self, state: SceneState, vp: FeatureViewpoint, seed: int, frame: int
+    ) -> list[np.ndarray]:
         self.renderer.set_sun_direction(vp.sun_direction_o2)
         noise = view_scenario(self.sc, vp).noise
         return [
-            add_noise(self.renderer.render_state(state, cam), noise, frame_rng(seed, frame, c))  # type: ignore[arg-type]
+            add_noise(self.renderer.render_state(state, cam), noise, frame_rng(seed, frame, c))
             for c, cam in enumerate(STEREO)
         ]
 
@@ -182,10 +189,15 @@ def _moving(
 
 
 def _study(
-    config: BenchFeaturesConfig, images: _Images, feature: FeatureConfig, name: str
+    config: BenchFeaturesConfig,
+    images: _Images,
+    feature: FeatureConfig,
+    name: str,
+    baseline: _Baseline,
 ) -> FeatureScores:
-    from dataclasses import replace
-
+    """One (feature, algorithm): every viewpoint from scratch, then the tracked sequences.
+    Each set of images is rendered before it is measured: the timings are the algorithm's
+    alone, not those of a machine still busy with the rendering."""
     from capturekit.vision.features.interface import feature_context, get_feature_algorithm
 
     sc = config.scenario
@@ -193,79 +205,119 @@ def _study(
     ctx = feature_context(sc, true_calibration(sc), feature.name)
     view_cfg = FeatureViewConfig(per_bin=config.per_bin, seed=config.seed)
     first, views = sample_views(sc, feature, view_cfg)
+    pairs = [
+        images.pair(view_scene(first, vp), vp, config.seed + 3_000_017, vp.index) for vp in views
+    ]
     results, ms = [], []
-    for vp in views:
-        left, right = images.pair(view_scene(first, vp), vp, config.seed + 3_000_017, vp.index)
+    for left, right in pairs:
         m, t = _timed(factory(ctx), left, right)
         results.append(m)
         ms.append(t)
+    del pairs
     bins = score_views(name, views, results, ms, view_cfg.range_bins_m)
-    T_bf = ctx.T_body_from_feature
     tracked = []
     for b in bins:
-        seq = [v for v in views if b.range_lo_m <= v.range_m < b.range_hi_m][
-            : config.track_sequences
+        in_bin = [v for v in views if b.range_lo_m <= v.range_m < b.range_hi_m]
+        seqs = [
+            _sequence(config, images, first, vp, ctx.T_body_from_feature)
+            for vp in in_bin[: config.track_sequences]
         ]
-        errs, times, n, ok = [], [], 0, 0
-        for vp in seq:
-            alg = factory(ctx)
-            for k in range(config.track_frames):
-                T_f, T_t = _moving(vp, T_bf, k, config.seed)
-                step = replace(vp, T_r1_from_feature=T_f, T_o2_from_target=T_t)
-                left, right = images.pair(
-                    view_scene(first, step), vp, config.seed + 5_000_011 + vp.index, k
-                )
-                m, t = _timed(alg, left, right)
-                n += 1
-                if k > 0:
-                    times.append(t)
-                if m.ok:
-                    ok += 1
-                    errs.append(feature_error(m, T_f))
-        e = np.array(errs) if errs else np.full((1, 6), np.nan)
-        tracked.append(
-            TrackScore(
-                name,
-                feature.name,
-                b.range_lo_m,
-                b.range_hi_m,
-                n,
-                ok,
-                float(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1)))) * 1e3,
-                float(np.degrees(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1))))),
-                float(np.median(times)) if times else float("nan"),
-            )
-        )
+        tracked.append(_tracked(b, feature.name, seqs, lambda: factory(ctx), baseline))
     return FeatureScores(feature.name, feature.kind, name, bins, tracked)
 
 
-def _baseline_ms(pairs: int = 30) -> float:
-    """``subpixel`` tracking the support on the paper's initial pair (its first detection
-    excluded): the median ms per pair, one core."""
-    from capturekit.core.mission.scene import initial_state
-    from capturekit.io.scenario_file import load_scenario
-    from capturekit.render.renderer import Renderer
-    from capturekit.vision.algorithms import get_algorithm
-    from capturekit.vision.context import frame_info, vision_context
+def _sequence(
+    config: BenchFeaturesConfig,
+    images: _Images,
+    first: SceneState,
+    vp: FeatureViewpoint,
+    T_body_from_feature: FloatArray,
+) -> list[tuple[FloatArray, list[np.ndarray]]]:
+    """The frames of a tracked sequence from ``vp``: (true Σ_F, stereo pair) each."""
+    from dataclasses import replace
 
-    paper = load_scenario()
-    state = initial_state(paper)
-    renderer = Renderer(paper)
-    clean = [renderer.render_state(state, cam) for cam in STEREO]
-    renderer.release()
-    alg = get_algorithm("subpixel")(vision_context(paper, true_calibration(paper), state))
-    info = frame_info(paper, state)
-    times = []
-    for k in range(pairs + 1):
-        left, right = (
-            add_noise(img, paper.noise, frame_rng(paper.seed + 7, k, c))
-            for c, img in enumerate(clean)
-        )
+    out = []
+    for k in range(config.track_frames):
+        T_f, T_t = _moving(vp, T_body_from_feature, k, config.seed)
+        step = replace(vp, T_r1_from_feature=T_f, T_o2_from_target=T_t)
+        state = view_scene(first, step)
+        out.append((T_f, images.pair(state, vp, config.seed + 5_000_011 + vp.index, k)))
+    return out
+
+
+def _tracked(
+    b: FeatureBinScore,
+    feature: str,
+    seqs: list[list[tuple[FloatArray, list[np.ndarray]]]],
+    make: Callable[[], object],
+    baseline: _Baseline,
+) -> TrackScore:
+    """One algorithm instance per sequence; a baseline call after each tracked frame."""
+    errs, times, base, n, ok = [], [], [], 0, 0
+    for seq in seqs:
+        alg = make()
+        for k, (T_f, (left, right)) in enumerate(seq):
+            m, t = _timed(alg, left, right)
+            n += 1
+            if k > 0:
+                times.append(t)
+                base.append(baseline.tick())
+            if m.ok:
+                ok += 1
+                errs.append(feature_error(m, T_f))
+    e = np.array(errs) if errs else np.full((1, 6), np.nan)
+    nan = float("nan")
+    return TrackScore(
+        b.algorithm,
+        feature,
+        b.range_lo_m,
+        b.range_hi_m,
+        n,
+        ok,
+        float(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1)))) * 1e3,
+        float(np.degrees(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1))))),
+        float(np.median(times)) if times else nan,
+        float(np.median(base)) if base else nan,
+        float(np.median(np.divide(times, base))) if times else nan,
+    )
+
+
+class _Baseline:
+    """``subpixel`` tracking the support on the paper's initial pair (noise drawn anew each
+    time): one tracked measurement per ``tick``, interleaved with the feature algorithm's
+    tracked frames, so that both are timed under the same load."""
+
+    def __init__(self, noise_draws: int = 8) -> None:
+        from capturekit.core.mission.scene import initial_state
+        from capturekit.io.scenario_file import load_scenario
+        from capturekit.render.renderer import Renderer
+        from capturekit.vision.algorithms import get_algorithm
+        from capturekit.vision.context import frame_info, vision_context
+
+        paper = load_scenario()
+        state = initial_state(paper)
+        renderer = Renderer(paper)
+        clean = [renderer.render_state(state, cam) for cam in STEREO]
+        renderer.release()
+        self.pairs = [
+            [
+                add_noise(img, paper.noise, frame_rng(paper.seed + 7, k, c))
+                for c, img in enumerate(clean)
+            ]
+            for k in range(noise_draws)
+        ]
+        self.alg = get_algorithm("subpixel")(vision_context(paper, true_calibration(paper), state))
+        self.info = frame_info(paper, state)
+        left, right = self.pairs[0]
+        self.alg.measure(left, right, self.info)  # its first detection: not timed
+        self.ms: list[float] = []
+
+    def tick(self) -> float:
+        left, right = self.pairs[len(self.ms) % len(self.pairs)]
         t0 = time.perf_counter()
-        alg.measure(left, right, info)
-        if k > 0:
-            times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
+        self.alg.measure(left, right, self.info)
+        self.ms.append((time.perf_counter() - t0) * 1e3)
+        return self.ms[-1]
 
 
 def bench_features(config: BenchFeaturesConfig) -> BenchFeaturesResult:
@@ -276,10 +328,10 @@ def bench_features(config: BenchFeaturesConfig) -> BenchFeaturesResult:
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # speed is quoted for one core
     t0 = time.perf_counter()
+    baseline = _Baseline()  # its renderer released before the features' one is made
     images = _Images(config.scenario)
     try:
-        scores = [_study(config, images, f, name) for f, name in pairs]
-        baseline = _baseline_ms()
+        scores = [_study(config, images, f, name, baseline) for f, name in pairs]
     finally:
         images.release()
         cv2.setNumThreads(threads)
@@ -291,7 +343,7 @@ def bench_features(config: BenchFeaturesConfig) -> BenchFeaturesResult:
         config.scenario.scenario.name,
         config.per_bin,
         config.seed,
-        baseline,
+        float(np.median(baseline.ms)),
         scores,
         paths,
     )

@@ -26,6 +26,7 @@ def test_a_small_bench_writes_json_markdown_and_csv(tmp_path):
     assert [b.viewpoints for b in study.bins] == [1] * 5
     assert [t.frames for t in study.tracked] == [2] * 5
     assert result.baseline_ms > 0.0
+    assert sum(b.ok for b in study.bins) >= 2  # the images are the ring's, not blank
     payload = json.loads(out.read_text())
     assert payload["benchmark"] == "features" and payload["scores"][0]["algorithm"] == "ring"
     md = (tmp_path / catalog.BENCH_FEATURES_MD.path).read_text()

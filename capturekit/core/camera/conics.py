@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from capturekit.core.spatial.frames import FloatArray
+from capturekit.core.spatial.frames import FloatArray, cross3
 from capturekit.errors import DegenerateGeometryError
 
 
@@ -26,9 +26,9 @@ def plane_basis(normal: ArrayLike) -> tuple[FloatArray, FloatArray]:
     n = np.asarray(normal, float)
     n = n / np.linalg.norm(n)
     helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(helper, n)
+    u = cross3(helper, n)
     u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
+    return u, cross3(n, u)
 
 
 def circle_conic(C: ArrayLike, centre: ArrayLike, normal: ArrayLike, radius: float) -> FloatArray:
@@ -106,9 +106,7 @@ def ellipse_axes(Q: ArrayLike) -> tuple[float, float]:
     return float(1.0 / np.sqrt(w[0])), float(1.0 / np.sqrt(w[1]))
 
 
-def circle_poses(
-    Q: ArrayLike, K: ArrayLike, radius: float
-) -> list[tuple[FloatArray, FloatArray]]:
+def circle_poses(Q: ArrayLike, K: ArrayLike, radius: float) -> list[tuple[FloatArray, FloatArray]]:
     """The two (centre, normal) of a circle of ``radius`` whose image conic is ``Q``, in the
     camera's optical frame (z forward), the normal towards the camera.
 

@@ -48,7 +48,7 @@ from capturekit.core.camera.feature_measurement import (
     FeatureMeasurement,
 )
 from capturekit.core.camera.measurement import MeasurementStatus
-from capturekit.core.spatial.frames import FloatArray, transform
+from capturekit.core.spatial.frames import FloatArray, cross3, transform
 from capturekit.core.target.features import capture_in_feature
 from capturekit.errors import DegenerateGeometryError
 from capturekit.vision.features.interface import FeatureContext, register_feature_algorithm
@@ -60,7 +60,6 @@ from capturekit.vision.features.ring_fit import (
     RingPose,
     fit_ring,
     sample_edges,
-    stack_images,
 )
 from capturekit.vision.interface import FrameInfo
 from capturekit.vision.pose import Timer
@@ -287,7 +286,7 @@ class RingAlgorithm:
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> FeatureMeasurement:
         timer = Timer()
-        images = stack_images((left, right))
+        images = (left, right)
         fit = self._track(images, timer) if self.track is not None else None
         if fit is None:
             self._forget()
@@ -313,7 +312,7 @@ class RingAlgorithm:
     def _forget(self) -> None:
         self.previous = self.track = None
 
-    def _track(self, images: np.ndarray, timer: Timer) -> RingFit | None:
+    def _track(self, images: tuple[np.ndarray, np.ndarray], timer: Timer) -> RingFit | None:
         """The fit from the last frames' poses, extrapolated at constant velocity: one
         quick round, else the two of a detection, from the prediction."""
         last, prev = self.track, self.previous
@@ -327,7 +326,11 @@ class RingAlgorithm:
         )
 
     def _refine(
-        self, images: np.ndarray, hyps: list[RingPose], timer: Timer, tracking: bool = False
+        self,
+        images: tuple[np.ndarray, np.ndarray],
+        hyps: list[RingPose],
+        timer: Timer,
+        tracking: bool = False,
     ) -> RingFit | None:
         """The best-fitting hypothesis after two rounds of sampling and fitting (one, of
         two Gauss–Newton steps, from the last frame's pose)."""
@@ -337,7 +340,7 @@ class RingAlgorithm:
             fit: RingFit | None = None
             for window, iterations in rounds:
                 edges = sample_edges(images, self.rig.cams, self.model, pose, window)
-                fit = fit_ring(self.rig.cams, self.model, edges, pose, iterations)
+                fit = fit_ring(self.rig.cams, self.model, edges, pose, iterations, not tracking)
                 if fit is None:
                     break
                 pose = fit.pose
@@ -363,7 +366,7 @@ class RingAlgorithm:
         ref = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.99 else np.array([0.0, 1.0, 0.0])
         x = ref - (ref @ z) * z
         x /= np.linalg.norm(x)
-        y = np.cross(z, x)
+        y = cross3(z, x)
         T = transform(np.column_stack([x, y, z]), fit.pose.origin)
         # The fit's tilts are along its basis (a, b); as rotations about x_F and y_F:
         # a tilt t·e moves z by ω × z with ω = z × e · t.
@@ -371,7 +374,7 @@ class RingAlgorithm:
         G = np.zeros((6, 5))
         G[:3, :3] = np.eye(3)
         for j, e in ((3, a), (4, b)):
-            omega = np.cross(z, e)
+            omega = cross3(z, e)
             G[3, j], G[4, j] = omega @ x, omega @ y
         cov = COVARIANCE_INFLATION * (G @ fit.covariance @ G.T)
         cov[5, :] = cov[:, 5] = 0.0

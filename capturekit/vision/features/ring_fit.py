@@ -26,9 +26,13 @@ STATIONS = 96  # per edge and image
 OFFSETS = np.arange(-4.0, 4.0001, 0.5)  # px along the edge's normal
 TANGENT = np.array([-1.0, 0.0, 1.0])  # px along the edge: three profiles averaged
 MIN_WALL_PX = 2.0
+_OFFSETS32, _TANGENT32 = OFFSETS.astype(np.float32), TANGENT.astype(np.float32)
 MIN_CONTRAST = 6.0  # grey levels per px of the averaged, smoothed profile
 _PHI = np.linspace(0.0, 2.0 * np.pi, STATIONS, endpoint=False)
-_COS, _SIN = np.cos(_PHI), np.sin(_PHI)
+# The stations of both front edges, outer then inner (RingModel.edges' order).
+_RING_COS, _RING_SIN = np.tile(np.cos(_PHI), 2), np.tile(np.sin(_PHI), 2)
+_OUTER = np.repeat([True, False], STATIONS)
+_WALL = np.where(_OUTER, 1.0, -1.0)  # the side of the face the edge's wall is on (radially)
 
 
 @dataclass(frozen=True)
@@ -90,70 +94,99 @@ def _project(C: FloatArray, X: FloatArray) -> FloatArray:
 
 
 def _stations(
-    cam: Camera, model: RingModel, pose: RingPose, basis: tuple[FloatArray, FloatArray],
-    size: tuple[int, int],
-) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
-    """The stations of the front face's two edges in one image, STATIONS each (outer
-    first): pixels (2m, 2), unit normals pointing away from the face (2m, 2), and each
-    one's search half-width in px (0: unusable)."""
-    u, v = basis
-    edges = model.edges()
-    radii = np.repeat([r for r, _ in edges], STATIONS)
-    wall = np.repeat([w for _, w in edges], STATIONS)
-    cos, sin = np.tile(_COS, len(edges)), np.tile(_SIN, len(edges))
-    radial = cos[:, None] * u + sin[:, None] * v
+    cams: tuple[Camera, ...], model: RingModel, pose: RingPose, size: tuple[int, int]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The stations of the front face's two edges in each image, STATIONS per edge (outer
+    first, camera after camera): pixels (K·2m, 2), unit normals pointing away from the face
+    (K·2m, 2), and each one's search half-width in px (0: unusable)."""
+    u, v = plane_basis(pose.axis)
+    radial = _RING_COS[:, None] * u + _RING_SIN[:, None] * v
+    tangent = _RING_COS[:, None] * v - _RING_SIN[:, None] * u
+    wall = _WALL
+    radii = np.where(_OUTER, model.outer_radius, model.inner_radius)
     front = pose.front_centre(model) + radii[:, None] * radial
-    uv = _project(cam.C, front)
-    t = _project(cam.C, front + (1e-3 * radii)[:, None] * (cos[:, None] * v - sin[:, None] * u))
-    t -= uv
-    normal = np.column_stack([t[:, 1], -t[:, 0]])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    off_face = _project(cam.C, front + 1e-3 * wall[:, None] * radial) - uv
-    normal *= np.sign(np.sum(normal * off_face, axis=1))[:, None]
-    # The wall beside each edge: its far edge is where it meets the bus, lip_height back.
-    facing = np.sum(wall[:, None] * radial * (cam.centre - front), axis=1) > 0.0
-    base = _project(cam.C, front - model.lip_height * pose.axis[None, :])
-    wall_px = np.abs(np.sum((base - uv) * normal, axis=1))
-    half = np.full(len(uv), OFFSETS[-1] - 1.0)
-    half = np.where(facing, np.where(wall_px >= MIN_WALL_PX, 0.5 * wall_px, 0.0), half)
+    # Each station, a step along the edge, a step off the face, and the wall's far edge.
+    X = np.concatenate(
+        [front, front + (1e-3 * radii)[:, None] * tangent, front + 1e-3 * wall[:, None] * radial,
+         front - model.lip_height * pose.axis[None, :]]
+    )  # fmt: skip
+    n = len(front)
+    uvs, normals, halves = [], [], []
     w, h = size
     margin = OFFSETS[-1] + 3.0
-    inside = (uv[:, 0] > margin) & (uv[:, 0] < w - 1 - margin)
-    inside &= (uv[:, 1] > margin) & (uv[:, 1] < h - 1 - margin)
-    return uv, normal, np.where(inside, np.minimum(half, OFFSETS[-1] - 1.0), 0.0)
+    for cam in cams:
+        p = _project(cam.C, X)
+        uv, t, off_face, base = p[:n], p[n : 2 * n] - p[:n], p[2 * n : 3 * n] - p[:n], p[3 * n :]
+        normal = np.column_stack([t[:, 1], -t[:, 0]])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        normal *= np.sign(np.sum(normal * off_face, axis=1))[:, None]
+        # The wall beside each edge, where it faces the camera: keep off its far edge.
+        facing = np.sum(wall[:, None] * radial * (cam.centre - front), axis=1) > 0.0
+        wall_px = np.abs(np.sum((base - uv) * normal, axis=1))
+        half = np.where(
+            facing, np.where(wall_px >= MIN_WALL_PX, 0.5 * wall_px, 0.0), OFFSETS[-1] - 1.0
+        )
+        inside = (uv[:, 0] > margin) & (uv[:, 0] < w - 1 - margin)
+        inside &= (uv[:, 1] > margin) & (uv[:, 1] < h - 1 - margin)
+        uvs.append(uv)
+        normals.append(normal)
+        halves.append(np.where(inside, np.minimum(half, OFFSETS[-1] - 1.0), 0.0))
+    return np.concatenate(uvs), np.concatenate(normals), np.concatenate(halves)
 
 
-def stack_images(images: tuple[np.ndarray, ...]) -> np.ndarray:
-    """The images one above the other, as float32: one image to sample them all."""
-    return np.concatenate(images, axis=0).astype(np.float32)
+def _canvas(
+    images: tuple[np.ndarray, ...], uvs: list[FloatArray], margin: float
+) -> tuple[np.ndarray, list[FloatArray]]:
+    """The parts of the images around their stations, as float32, one above the other in
+    one canvas (one remap samples them all; converting the crops only saves most of the
+    conversion), and each image's pixel offset into it (added to its pixels)."""
+    boxes = []
+    for image, uv in zip(images, uvs, strict=True):
+        h, w = image.shape[:2]
+        if len(uv) == 0:
+            boxes.append((0, 0, 0, 0))
+            continue
+        lo = np.floor(uv.min(axis=0) - margin).astype(int)
+        hi = np.ceil(uv.max(axis=0) + margin).astype(int)
+        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+        boxes.append((x0, y0, min(int(hi[0]), w - 1) + 1, min(int(hi[1]), h - 1) + 1))
+    width = max(1, max(x1 - x0 for x0, _y0, x1, _y1 in boxes))
+    height = max(1, sum(y1 - y0 for _x0, y0, _x1, y1 in boxes))
+    canvas = np.zeros((height, width), np.float32)
+    shifts, row = [], 0
+    for image, (x0, y0, x1, y1) in zip(images, boxes, strict=True):
+        canvas[row : row + y1 - y0, : x1 - x0] = image[y0:y1, x0:x1]
+        shifts.append(np.array([-x0, row - y0], float))
+        row += y1 - y0
+    return canvas, shifts
 
 
 def sample_edges(
-    stacked: np.ndarray,
+    images: tuple[np.ndarray, ...],
     cams: tuple[Camera, ...],
     model: RingModel,
     pose: RingPose,
     half_window_px: float,
 ) -> list[EdgePoints]:
-    """The front face's edge points in each image (``stack_images``) near the edges
-    ``pose`` predicts, searched within ``half_window_px`` of them."""
-    h = stacked.shape[0] // len(cams)
-    w = stacked.shape[1]
-    basis = plane_basis(pose.axis)
-    uvs, nrms, halves = [], [], []
-    for k, cam in enumerate(cams):
-        uv, nrm, half = _stations(cam, model, pose, basis, (w, h))
-        uvs.append(uv + np.array([0.0, k * h]))  # 7 px or more inside their own image
-        nrms.append(nrm)
-        halves.append(np.minimum(half, half_window_px))
-    uv, nrm, half = np.concatenate(uvs), np.concatenate(nrms), np.concatenate(halves)
-    group = np.repeat(np.arange(len(cams) * len(model.edges())), STATIONS)
+    """The front face's edge points in each image near the edges ``pose`` predicts,
+    searched within ``half_window_px`` of them."""
+    h, w = images[0].shape[:2]
+    n_edges = len(model.edges())
+    group = np.repeat(np.arange(len(cams) * n_edges), STATIONS)
+    uv_all, nrm_all, half = _stations(cams, model, pose, (w, h))
+    half = np.minimum(half, half_window_px)
+    n_k = STATIONS * n_edges
+    uvs = [uv_all[k * n_k : (k + 1) * n_k] for k in range(len(cams))]
     use = half > 0
-    pts, pt_group = edge_points(stacked, uv[use], nrm[use], half[use], group[use])
+    canvas, shifts = _canvas(
+        images, [uv[use[k * n_k : (k + 1) * n_k]] for k, uv in enumerate(uvs)], OFFSETS[-1] + 3.0
+    )
+    uv = np.concatenate([uv + shift for uv, shift in zip(uvs, shifts, strict=True)])
+    pts, pt_group = edge_points(canvas, uv[use], nrm_all[use], half[use], group[use])
     out = []
-    for g in range(len(cams) * len(model.edges())):
-        k, e = divmod(g, len(model.edges()))
-        sel = pts[pt_group == g] - np.array([0.0, k * h])
+    for g in range(len(cams) * n_edges):
+        k, e = divmod(g, n_edges)
+        sel = pts[pt_group == g] - shifts[k]
         out.append(EdgePoints(k, model.edges()[e][0], sel, int(np.sum(use & (group == g)))))
     return out
 
@@ -165,15 +198,14 @@ def edge_points(
     polarity most of its ``group``'s stations have; the points and their groups."""
     if len(uv) == 0:
         return np.zeros((0, 2)), np.zeros(0, int)
-    tang = np.column_stack([-nrm[:, 1], nrm[:, 0]])
-    pos = (
-        uv[:, None, None, :]
-        + OFFSETS[None, :, None, None] * nrm[:, None, None, :]
-        + TANGENT[None, None, :, None] * tang[:, None, None, :]
-    )  # (m, offsets, tangent, 2)
     m = len(uv)
-    mx = pos[..., 0].reshape(m, -1).astype(np.float32)
-    my = pos[..., 1].reshape(m, -1).astype(np.float32)
+    # The samples station + offset · normal + t · tangent (tangent = normal turned +90°),
+    # (m, offsets, tangent) per coordinate, built as float32 maps for remap.
+    off, tan = _OFFSETS32[None, :, None], _TANGENT32[None, None, :]
+    u, v = uv.astype(np.float32).T
+    nx, ny = nrm.astype(np.float32).T
+    mx = (u[:, None, None] + off * nx[:, None, None] - tan * ny[:, None, None]).reshape(m, -1)
+    my = (v[:, None, None] + off * ny[:, None, None] + tan * nx[:, None, None]).reshape(m, -1)
     src = image if image.dtype == np.float32 else image.astype(np.float32)
     prof = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     prof = prof.reshape(m, OFFSETS.size, TANGENT.size).mean(axis=2)
@@ -263,13 +295,17 @@ def _variants(
 
 def _residuals_and_jacobian(
     cams: tuple[Camera, ...], model: RingModel, pts: _Points, pose: RingPose,
-    basis: tuple[FloatArray, FloatArray], steps: FloatArray,
-) -> tuple[FloatArray, FloatArray]:  # fmt: skip
+    basis: tuple[FloatArray, FloatArray], steps: FloatArray, jacobian: bool = True,
+) -> tuple[FloatArray, FloatArray | None]:  # fmt: skip
+    """The points' Sampson distances at ``pose`` and, with ``jacobian``, their forward
+    differences along the five parameters."""
     origins, axes = _variants(pose, basis, steps)
+    if not jacobian:
+        origins, axes = origins[:1], axes[:1]
     radii = np.array([r for r, _ in model.edges()])
     Q = circle_conics(cams, origins + model.lip_height * axes, axes, radii)
     d = _sampson(Q[:, pts.camera, pts.radius], pts.uv)  # (6, N)
-    return d[0], ((d[1:] - d[0]) / steps[:, None]).T
+    return d[0], ((d[1:] - d[0]) / steps[:, None]).T if jacobian else None
 
 
 def fit_ring(
@@ -278,8 +314,11 @@ def fit_ring(
     edges: list[EdgePoints],
     pose: RingPose,
     iterations: int = 3,
+    refresh_jacobian: bool = True,
 ) -> RingFit | None:
-    """Gauss–Newton on the origin and the axis's tilt; None without enough points."""
+    """Gauss–Newton on the origin and the axis's tilt; None without enough points. Without
+    ``refresh_jacobian`` the first step's Jacobian serves the next ones and the covariance
+    (a close start: tracking), which saves most of their cost."""
     n_pts = sum(len(e.uv) for e in edges)
     if n_pts < 12:
         return None
@@ -287,12 +326,17 @@ def fit_ring(
     steps = np.full(5, 1e-6)
     keep = np.ones(n_pts, bool)
     basis = plane_basis(pose.axis)
+    J: FloatArray | None = None
     for it in range(iterations + 1):
-        r, J = _residuals_and_jacobian(cams, model, pts, pose, basis, steps)
-        if it > 0:
-            med = float(np.median(r[keep]))
-            mad = float(np.median(np.abs(r[keep] - med)))
-            keep = np.abs(r - med) <= max(3.0 * 1.4826 * mad, 0.25)
+        fresh = J is None or refresh_jacobian
+        r, J_new = _residuals_and_jacobian(cams, model, pts, pose, basis, steps, fresh)
+        J = J_new if J_new is not None else J
+        assert J is not None
+        if it > 0:  # beyond 3 robust σ (the median |r| of the last inliers) are outliers
+            a = np.abs(r)
+            kept = a[keep]
+            mad = float(np.partition(kept, len(kept) // 2)[len(kept) // 2])
+            keep = a <= max(3.0 * 1.4826 * mad, 0.25)
         Jk = J[keep]
         try:
             N_inv = np.linalg.inv(Jk.T @ Jk)
@@ -303,7 +347,8 @@ def fit_ring(
         delta = -N_inv @ (Jk.T @ r[keep])
         axis = pose.axis + delta[3] * basis[0] + delta[4] * basis[1]
         pose = RingPose(pose.origin + delta[:3], axis / np.linalg.norm(axis))
-        basis = plane_basis(pose.axis)
+        if refresh_jacobian:
+            basis = plane_basis(pose.axis)
     dof = max(int(keep.sum()) - 5, 1)
     sigma2 = float(np.sum(r[keep] ** 2) / dof)
     inl = [int(np.sum(keep & (pts.camera == k))) for k in range(len(cams))]
