@@ -7,7 +7,8 @@ import json
 import os
 import platform
 import sys
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -118,6 +119,16 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     return data
 
 
+@dataclass(frozen=True)
+class StageEntry:
+    """One stage's entry for ``record_stages``: its artifacts, wall time and extra fields."""
+
+    stage: str
+    artifacts: tuple[str, ...]
+    wall_time_s: float
+    extra: Mapping[str, Any] | None = None
+
+
 def record_stage(
     run_dir: Path,
     stage: str,
@@ -133,7 +144,28 @@ def record_stage(
     """Add (or replace) one stage's entry in ``manifest.json``, atomically. With
     ``staging``, the artifacts are the staged ones: they are committed into the run folder
     together with the new manifest (``io.atomic.Staging.commit``)."""
-    names = list(artifacts)
+    return record_stages(
+        run_dir,
+        [StageEntry(stage, tuple(artifacts), wall_time_s, extra)],
+        scenario_name=scenario_name,
+        scenario_sha256=scenario_sha256,
+        seed=seed,
+        staging=staging,
+    )
+
+
+def record_stages(
+    run_dir: Path,
+    entries: Sequence[StageEntry],
+    *,
+    scenario_name: str,
+    scenario_sha256: str,
+    seed: int,
+    staging: Staging | None = None,
+) -> dict[str, Any]:
+    """``record_stage`` for several stages at once (``import`` writes the artifacts of
+    render, calibrate and simulate): every entry and, with ``staging``, every staged
+    artifact committed in one step."""
     manifest = read_manifest(run_dir)
     manifest.update(
         {
@@ -143,11 +175,14 @@ def record_stage(
             "versions": versions(),
         }
     )
-    manifest["stages"][stage] = {
-        "wall_time_s": round(wall_time_s, 3),
-        "artifacts": artifact_checksums(staging.out if staging else run_dir, names),
-        **(dict(extra) if extra else {}),
-    }
+    names: list[str] = []
+    for e in entries:
+        manifest["stages"][e.stage] = {
+            "wall_time_s": round(e.wall_time_s, 3),
+            "artifacts": artifact_checksums(staging.out if staging else run_dir, e.artifacts),
+            **(dict(e.extra) if e.extra else {}),
+        }
+        names += [n for n in e.artifacts if n not in names]
     text = (json.dumps(manifest, indent=2) + "\n").encode()
     if staging is None:
         atomic_write_bytes(run_dir / MANIFEST, text)

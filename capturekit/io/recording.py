@@ -20,6 +20,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from capturekit.errors import ArtifactError
+from capturekit.io.verify import guarded
 
 _DEFAULT_TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 
@@ -166,7 +167,9 @@ class Recording:
 
     def _messages(self, topics: list[str]) -> Iterator[tuple[str, Any]]:
         conns = [c for c in self._reader.connections if c.topic in topics]
-        for conn, _t, raw in self._reader.messages(connections=conns):
+        # A damaged bag (a record's length overwritten …) is one ArtifactError naming it.
+        messages = guarded(self._reader.messages(connections=conns), self.path, "recording")
+        for conn, _t, raw in messages:
             try:
                 yield conn.topic, self._reader.deserialize(raw, conn.msgtype)
             except Exception as exc:

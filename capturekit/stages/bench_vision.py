@@ -38,7 +38,7 @@ from capturekit.io.parquet import read_table
 from capturekit.io.published import read_published
 from capturekit.io.rosbag import read_stereo_frames
 from capturekit.io.verify import guarded
-from capturekit.stages._common import check_inputs, record_stage
+from capturekit.stages._common import check_inputs, record_stage, staging
 
 if TYPE_CHECKING:
     from capturekit.vision.interface import FrameInfo, VisionContext
@@ -191,32 +191,53 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
             len(pairs),
             recorded[-1].ms_per_pair,
         )
-    out_dir = ensure_run_folder(run_dir / BENCH_DIR)
-    paths = _write(out_dir, "vision", _recorded_markdown(recorded, len(pairs)), recorded)
     initial: list[AlgorithmScore] = []
     if config.initial_seeds > 0:
         initial = _initial_study(sc, calibration, frames, names, config.initial_seeds)
-        paths += _write(out_dir, "initial", _initial_markdown(sc, initial, frames), initial)
     sweep: list[BinScore] = []
     if config.sweep_viewpoints > 0:
         sweep = _sweep_study(
             sc, calibration, frames, names, config.sweep_viewpoints, config.sweep_seed
         )
-        paths += _write_sweep(out_dir, sweep, config.sweep_viewpoints, config.sweep_seed)
-    record_stage(
-        run_dir,
-        "bench_vision",
-        sc,
-        wall_time_s=time.perf_counter() - t_start,
-        artifacts=[p.relative_to(run_dir).as_posix() for p in paths],
-        extra={
-            "algorithms": list(names),
-            "initial_seeds": config.initial_seeds,
-            "sweep_viewpoints": config.sweep_viewpoints,
-            "sweep_seed": config.sweep_seed,
-        },
-    )
+    paths = _commit(config, names, (recorded, initial, sweep), (frames, len(pairs)), t_start)
     return BenchVisionResult(machine(), recorded, initial, paths, sweep)
+
+
+def _commit(
+    config: BenchVisionConfig,
+    names: tuple[str, ...],
+    studies: tuple[list[AlgorithmScore], list[AlgorithmScore], list[BinScore]],
+    frames_and_pairs: tuple[dict[str, np.ndarray], int],
+    t_start: float,
+) -> list[Path]:
+    """The studies' tables staged and committed with the stage's manifest entry in one
+    step (``io.atomic``); the paths they have in the run folder."""
+    sc, run_dir = config.scenario, config.run_dir
+    (recorded, initial, sweep), (frames, n_pairs) = studies, frames_and_pairs
+    with staging(run_dir, "bench_vision") as staged:
+        out_dir = staged.path(BENCH_DIR)
+        out_dir.mkdir()
+        files = _write(out_dir, "vision", _recorded_markdown(recorded, n_pairs), recorded)
+        if config.initial_seeds > 0:
+            files += _write(out_dir, "initial", _initial_markdown(sc, initial, frames), initial)
+        if config.sweep_viewpoints > 0:
+            files += _write_sweep(out_dir, sweep, config.sweep_viewpoints, config.sweep_seed)
+        artifacts = [f.relative_to(staged.out).as_posix() for f in files]
+        record_stage(
+            run_dir,
+            "bench_vision",
+            sc,
+            wall_time_s=time.perf_counter() - t_start,
+            artifacts=artifacts,
+            extra={
+                "algorithms": list(names),
+                "initial_seeds": config.initial_seeds,
+                "sweep_viewpoints": config.sweep_viewpoints,
+                "sweep_seed": config.sweep_seed,
+            },
+            staged=staged,
+        )
+    return [run_dir / a for a in artifacts]
 
 
 def _initial_study(

@@ -31,7 +31,7 @@ from capturekit.errors import CaptureKitError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import write_calibration
-from capturekit.stages._common import progress, record_stage, staging
+from capturekit.stages._common import progress, record_stage, refuse_imported, staging
 
 if TYPE_CHECKING:
     from capturekit.render.renderer import Renderer
@@ -140,6 +140,7 @@ def calibrate(config: CalibrateConfig) -> CalibrateResult:
     from capturekit.vision.calibration import calibration_errors, fit_stereo
 
     scenario, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    refuse_imported(run_dir, "calibrate")  # a recording's folder: nothing to calibrate over it
     t_start = time.perf_counter()
     cal, seed = scenario.calibration, scenario.seed
     camera = PinholeCamera.from_config(scenario.cameras)

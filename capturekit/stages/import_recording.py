@@ -39,7 +39,7 @@ from capturekit.core.spatial.frames import (
 )
 from capturekit.core.spatial.geometry import target_support_frames
 from capturekit.errors import ArtifactError
-from capturekit.io import catalog
+from capturekit.io import catalog, manifest
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.calibration import read_calibration, write_calibration
 from capturekit.io.parquet import write_table
@@ -53,7 +53,14 @@ from capturekit.io.recording import (
 from capturekit.io.ros_messages import camera_info_message, image_message
 from capturekit.io.rosbag import STEREO_TOPICS, add_stereo_topics, open_bag
 from capturekit.io.scenario_file import write_scenario
-from capturekit.stages._common import progress, record_stage
+from capturekit.stages._common import (
+    IMPORTED_KEY,
+    StageEntry,
+    Staging,
+    progress,
+    record_stages,
+    staging,
+)
 
 log = logging.getLogger(__name__)
 
@@ -211,9 +218,9 @@ def _check_image_size(config: ImportConfig, pair: RecordedPair) -> None:
 
 
 def _write_images_bag(
-    config: ImportConfig, rec: Recording, run_dir: Path, calib: StereoCalibration
+    config: ImportConfig, rec: Recording, path: Path, calib: StereoCalibration
 ) -> tuple[list[int], int]:
-    """The recording's stereo pairs as the run's images bag, with their camera_info:
+    """The recording's stereo pairs as an images bag at ``path``, with their camera_info:
     (the pairs' stamps in ns, the epoch: the first pair's stamp)."""
     P_left = np.hstack([calib.K_left, np.zeros((3, 1))])
     P_right = np.hstack(
@@ -230,7 +237,7 @@ def _write_images_bag(
         )
     epoch_ns = first.stamp_ns
     with (
-        open_bag(run_dir / IMAGES_BAG, epoch_ns) as bag,
+        open_bag(path, epoch_ns) as bag,
         progress(rec.count(config.topics.left), "import", "pair", config.quiet) as bar,
     ):
         add_stereo_topics(bag)
@@ -265,31 +272,35 @@ def _frames_meta(config: ImportConfig, stamps_ns: np.ndarray, epoch_utc: str) ->
 
 
 def _record_stages(
-    config: ImportConfig, run_dir: Path, pairs: int, wall: float, source: dict[str, str]
+    config: ImportConfig,
+    run_dir: Path,
+    pairs: int,
+    wall: float,
+    source: dict[str, str],
+    staged: Staging,
 ) -> None:
     """The artifacts are those of render, calibrate and simulate (the scenario alone), so
-    they are recorded as theirs, with where they came from: measure, bench vision and
-    report read them as such."""
-    sc = config.scenario
-    imported = {"imported_from": str(config.recording), "pairs": pairs}
-    record_stage(
+    they are recorded as theirs, with where they came from (``IMPORTED_KEY``: measure,
+    bench vision and report read them as such; ``capturekit run`` does not simulate over
+    them), and committed with the three entries in one step."""
+    imported = {IMPORTED_KEY: str(config.recording), "pairs": pairs}
+    record_stages(
         run_dir,
-        "render",
-        sc,
-        wall_time_s=wall,
-        artifacts=[IMAGES_BAG, FRAMES_PARQUET],
-        extra=imported,
-    )
-    record_stage(
-        run_dir, "calibrate", sc, wall_time_s=0.0, artifacts=[CALIBRATION_JSON], extra=source
-    )
-    record_stage(
-        run_dir, "simulate", sc, wall_time_s=0.0, artifacts=[SCENARIO_TOML], extra=imported
+        config.scenario,
+        [
+            StageEntry("render", (IMAGES_BAG, FRAMES_PARQUET), wall, imported),
+            StageEntry("calibrate", (CALIBRATION_JSON,), 0.0, source),
+            StageEntry("simulate", (SCENARIO_TOML,), 0.0, imported),
+        ],
+        staged=staged,
     )
 
 
 def import_recording(config: ImportConfig) -> ImportResult:
-    """Bring a stereo recording into a run folder: images, frames.parquet, calibration.json."""
+    """Bring a stereo recording into a run folder: images, frames.parquet, calibration.json.
+
+    The recording, its topics and the calibration are read before any work; the outputs
+    are staged and committed with their manifest entries in one step (``io.atomic``)."""
     sc = config.scenario
     t0 = time.perf_counter()
     with Recording(config.recording, config.topics) as rec:
@@ -300,17 +311,21 @@ def import_recording(config: ImportConfig) -> ImportResult:
                 f"{config.recording}: {config.topics.truth_pose}: fewer than 2 poses"
             )
         run_dir = ensure_run_folder(config.run_dir)
-        stamps, epoch_ns = _write_images_bag(config, rec, run_dir, calib)
-    epoch_utc = _iso(epoch_ns)
-    stamps_ns = np.asarray(stamps, dtype=np.int64)
-    columns = _frame_table(sc, stamps_ns, epoch_ns, poses)
-    meta = _frames_meta(config, stamps_ns, epoch_utc)
-    write_table(
-        run_dir / FRAMES_PARQUET, columns, frame_columns(), catalog.FRAMES_PARQUET.schema_id, meta
-    )
-    write_calibration(run_dir / CALIBRATION_JSON, calib, {"provenance": source})
-    write_scenario(run_dir / SCENARIO_TOML, sc)  # what report renders the scene with
-    wall = time.perf_counter() - t0
-    _record_stages(config, run_dir, int(stamps_ns.size), wall, source)
+        manifest.read_manifest(run_dir)  # a malformed manifest fails here, before any work
+        with staging(run_dir, "import") as staged:
+            stamps, epoch_ns = _write_images_bag(config, rec, staged.path(IMAGES_BAG), calib)
+            epoch_utc = _iso(epoch_ns)
+            stamps_ns = np.asarray(stamps, dtype=np.int64)
+            write_table(
+                staged.path(FRAMES_PARQUET),
+                _frame_table(sc, stamps_ns, epoch_ns, poses),
+                frame_columns(),
+                catalog.FRAMES_PARQUET.schema_id,
+                _frames_meta(config, stamps_ns, epoch_utc),
+            )
+            write_calibration(staged.path(CALIBRATION_JSON), calib, {"provenance": source})
+            write_scenario(staged.path(SCENARIO_TOML), sc)  # what report renders the scene with
+            wall = time.perf_counter() - t0
+            _record_stages(config, run_dir, int(stamps_ns.size), wall, source, staged)
     log.info("imported %d stereo pairs from %s", stamps_ns.size, config.recording)
     return ImportResult(run_dir, int(stamps_ns.size), bool(poses), epoch_utc, wall)

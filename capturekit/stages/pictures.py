@@ -39,7 +39,7 @@ from capturekit.io.parquet import read_table
 from capturekit.io.rosbag import StereoFrame, read_stereo_frames
 from capturekit.io.verify import guarded
 from capturekit.report.step_figures import EXACT_PICTURES, picture_path, write_step_pictures
-from capturekit.stages._common import check_inputs, record_stage
+from capturekit.stages._common import check_inputs, record_stage, staging
 from capturekit.vision.context import vision_context
 
 if TYPE_CHECKING:
@@ -160,28 +160,33 @@ def step_pictures(config: StepPicturesConfig) -> StepPicturesResult:
         f"The steps of Xu et al. 2010, Figs. 8–12: {sc.scenario.name}, frame {index} "
         f"(t = {pair.time_s:.2f} s), {side} camera"
     )
-    figures.mkdir(exist_ok=True)
-    exact = {"noisy": trace.noisy, "filtered": trace.filtered, "edges": trace.edges}
-    for name in EXACT_PICTURES:
-        write_png(picture_path(figures, name), exact[name])
-    drawn = write_step_pictures(trace, figures, side, heading)
-    written = (*(picture_path(figures, name) for name in EXACT_PICTURES), *drawn)
-
-    wall = time.perf_counter() - t0
-    record_stage(
-        run_dir,
-        "pictures",
-        sc,
-        wall_time_s=wall,
-        artifacts=[p.relative_to(run_dir).as_posix() for p in written],
-        extra={
-            "frame": index,
-            "side": side,
-            "status": "ok" if trace.recognised else "not_recognised",
-            "detail": trace.detail,
-            "hough_lines": len(trace.lines),
-        },
-    )
+    # The pictures are drawn into a staged figures folder that replaces the run's whole
+    # with the manifest entry (no stale support or features picture of an earlier frame).
+    with staging(run_dir, "pictures") as staged:
+        staged_figures = staged.path(FIGURES_DIR)
+        staged_figures.mkdir()
+        exact = {"noisy": trace.noisy, "filtered": trace.filtered, "edges": trace.edges}
+        for name in EXACT_PICTURES:
+            write_png(picture_path(staged_figures, name), exact[name])
+        drawn = write_step_pictures(trace, staged_figures, side, heading)
+        staged_paths = (*(picture_path(staged_figures, n) for n in EXACT_PICTURES), *drawn)
+        written = tuple(figures / p.name for p in staged_paths)
+        wall = time.perf_counter() - t0
+        record_stage(
+            run_dir,
+            "pictures",
+            sc,
+            wall_time_s=wall,
+            artifacts=[FIGURES_DIR],
+            extra={
+                "frame": index,
+                "side": side,
+                "status": "ok" if trace.recognised else "not_recognised",
+                "detail": trace.detail,
+                "hough_lines": len(trace.lines),
+            },
+            staged=staged,
+        )
     result = StepPicturesResult(
         run_dir,
         index,

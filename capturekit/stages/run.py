@@ -31,6 +31,7 @@ from capturekit.errors import ArtifactError, RunFolderError, ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder, recover_interrupted
 from capturekit.io.manifest import read_manifest, sha256_file, update_stage
+from capturekit.stages._common import imported_from
 
 log = logging.getLogger(__name__)
 
@@ -329,6 +330,25 @@ def json_ready(value: Any) -> Any:
 # ---- the mission ------------------------------------------------------------------------
 
 
+SIMULATING = ("simulate", "calibrate", "render", "replay")
+"""The stages that simulate the mission (and its cameras): not run on a run folder made by
+``capturekit import``, whose images, frames and calibration are a recording's."""
+
+
+def _imported(config: MissionConfig) -> str | None:
+    """The recording the run folder was imported from (None for a simulated run); a
+    RunFolderError where ``stages`` names a stage that would simulate over it."""
+    recording = imported_from(config.run_dir)
+    asked = [s for s in config.stages if s in SIMULATING]
+    if recording is not None and asked:
+        raise RunFolderError(
+            f"{config.run_dir}: imported from {recording} (capturekit import); stage "
+            f"{asked[0]} would simulate over the recording; run "
+            f"{', '.join(s for s in stage_names() if s not in SIMULATING)} on it"
+        )
+    return recording
+
+
 def run_mission(config: MissionConfig) -> MissionResult:
     """Run the stages that are out of date (all with ``force``), in order, then the report."""
     unknown = [s for s in config.stages if s not in stage_names()]
@@ -344,10 +364,15 @@ def run_mission(config: MissionConfig) -> MissionResult:
         log.warning("recovered %s, left by an interrupted stage", path)
     run_dir = ensure_run_folder(config.run_dir)
     config = replace(config, run_dir=run_dir)
+    recording = _imported(config)
     sums = _Checksums()
     outcomes: list[StageOutcome] = []
     for stage in STAGES:
         if config.stages and stage.name not in config.stages:
+            continue
+        if recording is not None and stage.name in SIMULATING:
+            log.info("%s: skipped (imported from %s)", stage.name, recording)
+            outcomes.append(StageOutcome(stage.name, False, f"imported from {recording}", 0.0))
             continue
         inputs = stage_inputs(stage, config, sums)
         reason = (

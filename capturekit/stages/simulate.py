@@ -19,7 +19,7 @@ from capturekit.io.parquet import TRUTH_SCHEMA, open_table, read_truth
 from capturekit.io.rosbag import open_truth_bag
 from capturekit.io.scenario_file import write_scenario
 from capturekit.io.urdf import robot_descriptions, write_urdf
-from capturekit.stages._common import Staging, progress, record_stage, staging
+from capturekit.stages._common import Staging, progress, record_stage, refuse_imported, staging
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +67,7 @@ def simulate(config: SimulateConfig) -> SimulateResult:
     from capturekit.sim.resources import check_resources
 
     scenario, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    refuse_imported(run_dir, "simulate")  # a recording's folder: nothing to simulate over it
     t_start = time.perf_counter()
     n_steps = round(scenario.simulation.duration_s * scenario.simulation.control_rate_hz)
     # Before any work. simulate itself streams (its memory is that of one block), but the

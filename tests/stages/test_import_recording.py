@@ -197,3 +197,35 @@ def test_bad_recordings_are_one_clear_error(measured, tmp_path):
     assert not (tmp_path / "x").exists()
     with pytest.raises(ArtifactError, match="no stereo pair"):
         import_recording(ImportConfig(sc, tmp_path / "y", recording, TOPICS, max_skew_ms=0.1))
+
+
+def test_run_on_an_imported_folder_does_not_simulate_over_it(measured, tmp_path):
+    """The manifest records the import (``imported_from``): ``capturekit run`` skips the
+    stages that simulate (simulate, calibrate, render, replay), runs the others on the
+    recording and leaves its artifacts as imported; asked for one of those stages, or
+    running it alone, is one clear error."""
+    from capturekit.errors import RunFolderError
+    from capturekit.io.manifest import sha256_file
+    from capturekit.stages.run import MissionConfig, run_mission
+    from capturekit.stages.simulate import SimulateConfig, simulate
+
+    sc, src, _ = measured
+    recording = tmp_path / "lab_ros2"
+    _write_ros2(recording, sc, src)
+    out = tmp_path / "imported"
+    import_recording(ImportConfig(sc, out, recording, TOPICS, max_skew_ms=0.5))
+    names = ("images/images_0.mcap", "frames.parquet", "calibration.json", "scenario.toml")
+    imported = {n: sha256_file(out / n) for n in names}
+    with pytest.raises(RunFolderError, match=r"imported from .*lab_ros2.*stage render would"):
+        run_mission(MissionConfig(sc, out, quiet=True, stages=("render", "measure")))
+    with pytest.raises(RunFolderError, match=r"imported from .*`capturekit simulate` would"):
+        simulate(SimulateConfig(sc, out, quiet=True))
+    result = run_mission(MissionConfig(sc, out, quiet=True, workers=1, initial_seeds=0))
+    outcomes = {o.name: o for o in result.outcomes}
+    for name in ("simulate", "calibrate", "render", "replay"):
+        assert not outcomes[name].ran and outcomes[name].reason == f"imported from {recording}"
+    assert all(outcomes[n].ran for n in ("measure", "pictures", "bench_vision", "report"))
+    assert {n: sha256_file(out / n) for n in names} == imported
+    assert not (out / "truth.parquet").exists() and not (out / "closed_loop.parquet").exists()
+    again = run_mission(MissionConfig(sc, out, quiet=True, workers=1, initial_seeds=0))
+    assert not any(o.ran for o in again.outcomes)
