@@ -137,7 +137,16 @@ def read_table(
         raise ArtifactError(f"{path}: not found") from None
     except (OSError, pa.ArrowException) as exc:
         raise ArtifactError(f"{path}: not a readable Parquet file ({exc})") from None
-    raw = table.schema.metadata or {}
+    meta = _schema_and_meta(path, table.schema, schema_name, specs)
+    return {name: table.column(name).to_numpy() for name in table.column_names}, meta
+
+
+def _schema_and_meta(
+    path: Path, schema: pa.Schema, schema_name: str, specs: Sequence[ColumnSpec] | None
+) -> dict[str, Any]:
+    """``read_table``'s checks on a table's schema alone: its schema id, its run metadata
+    (returned) and its columns and types."""
+    raw = schema.metadata or {}
     try:
         found = raw.get(b"capturekit.schema", b"").decode("utf-8")
     except UnicodeDecodeError:
@@ -152,16 +161,119 @@ def read_table(
         raise ArtifactError(f"{path}: metadata capturekit.meta: expected a JSON object")
     specs = _catalog_specs(schema_name) if specs is None else specs
     if specs:
-        check_columns(path, table.schema, specs)
-    return {name: table.column(name).to_numpy() for name in table.column_names}, meta
+        check_columns(path, schema, specs)
+    return meta
 
 
-def check_finite(path: Path, columns: Mapping[str, np.ndarray], names: Sequence[str]) -> None:
-    """ArtifactError naming the first of ``names`` with a NaN or infinite value."""
+def _parquet_file(path: Path) -> pq.ParquetFile:
+    try:
+        return pq.ParquetFile(path)
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: not found") from None
+    except (OSError, pa.ArrowException) as exc:
+        raise ArtifactError(f"{path}: not a readable Parquet file ({exc})") from None
+
+
+class ColumnTable(Mapping[str, np.ndarray]):
+    """A table's columns, each read from its file when first used (``open_columns``):
+    a reader of a long table holds only the columns it uses."""
+
+    def __init__(self, path: Path, names: Sequence[str]) -> None:
+        self.path = path
+        self._names = list(names)
+        self._read: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._read:
+            if name not in self._names:
+                raise KeyError(name)
+            try:
+                column = pq.read_table(self.path, columns=[name]).column(0)
+            except (OSError, pa.ArrowException) as exc:
+                raise ArtifactError(f"{self.path}: column {name!r} unreadable ({exc})") from None
+            self._read[name] = column.to_numpy()
+        return self._read[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names
+
+    @property
+    def columns_read(self) -> list[str]:
+        """The columns read so far, in the order first used."""
+        return list(self._read)
+
+
+def open_columns(
+    path: Path, schema_name: str, specs: Sequence[ColumnSpec] | None = None
+) -> tuple[ColumnTable, dict[str, Any]]:
+    """``read_table``, its columns read when first used: the schema, metadata and columns
+    are checked from the file's footer now, the values read on demand (``ColumnTable``)."""
+    pf = _parquet_file(path)
+    meta = _schema_and_meta(path, pf.schema_arrow, schema_name, specs)
+    return ColumnTable(path, pf.schema_arrow.names), meta
+
+
+def iter_row_groups(
+    path: Path,
+    schema_name: str,
+    specs: Sequence[ColumnSpec] | None = None,
+    columns: Sequence[str] | None = None,
+) -> tuple[Iterator[dict[str, np.ndarray]], dict[str, Any], int]:
+    """A table's row groups one at a time (of ``columns``, default all), its run metadata
+    and its row count: the schema checked as ``read_table`` checks it, the rows streamed
+    so that memory is that of one row group, not of the table."""
+    pf = _parquet_file(path)
+    meta = _schema_and_meta(path, pf.schema_arrow, schema_name, specs)
+    names = list(columns) if columns is not None else pf.schema_arrow.names
+
+    def groups() -> Iterator[dict[str, np.ndarray]]:
+        for k in range(pf.num_row_groups):
+            try:
+                table = pf.read_row_group(k, columns=names)
+            except (OSError, pa.ArrowException) as exc:
+                raise ArtifactError(f"{path}: row group {k} unreadable ({exc})") from None
+            yield {name: table.column(name).to_numpy() for name in names}
+
+    return groups(), meta, int(pf.metadata.num_rows)
+
+
+def read_truth_every(path: Path, step: int) -> tuple[TruthTrajectory, dict[str, Any], int]:
+    """Every ``step``-th row of ``truth.parquet`` from row 0 (the vision instants of a
+    run), its run metadata and its row count, read a row group at a time: the truth's
+    values checked finite as ``read_truth`` checks them, its memory that of the rows kept
+    and one row group."""
+    specs = TruthTrajectory.column_specs()
+    names = [s.name for s in specs]
+    groups, meta, n_rows = iter_row_groups(path, TRUTH_SCHEMA, specs, names)
+    kept: list[dict[str, np.ndarray]] = []
+    first = 0
+    for cols in groups:
+        rows = cols[names[0]].shape[0]
+        check_finite(path, cols, names, row_offset=first)
+        keep = np.arange(-first % step, rows, step)
+        kept.append({name: cols[name][keep] for name in names})
+        first += rows
+    columns = {
+        name: np.concatenate([k[name] for k in kept]) if kept else np.zeros(0) for name in names
+    }
+    return TruthTrajectory.from_columns(columns), meta, n_rows
+
+
+def check_finite(
+    path: Path, columns: Mapping[str, np.ndarray], names: Sequence[str], row_offset: int = 0
+) -> None:
+    """ArtifactError naming the first of ``names`` with a NaN or infinite value (rows
+    counted from ``row_offset``: the first row of a row group)."""
     for name in names:
         values = columns[name]
         if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
-            row = int(np.flatnonzero(~np.isfinite(values))[0])
+            row = row_offset + int(np.flatnonzero(~np.isfinite(values))[0])
             raise ArtifactError(f"{path}: column {name!r}: not finite at row {row}")
 
 

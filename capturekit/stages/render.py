@@ -6,11 +6,12 @@ import logging
 import os
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import overload
 
 import numpy as np
 
@@ -19,13 +20,18 @@ from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, T_r1_from_camera
 from capturekit.core.mission.tf_tree import camera_frame_id, tf_tree
 from capturekit.core.mission.truth import TruthTrajectory
-from capturekit.core.mission.vision_frames import frame_columns, scene_at, vision_rows
+from capturekit.core.mission.vision_frames import (
+    check_vision_times,
+    frame_columns,
+    scene_at,
+    vision_step,
+)
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.errors import ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import die_with_parent, ensure_run_folder, fault_point
 from capturekit.io.images import write_png
-from capturekit.io.parquet import read_truth, write_table
+from capturekit.io.parquet import read_truth_every, write_table
 from capturekit.io.ros_messages import camera_info_message, image_message
 from capturekit.io.rosbag import (
     STEREO_TOPICS,
@@ -36,7 +42,14 @@ from capturekit.io.rosbag import (
 )
 from capturekit.io.urdf import robot_descriptions
 from capturekit.render.worker import PairResult, init_worker, render_pair
-from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
+from capturekit.stages._common import (
+    Staging,
+    check_inputs,
+    progress,
+    record_stage,
+    refuse_imported,
+    staging,
+)
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +88,7 @@ def _init_child(scenario: Scenario, pooled: bool) -> None:
 
 
 def _pairs(
-    scenario: Scenario, states: list[SceneState], keep: set[int], workers: int
+    scenario: Scenario, states: Sequence[SceneState], keep: set[int], workers: int
 ) -> Iterator[PairResult]:
     """Rendered pairs in frame order; a bounded window of work in flight keeps memory flat."""
     if workers <= 1:
@@ -119,7 +132,7 @@ class _Frames:
 
     truth: TruthTrajectory
     rows: np.ndarray
-    states: list[SceneState]
+    states: Sequence[SceneState]
     stamps: np.ndarray
     cam: PinholeCamera
     P: dict[str, FloatArray]
@@ -127,17 +140,45 @@ class _Frames:
     workers: int
 
 
+class _Scenes(Sequence[SceneState]):
+    """The scene at each vision row, made when the renderer asks for it: memory does not
+    grow with the number of frames."""
+
+    def __init__(self, scenario: Scenario, truth: TruthTrajectory) -> None:
+        self._scenario, self._truth = scenario, truth
+
+    def __len__(self) -> int:
+        return self._truth.n_rows
+
+    @overload
+    def __getitem__(self, i: int) -> SceneState: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> list[SceneState]: ...
+
+    def __getitem__(self, i: int | slice) -> SceneState | list[SceneState]:
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        if not -len(self) <= i < len(self):
+            raise IndexError(i)
+        return scene_at(self._scenario, self._truth, i % len(self))
+
+
 def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     """Render the base stereo pair at the vision rate: images.bag, frames.parquet, PNGs."""
     sc, run_dir = config.scenario, ensure_run_folder(config.run_dir)
+    refuse_imported(run_dir, "render")  # a recording's folder: nothing to render over it
     check_inputs(run_dir, "render", (catalog.TRUTH_PARQUET.path,))
-    truth, meta = read_truth(catalog.TRUTH_PARQUET.under(run_dir))
+    # Only the vision rows of the truth, read a row group at a time (``read_truth_every``):
+    # render's memory does not grow with the mission's length at the control rate.
+    truth, meta, _ = read_truth_every(catalog.TRUTH_PARQUET.under(run_dir), vision_step(sc))
+    check_vision_times(sc, truth.time_s)
     if meta.get("scenario_sha256") not in (None, sc.digest()):
         log.warning(
             "truth.parquet was simulated from another scenario than the one given; "
             "rendering with the given one"
         )
-    rows = vision_rows(sc, truth)
+    rows = np.arange(truth.n_rows)  # the frames: every row read is a vision instant
     bad = [k for k in config.png_frames if not 0 <= k < rows.size]
     if bad:
         raise ScenarioError(f"--png: frame {bad[0]} out of range (0..{rows.size - 1})")
@@ -145,8 +186,8 @@ def render_images(config: RenderImagesConfig) -> RenderImagesResult:
     frames = _Frames(
         truth,
         rows,
-        [scene_at(sc, truth, int(r)) for r in rows],
-        np.round(truth.time_s[rows] * 1e9).astype(np.int64),
+        _Scenes(sc, truth),
+        np.round(truth.time_s * 1e9).astype(np.int64),
         cam,
         _stereo_projections(sc, cam.K),
         set(config.png_frames),

@@ -102,8 +102,9 @@ def test_vision_frames_matches_the_render_stage(mission_run, tmp_path):
     import pandas as pd
     from rosbags.rosbag2 import Reader
 
+    from capturekit.core.mission.vision_frames import vision_rows, vision_step
+    from capturekit.io.parquet import read_truth_every
     from capturekit.io.rosbag import STEREO_TOPICS
-    from capturekit.stages.render import vision_rows
     from capturekit.stages.simulate import SimulateConfig, simulate
 
     config, _ = mission_run
@@ -116,10 +117,12 @@ def test_vision_frames_matches_the_render_stage(mission_run, tmp_path):
         counts = {c.topic: c.msgcount for c in reader.connections}
     for image_topic, _info in STEREO_TOPICS.values():
         assert counts[image_topic] == n
-    # A duration off the vision grid: render's rows of that truth, without rendering.
+    # A duration off the vision grid: render's rows of that truth (it reads every
+    # vision_step-th row), without rendering.
     sc = short(1.3)
-    truth = simulate(SimulateConfig(sc, tmp_path / "off_grid", quiet=True)).truth
-    assert vision_frames(sc) == vision_rows(sc, truth).size
+    result = simulate(SimulateConfig(sc, tmp_path / "off_grid", quiet=True))
+    rendered, _, _ = read_truth_every(result.truth_path, vision_step(sc))
+    assert vision_frames(sc) == rendered.n_rows == vision_rows(sc, result.truth).size
 
 
 def test_same_scenario_and_seed_give_the_same_parquet_content(mission_run, tmp_path):

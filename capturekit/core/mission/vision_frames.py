@@ -14,18 +14,29 @@ from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.errors import ArtifactError, ScenarioError
 
 
-def vision_rows(scenario: Scenario, truth: TruthTrajectory) -> np.ndarray:
-    """Truth row of each vision instant: multiples of 1 / vision rate from t = 0."""
+def vision_step(scenario: Scenario) -> int:
+    """Control steps (truth rows) per vision instant: the control rate over the vision
+    rate, which must divide it."""
     rate, ctrl = scenario.vision.rate_hz, scenario.simulation.control_rate_hz
     per = ctrl / rate
     if abs(per - round(per)) > 1e-9:
         raise ScenarioError(
             f"vision.rate_hz: expected a divisor of simulation.control_rate_hz ({ctrl}), got {rate}"
         )
-    rows = np.arange(0, truth.n_rows, round(per))
-    expected = np.arange(rows.size) / rate
-    if rows.size == 0 or np.abs(truth.time_s[rows] - expected).max() > 1e-9:
+    return round(per)
+
+
+def check_vision_times(scenario: Scenario, times_s: np.ndarray) -> None:
+    """ArtifactError unless the times of the vision rows are k / vision rate from t = 0."""
+    expected = np.arange(times_s.size) / scenario.vision.rate_hz
+    if times_s.size == 0 or np.abs(times_s - expected).max() > 1e-9:
         raise ArtifactError("truth.parquet: rows are not on the control-rate grid from t = 0")
+
+
+def vision_rows(scenario: Scenario, truth: TruthTrajectory) -> np.ndarray:
+    """Truth row of each vision instant: multiples of 1 / vision rate from t = 0."""
+    rows = np.arange(0, truth.n_rows, vision_step(scenario))
+    check_vision_times(scenario, truth.time_s[rows])
     return rows
 
 
