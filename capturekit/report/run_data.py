@@ -1,13 +1,15 @@
 """A run folder's artifacts as the report reads them (``load_run``).
 
 What a stage did not produce is None (an empty mapping for the measurements' metadata):
-the report says so instead of failing.
+the report says so instead of failing. The tables are checked (schema, columns, types)
+when the run is loaded and their columns read when first used (``io.parquet.ColumnTable``):
+a report holds only the columns it draws, not the whole truth of a long mission.
 """
 
 from __future__ import annotations
 
 import csv
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +22,7 @@ from capturekit.errors import ArtifactError
 from capturekit.io import catalog
 from capturekit.io.events import read_events
 from capturekit.io.manifest import MANIFEST, read_manifest
-from capturekit.io.parquet import TRUTH_SCHEMA, read_table
+from capturekit.io.parquet import TRUTH_SCHEMA, ColumnTable, open_columns
 from capturekit.io.scenario_file import load_scenario
 
 CLOSED_LOOP_PARQUET = catalog.CLOSED_LOOP_PARQUET.path
@@ -28,6 +30,19 @@ CLOSED_LOOP_SCHEMA = catalog.CLOSED_LOOP_PARQUET.schema_id
 EVENTS_JSON = catalog.EVENTS_JSON.path
 FRAMES_SCHEMA = catalog.FRAMES_PARQUET.schema_id
 MEASUREMENTS_SCHEMA = catalog.MEASUREMENTS_PARQUET.schema_id
+INPUTS = (
+    catalog.SCENARIO_TOML,
+    catalog.CLOSED_LOOP_SCENARIO_TOML,
+    catalog.TRUTH_PARQUET,
+    catalog.FRAMES_PARQUET,
+    catalog.MEASUREMENTS_PARQUET,
+    catalog.CLOSED_LOOP_PARQUET,
+    catalog.EVENTS_JSON,
+    catalog.FIGURES_DIR,
+    catalog.BENCH_VISION_CSV,
+    catalog.BENCH_INITIAL_CSV,
+)
+"""The artifacts of a run folder a report reads, where they are."""
 
 
 @dataclass(frozen=True)
@@ -38,11 +53,11 @@ class RunData:
     label: str
     manifest: dict[str, Any]
     scenario: Scenario | None
-    truth: dict[str, np.ndarray] | None
-    frames: dict[str, np.ndarray] | None
-    measurements: dict[str, np.ndarray] | None
+    truth: Mapping[str, np.ndarray] | None
+    frames: Mapping[str, np.ndarray] | None
+    measurements: Mapping[str, np.ndarray] | None
     measurements_meta: dict[str, Any]
-    closed_loop: dict[str, np.ndarray] | None
+    closed_loop: Mapping[str, np.ndarray] | None
     events: MissionEvents | None
     bench_vision: list[dict[str, str]] | None
     bench_initial: list[dict[str, str]] | None
@@ -56,7 +71,7 @@ class RunData:
     def algorithm(self) -> str:
         return str(self.measurements_meta.get("algorithm", ""))
 
-    def states(self) -> dict[str, np.ndarray]:
+    def states(self) -> Mapping[str, np.ndarray]:
         """The table the scene is drawn from: the closed loop if it ran, else the truth,
         else the images' frames (a run folder of an imported recording)."""
         if self.closed_loop is not None:
@@ -68,7 +83,8 @@ class RunData:
         raise ArtifactError(f"{catalog.TRUTH_PARQUET.under(self.run_dir)}: not found")
 
 
-def _check_run_folder(run_dir: Path) -> None:
+def check_run_folder(run_dir: Path) -> None:
+    """ArtifactError unless ``run_dir`` is a run folder (a manifest or a truth table)."""
     if not run_dir.exists():
         raise ArtifactError(f"{run_dir}: run folder not found")
     if not run_dir.is_dir():
@@ -80,8 +96,8 @@ def _check_run_folder(run_dir: Path) -> None:
         )
 
 
-def _table(path: Path, schema: str) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
-    return read_table(path, schema) if path.exists() else None
+def _table(path: Path, schema: str) -> tuple[ColumnTable, dict[str, Any]] | None:
+    return open_columns(path, schema) if path.exists() else None
 
 
 def _csv_rows(path: Path) -> list[dict[str, str]] | None:
@@ -96,7 +112,7 @@ def _csv_rows(path: Path) -> list[dict[str, str]] | None:
 
 def load_run(run_dir: Path, scenario: Scenario | None = None, label: str | None = None) -> RunData:
     """Read a run folder's artifacts (the missing ones as None)."""
-    _check_run_folder(run_dir)
+    check_run_folder(run_dir)
     if scenario is None:
         # simulate's scenario (it matches truth.parquet); a folder replay alone wrote into
         # (a campaign run) has only the closed loop's

@@ -36,12 +36,14 @@ from capturekit.core.spatial.frames import FloatArray
 from capturekit.core.spatial.geometry import panel_root_y
 from capturekit.errors import ArtifactError
 from capturekit.io import catalog
+from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.published import read_published
 from capturekit.report.build import ExternalViews, Snapshot, build_report, snapshot_times
 from capturekit.report.compare import build_compare, run_labels
-from capturekit.report.folder import write_report_folder
-from capturekit.report.run_data import RunData, load_run
-from capturekit.stages._common import record_stage
+from capturekit.report.folder import ReportFiles, write_report_folder
+from capturekit.report.page import Page
+from capturekit.report.run_data import INPUTS, RunData, check_run_folder, load_run
+from capturekit.stages._common import check_inputs, record_stage, staging
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +59,9 @@ class ReportConfig:
     out_dir: Path | None = None  # default: the run folder's report folder (REPORT_DIR)
     animation_hz: float = 2.0  # rendered frames per simulated second
     animation_speedup: float = 10.0  # the GIF plays this many times faster than real time
+    # At most this many animation frames: a longer mission is drawn at a lower rate and
+    # played faster in proportion (the GIF's length and the report's memory stay bounded).
+    animation_max_frames: int = 400
     snapshot_size_px: tuple[int, int] = (800, 600)
     animation_size_px: tuple[int, int] = (480, 360)
     external_fov_deg: float = 40.0
@@ -133,7 +138,8 @@ def _render_views(config: ReportConfig, run: RunData, snaps: list[Snapshot]) -> 
         snap_cam = PinholeCamera(*config.snapshot_size_px, config.external_fov_deg)
         anim_cam = PinholeCamera(*config.animation_size_px, config.external_fov_deg)
         out: list[list[np.ndarray]] = []
-        anim_times = list(np.arange(0.0, times[-1] + 1e-9, 1.0 / config.animation_hz))
+        anim_hz = _animation_hz(config, float(times[-1]))
+        anim_times = list(np.arange(0.0, times[-1] + 1e-9, 1.0 / anim_hz))
         for cam, ts in ((snap_cam, [s.time_s for s in snaps]), (anim_cam, anim_times)):
             renderer = Renderer(sc, cam, ctx)
             T_view = external_viewpoint(
@@ -162,39 +168,65 @@ def _render_views(config: ReportConfig, run: RunData, snaps: list[Snapshot]) -> 
         tuple(out[1]),
         tuple(float(t) for t in anim_times),
         clean,
-        config.animation_hz,
-        config.animation_speedup,
+        anim_hz,
+        config.animation_speedup * config.animation_hz / anim_hz,
     )
+
+
+def _animation_hz(config: ReportConfig, end_s: float) -> float:
+    """The animation's frames per simulated second: ``animation_hz``, or lower where the
+    mission would need more than ``animation_max_frames`` frames."""
+    if end_s * config.animation_hz + 1 <= config.animation_max_frames:
+        return config.animation_hz
+    return (config.animation_max_frames - 1) / end_s
 
 
 # ---- the stage --------------------------------------------------------------------------
 
 
 def report(config: ReportConfig) -> ReportResult:
-    """Write the run's report into ``run_dir/report`` (or ``out_dir``)."""
+    """Write the run's report into ``run_dir/report`` (or ``out_dir``).
+
+    Before any work the run folder is checked (writable and recovered when the report goes
+    into it) and each input the run holds verified against the manifest
+    (``io.verify``); the report is built in the stage's staging folder and committed with
+    its manifest entry in one step (``io.atomic``)."""
     t0 = time.perf_counter()
-    run = load_run(config.run_dir, config.scenario)
+    run_dir = config.run_dir
+    check_run_folder(run_dir)
+    out_dir = config.out_dir or run_dir / REPORT_DIR
+    in_run = out_dir.resolve() == (run_dir / REPORT_DIR).resolve()
+    if in_run:
+        ensure_run_folder(run_dir)
+    check_inputs(run_dir, "report", [a.path for a in INPUTS if a.under(run_dir).exists()])
+    run = load_run(run_dir, config.scenario)
     if run.truth is None and run.closed_loop is None and run.frames is None:
         raise ArtifactError(
-            f"{catalog.TRUTH_PARQUET.under(config.run_dir)}: not found; "
+            f"{catalog.TRUTH_PARQUET.under(run_dir)}: not found; "
             "run `capturekit run` (or `capturekit simulate`) first"
         )
     published = read_published()
-    out_dir = config.out_dir or config.run_dir / REPORT_DIR
     # The truth, the closed loop or the frames are there (checked above): a scene to render.
     views = _render_views(config, run, snapshot_times(run, published))
-    files = write_report_folder(out_dir, lambda out: build_report(run, published, views, out))
+
+    def build(out: ReportFiles) -> Page:
+        return build_report(run, published, views, out)
+
+    if not in_run or run.scenario is None:
+        files = write_report_folder(out_dir, build)
+    else:
+        with staging(run_dir, "report") as staged:
+            files = write_report_folder(staged.path(REPORT_DIR), build)
+            record_stage(
+                run_dir,
+                "report",
+                run.scenario,
+                wall_time_s=time.perf_counter() - t0,
+                artifacts=[REPORT_DIR],
+                extra={"closed_loop": run.closed_loop is not None},
+                staged=staged,
+            )
     wall = time.perf_counter() - t0
-    if out_dir.resolve() == (config.run_dir / REPORT_DIR).resolve() and run.scenario is not None:
-        sc = run.scenario
-        record_stage(
-            config.run_dir,
-            "report",
-            sc,
-            wall_time_s=wall,
-            artifacts=[f"{out_dir.name}/{f}" for f in files],
-            extra={"closed_loop": run.closed_loop is not None},
-        )
     log.info("report: %d files in %.1f s -> %s", len(files), wall, out_dir / "index.html")
     return ReportResult(out_dir, tuple(files), run.closed_loop is not None, wall)
 

@@ -2,7 +2,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from capturekit.core.mission.truth import TruthTrajectory
+from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.errors import ArtifactError
 from capturekit.io.parquet import TRUTH_SCHEMA, read_table, read_truth, write_table, write_truth
 
@@ -63,3 +63,33 @@ def test_wrong_or_broken_files(tmp_path):
         read_truth(tmp_path / "other.parquet")
     cols, _ = read_table(tmp_path / "other.parquet", "other/1")
     assert list(cols) == ["a"]
+
+
+def test_open_columns_checks_now_and_reads_each_column_when_used(tmp_path):
+    """``open_columns``: the schema, metadata and columns are checked from the footer
+    when the table is opened; each column is read when first used, equal to
+    ``read_table``'s; a damaged column is one ArtifactError naming it."""
+    import pyarrow.parquet as pq
+
+    from capturekit.io.parquet import open_columns, read_table
+
+    specs = [ColumnSpec("a", "m", "x"), ColumnSpec("b", "", "y", "str")]
+    path = tmp_path / "t.parquet"
+    write_table(path, {"a": np.arange(3.0), "b": np.array(["p", "q", "r"])}, specs, "s/1", {"k": 2})
+    table, meta = open_columns(path, "s/1", specs)
+    assert meta == {"k": 2} and list(table) == ["a", "b"] and len(table) == 2
+    assert "a" in table and "c" not in table and table.columns_read == []
+    whole, _ = read_table(path, "s/1", specs)
+    np.testing.assert_array_equal(table["a"], whole["a"])
+    assert table.columns_read == ["a"]  # only what was used
+    assert table["b"].tolist() == whole["b"].tolist() == ["p", "q", "r"]
+    with pytest.raises(KeyError):
+        table["c"]
+    with pytest.raises(ArtifactError, match="missing column 'c'"):
+        open_columns(path, "s/1", [*specs, ColumnSpec("c", "", "z")])
+    with pytest.raises(ArtifactError, match="expected a other/1 table"):
+        open_columns(path, "other/1", specs)
+    later, _ = open_columns(path, "s/1", specs)
+    pq.write_table(pq.read_table(path).drop_columns(["b"]), path)  # changed since opened
+    with pytest.raises(ArtifactError, match=r"t.parquet: column 'b' unreadable"):
+        later["b"]

@@ -12,6 +12,7 @@ import pytest
 from capturekit.errors import ArtifactError
 from capturekit.io.manifest import read_manifest, sha256_file
 from capturekit.io.published import read_published
+from capturekit.io.verify import NO_VERIFY_ENV
 from capturekit.report.build import snapshot_times
 from capturekit.report.run_data import load_run
 from capturekit.stages.report import CompareConfig, ReportConfig, compare, report
@@ -130,9 +131,11 @@ def test_the_initial_state_table_against_the_paper_and_the_golden_numbers(missio
     assert "RMS error, subpixel, 3 draws" in table[0]
 
 
-def test_report_with_a_closed_loop(mission_copy):
+def test_report_with_a_closed_loop(mission_copy, monkeypatch):
     run = mission_copy.run_dir
     write_closed_loop(run, "cpc")
+    # A synthetic closed loop written over the replay's: not what the manifest recorded.
+    monkeypatch.setenv(NO_VERIFY_ENV, "1")
     result = report(ReportConfig(run, quiet=True))
     names = set(result.files)
     assert {
@@ -193,9 +196,10 @@ def test_compare_cpc_against_separated(mission_run, tmp_path):
         assert (result.out_dir / link).is_file(), link
 
 
-def test_a_broken_closed_loop_is_one_clear_error(mission_copy):
+def test_a_broken_closed_loop_is_one_clear_error(mission_copy, monkeypatch):
     run = mission_copy.run_dir
     write_closed_loop(run)
+    monkeypatch.setenv(NO_VERIFY_ENV, "1")  # its content checked, not its SHA-256
     from capturekit.io.parquet import read_table, write_table
     from tests.report.synthetic import SCHEMA, schema_columns
 
@@ -206,7 +210,37 @@ def test_a_broken_closed_loop_is_one_clear_error(mission_copy):
     with pytest.raises(ArtifactError, match="closed_loop.parquet: missing column 'err_attitude_y'"):
         report(ReportConfig(run, quiet=True))
     assert sha256_file(run / "report" / "index.html") == before  # the old report stays
-    assert not list(run.glob(".report.tmp-*"))
+    assert not list(run.glob(".report.tmp-*")) and not list(run.glob(".staging-*"))
+
+
+def test_a_closed_loop_written_over_the_recorded_one_is_refused(mission_copy):
+    """The report verifies its inputs: a closed_loop.parquet that is not the one replay
+    recorded is one clear error naming it, and the old report stays."""
+    run = mission_copy.run_dir
+    write_closed_loop(run)
+    before = sha256_file(run / "report" / "index.html")
+    with pytest.raises(ArtifactError, match="closed_loop.parquet: SHA-256 differs .* replay"):
+        report(ReportConfig(run, quiet=True))
+    assert sha256_file(run / "report" / "index.html") == before
+
+
+def test_a_long_mission_is_animated_in_at_most_the_frames_given(mission_copy):
+    """The animation's frames are bounded (``animation_max_frames``): a longer mission is
+    drawn at a lower rate and played faster in proportion, the GIF's frame time kept."""
+    from PIL import Image
+
+    from capturekit.stages.report import _animation_hz
+
+    config = ReportConfig(mission_copy.run_dir, quiet=True, animation_max_frames=4)
+    assert _animation_hz(config, 1.0) == 2.0  # 3 frames at 2 Hz: within the bound
+    assert _animation_hz(config, 3600.0) == pytest.approx(3 / 3600.0)
+    result = report(config)  # the closed loop is 2.9 s long: 6 frames at 2 Hz, 4 here
+    with Image.open(result.out_dir / "mission.gif") as gif:
+        assert gif.n_frames == 4
+        assert gif.info["duration"] == 50  # 1000 / (2 Hz × 10×)
+    md = result.markdown_path.read_text()
+    hz = 3 / 2.9
+    assert f"{hz:g} frames per simulated second, played {10 * 2 / hz:g}× faster" in md
 
 
 def test_not_a_run_folder(tmp_path):
