@@ -8,7 +8,8 @@ stamped at their image time, after the steps.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import contextlib
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,7 @@ from capturekit.io.rosbag import (
     TOPIC_JOINTS,
     TOPIC_TARGET_POSE,
     BagWriter,
-    write_bag,
+    open_bag,
     write_joints_and_tf,
     write_static_tf,
 )
@@ -152,6 +153,99 @@ def _write_thrusters(
     )
 
 
+class ClosedLoopBagStream:
+    """``closed_loop`` written as the loop runs (``open_closed_loop_bag``): the messages of
+    ``write_closed_loop_bag``, one block of the table's rows at a time; the vision
+    measurements, stamped at their image time, are written in stamp order at the end."""
+
+    def __init__(
+        self,
+        bag: BagWriter,
+        *,
+        n_thrusters: int,
+        gyro: bool,
+        vision_covariance: Callable[[np.ndarray], np.ndarray] | None = None,
+        gyro_variance_rad2_s2: float | None = None,
+        descriptions: Mapping[str, str] | None = None,
+    ) -> None:
+        self._bag = bag
+        self._n_thr, self._gyro = n_thrusters, gyro
+        self._vision_covariance = vision_covariance
+        self._gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
+        self._descriptions = descriptions
+        self._layout = _thruster_layout(n_thrusters)
+        self._vision: list[tuple[int, Any]] = []
+        self._started = False
+        _add_topics(bag, gyro)
+
+    def _start(self, first_ns: int, static_frames: list[StaticFrame]) -> None:
+        if not self._started:
+            write_static_tf(self._bag, first_ns, static_frames, self._descriptions)
+            self._started = True
+
+    def write(
+        self,
+        truth: TruthTrajectory,
+        table: Table,
+        tf_frames: dict[str, tuple[str, np.ndarray, np.ndarray]],
+        static_frames: list[StaticFrame],
+    ) -> None:
+        """The next rows of the table, their truth and TF frames (one pose per row); the
+        fixed frames and the robots' descriptions go with the first rows."""
+        bag = self._bag
+        mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
+        if mission_ns.size:
+            self._start(bag.stamp(int(mission_ns[0])), static_frames)
+        for i, t_ns in enumerate(mission_ns.tolist()):
+            ns = bag.stamp(t_ns)
+            _write_truth_poses(bag, ns, table, i)
+            est = _write_estimate(bag, ns, table, i)
+            measured = _vision_message(bag, table, i, self._vision_covariance)
+            if measured is not None:
+                self._vision.append(measured)  # written in stamp order at the end
+            _write_thrusters(bag, ns, table, i, self._layout, self._n_thr)
+            # The estimate as a frame beside the true r2, in the same /tf message.
+            extra = [transform_stamped(ns, "r1", "r2_est", *est)] if est is not None else []
+            if self._gyro:
+                gyro_rate = _col3(table, "gyro_rate", i)
+                bag.write(TOPIC_GYRO, ns, imu_rates(ns, "base", gyro_rate, self._gyro_var))
+            write_joints_and_tf(bag, ns, truth, i, tf_frames, extra)
+
+    def finish(self, static_frames: list[StaticFrame]) -> None:
+        """The vision measurements, in stamp order (and the fixed frames, if no row came)."""
+        self._start(self._bag.stamp(0), static_frames)
+        for ns, msg in sorted(self._vision, key=lambda v: v[0]):
+            self._bag.write(TOPIC_VISION_POSE, ns, msg)
+        self._vision.clear()
+
+
+@contextlib.contextmanager
+def open_closed_loop_bag(
+    path: Path,
+    static_frames: list[StaticFrame],
+    *,
+    n_thrusters: int,
+    gyro: bool,
+    vision_covariance: Callable[[np.ndarray], np.ndarray] | None = None,
+    gyro_variance_rad2_s2: float | None = None,
+    epoch_ns: int = 0,
+    descriptions: Mapping[str, str] | None = None,
+) -> Iterator[ClosedLoopBagStream]:
+    """A ``closed_loop`` bag written block by block (``ClosedLoopBagStream.write``),
+    appearing at ``path`` when complete (``write_closed_loop_bag`` for the arguments)."""
+    with open_bag(path, epoch_ns) as bag:
+        stream = ClosedLoopBagStream(
+            bag,
+            n_thrusters=n_thrusters,
+            gyro=gyro,
+            vision_covariance=vision_covariance,
+            gyro_variance_rad2_s2=gyro_variance_rad2_s2,
+            descriptions=descriptions,
+        )
+        yield stream
+        stream.finish(static_frames)
+
+
 def write_closed_loop_bag(
     path: Path,
     truth: TruthTrajectory,
@@ -177,32 +271,14 @@ def write_closed_loop_bag(
     ``/nav/error/position`` (m) and ``/nav/error/attitude`` (deg) the tracking errors of
     the estimate (``err_*``), for plots.
     """
-    mission_ns = np.round(np.asarray(table["time"], float) * 1e9).astype(np.int64)
-    gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
-    n_thr = sum(1 for k in table if k.startswith("thruster_on_ms_"))
-
-    def fill(bag: BagWriter) -> None:
-        gyro = "gyro_rate_x" in table
-        _add_topics(bag, gyro)
-        first = bag.stamp(int(mission_ns[0])) if mission_ns.size else bag.stamp(0)
-        write_static_tf(bag, first, static_frames, descriptions)
-        layout = _thruster_layout(n_thr)
-        vision: list[tuple[int, Any]] = []
-        for i, t_ns in enumerate(mission_ns.tolist()):
-            ns = bag.stamp(t_ns)
-            _write_truth_poses(bag, ns, table, i)
-            est = _write_estimate(bag, ns, table, i)
-            measured = _vision_message(bag, table, i, vision_covariance)
-            if measured is not None:
-                vision.append(measured)  # written in stamp order after the loop
-            _write_thrusters(bag, ns, table, i, layout, n_thr)
-            # The estimate as a frame beside the true r2, in the same /tf message.
-            extra = [transform_stamped(ns, "r1", "r2_est", *est)] if est is not None else []
-            if gyro:
-                gyro_rate = _col3(table, "gyro_rate", i)
-                bag.write(TOPIC_GYRO, ns, imu_rates(ns, "base", gyro_rate, gyro_var))
-            write_joints_and_tf(bag, ns, truth, i, tf_frames, extra)
-        for ns, msg in sorted(vision, key=lambda v: v[0]):
-            bag.write(TOPIC_VISION_POSE, ns, msg)
-
-    write_bag(path, fill, epoch_ns)
+    with open_closed_loop_bag(
+        path,
+        static_frames,
+        n_thrusters=sum(1 for k in table if k.startswith("thruster_on_ms_")),
+        gyro="gyro_rate_x" in table,
+        vision_covariance=vision_covariance,
+        gyro_variance_rad2_s2=gyro_variance_rad2_s2,
+        epoch_ns=epoch_ns,
+        descriptions=descriptions,
+    ) as stream:
+        stream.write(truth, table, tf_frames, static_frames)

@@ -16,10 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC
-from capturekit.core.gnc.navigation import vision_measurement_covariance
 from capturekit.core.mission.events import (
     EVENTS_SCHEMA,
     CaptureRecord,
@@ -33,8 +31,6 @@ from capturekit.core.mission.events import (
     record_from_dict,
 )
 from capturekit.core.mission.metrics import measurement_error, nees_summary, tracking_error
-from capturekit.core.mission.tf_tree import tf_tree
-from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.core.spatial.frames import (
     FloatArray,
     rotation_from_quat_wxyz,
@@ -43,12 +39,9 @@ from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.events import write_events
-from capturekit.io.parquet import write_table
-from capturekit.io.rosbag_closed_loop import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
-from capturekit.io.urdf import robot_descriptions
-from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
-from capturekit.stages._replay_table import closed_loop_columns, table_row
+from capturekit.stages._common import check_inputs, progress, record_stage, staging
+from capturekit.stages._replay_writer import open_closed_loop_writer
 
 log = logging.getLogger(__name__)
 
@@ -169,35 +162,9 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
     return _Loop(sim, gnc, source, holder)
 
 
-def _tabulate(
-    sc: Scenario, loop: _Loop, cols: dict[str, np.ndarray]
-) -> tuple[dict[str, np.ndarray], list[ColumnSpec], list[int], tuple[FloatArray, FloatArray]]:
-    """The closed-loop table's columns, one row per GNC record; the records' control steps and
-    their (estimate − truth) errors and NEES."""
-    step_s = 1.0 / sc.simulation.control_rate_hz
-    n_thr = loop.gnc.thrusters.count
-    rows, errs, nees = [], [], []
-    ks = []
-    hold = loop.sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
-    T_grasp = T_cap_from_grasp(sc.capture)
-    for rec in loop.gnc.records:
-        k = round(rec.time_s / step_s)
-        ks.append(k)
-        jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
-        row, err, ne = table_row(rec, cols, k, n_thr, step_s * 1e3, jc, T_grasp)
-        rows.append(row)
-        errs.append(err)
-        nees.append(ne[0])
-    specs = closed_loop_columns(n_thr)
-    table = {
-        s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)
-        for i, s in enumerate(specs)
-    }
-    return table, specs, ks, (np.array(errs), np.array(nees))
-
-
 def replay(config: ReplayConfig) -> ReplayResult:
     """Fly the closed loop and write closed_loop.parquet, closed_loop.bag, events.json."""
+    from capturekit.sim import engine  # dartpy: heavy, only here
     from capturekit.vision.algorithms import get_algorithm
 
     sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
@@ -210,19 +177,44 @@ def replay(config: ReplayConfig) -> ReplayResult:
     planner = config.planner or sc.capture.planner
     loop = _build_loop(config, sc, planner)
     n_steps = round(duration * sc.simulation.control_rate_hz)
-    try:
-        with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
-            result = loop.sim.run(progress=lambda k, n: bar.update(k - bar.n))
-    finally:
-        loop.source.close()
-    loop_wall = time.perf_counter() - t_start
-    cols = result.truth.to_columns()
-    table, specs, ks, errors = _tabulate(sc, loop, cols)
-    times = (loop_wall, duration)
-    events = _mission_events(config, sc, loop.gnc, table, errors, loop.holder, planner, times)
-    sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
     with staging(run_dir, "replay") as staged:
-        _write_outputs(config, sc0, sc, loop, staged, (table, specs, sub, events))
+        # Its own file: scenario.toml is simulate's and must keep matching truth.parquet
+        # after a replay with --set.
+        write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
+        # The table and the bag are written as the loop runs (``_replay_writer``): memory
+        # stays flat in the mission's length.
+        try:
+            with (
+                open_closed_loop_writer(
+                    (staged.path(CLOSED_LOOP_PARQUET), staged.path(CLOSED_LOOP_BAG)),
+                    sc,
+                    loop.gnc,
+                    loop.sim.joint_hold.setpoint_rad.tolist(),  # the arm's hold command
+                    _table_meta(config, sc0, sc, loop.gnc),
+                    loop.gnc.gyro.noise_variance_rad2_s2,
+                ) as writer,
+                progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar,
+            ):
+                loop.sim.run_streamed(
+                    writer.block,
+                    progress=lambda k, n: bar.update(k - bar.n),
+                    block_rows=engine.STREAM_BLOCK_ROWS,
+                )
+        finally:
+            loop.source.close()
+        loop_wall = time.perf_counter() - t_start - writer.wall_s
+        times = (loop_wall, duration)
+        events = _mission_events(
+            config,
+            sc,
+            loop.gnc,
+            writer.event_columns(),
+            writer.errors(),
+            loop.holder,
+            planner,
+            times,
+        )
+        write_events(staged.path(EVENTS_JSON), events)
         wall = time.perf_counter() - t_start
         record_stage(
             run_dir,
@@ -251,42 +243,19 @@ def _algorithm(config: ReplayConfig) -> str | None:
     return config.algorithm if config.sensing is Sensing.VISION else None
 
 
-def _write_outputs(
-    config: ReplayConfig,
-    sc0: Scenario,
-    sc: Scenario,
-    loop: _Loop,
-    staged: Staging,
-    outputs: tuple[dict[str, np.ndarray], list[ColumnSpec], TruthTrajectory, MissionEvents],
-) -> None:
-    """replay's artifacts into the staging folder: its resolved scenario (in its own file:
-    scenario.toml is simulate's and must keep matching truth.parquet after a replay with
-    --set), the table, the bag and the events."""
-    table, specs, sub, events = outputs
-    write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
-    meta = {
+def _table_meta(
+    config: ReplayConfig, sc0: Scenario, sc: Scenario, gnc: ClosedLoopGNC
+) -> dict[str, Any]:
+    """The run metadata of the closed-loop table."""
+    return {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc0.digest(),
         "seed": sc.seed,
         "sensing": config.sensing.value,
         "algorithm": _algorithm(config),
-        "latency_compensation": events.latency_compensation,
+        "latency_compensation": gnc.filter.config.latency_compensation,
         "epoch_utc": sc.simulation.epoch_utc,
     }
-    write_table(staged.path(CLOSED_LOOP_PARQUET), table, specs, CLOSED_LOOP_SCHEMA, meta)
-    dynamic, statics = tf_tree(sc, sub)
-    write_closed_loop_bag(
-        staged.path(CLOSED_LOOP_BAG),
-        sub,
-        table,
-        dynamic,
-        statics,
-        vision_covariance=lambda T: vision_measurement_covariance(sc.navigation, T),
-        gyro_variance_rad2_s2=loop.gnc.gyro.noise_variance_rad2_s2,
-        epoch_ns=sc.simulation.epoch_ns,
-        descriptions=robot_descriptions(sc),
-    )
-    write_events(staged.path(EVENTS_JSON), events)
 
 
 def _log_outcome(config: ReplayConfig, events: MissionEvents) -> None:
