@@ -156,3 +156,37 @@ def mcap_record_length(name: str, chunk: int = 1) -> Mutation:
 
 def add_file(name: str, data: bytes) -> Mutation:
     return write_bytes(name, data)
+
+
+def both(*mutations: Mutation) -> Mutation:
+    """The mutations one after the other."""
+
+    def mutate(run: Path) -> None:
+        for m in mutations:
+            m(run)
+
+    return mutate
+
+
+def events_with(key: str, value: object) -> Mutation:
+    """A valid events.json (a synthetic run's) with ``key`` set to ``value``."""
+
+    def mutate(run: Path) -> None:
+        from tests.core.mission.example_events import example_events
+
+        data = example_events("cpc", 19.0).to_dict()
+        data[key] = value
+        (run / "events.json").write_text(json.dumps(data))
+
+    return mutate
+
+
+def imported(folder: str = "imported") -> Mutation:
+    """``capturekit import`` of the run's images into ``run/folder``."""
+
+    def mutate(run: Path) -> None:
+        from tests.faults.conftest import import_into
+
+        import_into(run, folder)
+
+    return mutate

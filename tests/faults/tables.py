@@ -10,17 +10,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-from tests.faults.conftest import SHORT, run_cli, snapshot
-from tests.faults.test_bad_inputs import PARAMS
-from tests.faults.test_kill import MATRIX, consistent, kill_at
+from tests.faults.conftest import make_small_run, run_cli, snapshot
+from tests.faults.test_bad_inputs import PARAMS, command_line
+from tests.faults.test_kill import MATRIX, consistent, kill_at, rerun
 
 
 def _small_run(root: Path) -> Path:
-    run = root / "base"
-    for stage in ("simulate", "calibrate", "render", "measure"):
-        code, err = run_cli(stage, "--run", str(run), "--quiet", *SHORT)
-        assert code == 0, err
-    return run
+    return make_small_run(root / "base")
 
 
 def bad_inputs(base: Path, root: Path) -> None:
@@ -33,10 +29,7 @@ def bad_inputs(base: Path, root: Path) -> None:
         if case.mutate is not None:
             case.mutate(run)
         before = snapshot(run)
-        argv = [a.replace("@", f"{run}/") for a in case.argv]
-        if "--run" not in argv and argv[0] in ("measure", "render", "replay", "simulate"):
-            argv[1:1] = ["--run", str(run)]
-        code, err = run_cli(*(["--no-verify"] if no_verify else []), *argv)
+        code, err = run_cli(*command_line(case, run, no_verify))
         lines = err.strip().splitlines()
         msg = (lines[-1] if lines else "").replace(str(run), "RUN").replace("|", "/")[:110]
         same = snapshot(run) == before
@@ -48,17 +41,19 @@ def kills(base: Path, root: Path) -> None:
     print("| stage | SIGKILL at | staging left | after recovery | children alive | next run |")
     print("|---|---|---|---|---|---|")
     for k, param in enumerate(MATRIX):
-        stage, point, argv = param.values
-        run = root / f"kill{k}"
-        shutil.copytree(base, run)
-        r = kill_at(run, stage, point, argv)
-        code, _ = run_cli(argv[0], "--run", str(run), *argv[1:])
+        killed, point = param.values
+        copy = root / f"kill{k}"
+        shutil.copytree(base, copy)
+        r = kill_at(copy, killed, point)
+        run = r["run"]
+        assert isinstance(run, Path)
+        code, _ = rerun(copy, killed, run)
         consistent(run)
         print(
-            f"| {stage} | {point} | {r['leftovers']} | {r['outcome']}, artifacts = manifest "
-            f"| {len(r['children_alive'])} | exit {code} |"
+            f"| {killed.stage} | {point} | {r['leftovers']} | {r['outcome']}, artifacts = "
+            f"manifest | {len(r['children_alive'])} | exit {code} |"
         )
-        shutil.rmtree(run)
+        shutil.rmtree(copy)
 
 
 def main() -> None:

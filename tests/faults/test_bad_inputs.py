@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from tests.faults import mutations as mut
-from tests.faults.conftest import SHORT, run_cli, snapshot
+from tests.faults.conftest import IMPORT, SHORT, run_cli, snapshot
 
 CAL, FRAMES, TRUTH, MANIFEST = (
     "calibration.json",
@@ -22,6 +22,14 @@ CAL, FRAMES, TRUTH, MANIFEST = (
 MCAP = "images/images_0.mcap"
 MEASURE = ("measure", "-q", *SHORT)
 RENDER = ("render", "-q", *SHORT)
+PICTURES = ("pictures", "-q", *SHORT)
+BENCH = ("bench", "vision", "-q", "--run", "@", "--initial-seeds", "0", *SHORT)
+REPORT = ("report", "-q")
+MEASUREMENTS, EVENTS, CLOSED_LOOP = "measurements.parquet", "events.json", "closed_loop.parquet"
+IMPORTED = ("--run", "@imported", "-q")  # a new run folder for import
+SINGULAR_C = [[1, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1]]
+RUN_FIRST = ("measure", "render", "replay", "simulate", "calibrate", "pictures", "report")
+"""The commands given ``--run`` (the copy) where the case does not name its own."""
 
 
 @dataclass(frozen=True)
@@ -162,6 +170,86 @@ CASES: list[Case] = [
 ]
 
 
+def _staged_stage_cases() -> list[Case]:
+    """pictures, bench vision and report: their inputs checked before any work."""
+    return [
+        Case("pictures-manifest-truncated", mut.truncate(MANIFEST), PICTURES),
+        Case("pictures-frames-column-dropped", mut.drop_column(FRAMES, "stamp_ns"), PICTURES, True),
+        Case(  # frame 8: read past the damaged chunk
+            "pictures-images-record-length",
+            mut.mcap_record_length(MCAP),
+            (*PICTURES, "--frame", "8"),
+            True,
+        ),
+        Case(
+            "pictures-calibration-singular-C", mut.set_key(CAL, "C_R", SINGULAR_C), PICTURES, True
+        ),
+        Case("pictures-frame-out-of-range", None, (*PICTURES, "--frame", "99")),
+        Case("bench-vision-manifest-list", mut.write_bytes(MANIFEST, b"[]"), BENCH),
+        Case(
+            "bench-vision-frames-column-renamed",
+            mut.rename_column(FRAMES, "r1_r2_position_x"),
+            BENCH,
+            True,
+        ),
+        Case("bench-vision-images-truncated", mut.truncate(MCAP, 0.3), BENCH, True),
+        Case("bench-vision-calibration-nan", mut.write_bytes(CAL, b'{"C_L": NaN}'), BENCH, True),
+        Case("bench-vision-algorithm-unknown", None, (*BENCH, "--algorithm", "nope")),
+        Case("report-manifest-not-utf8", mut.write_bytes(MANIFEST, b"\xff"), REPORT),
+        Case(
+            "report-measurements-column-dropped",
+            mut.drop_column(MEASUREMENTS, "status"),
+            REPORT,
+            True,
+        ),
+        Case(
+            "report-measurements-meta-not-json",
+            mut.table_meta(MEASUREMENTS, b"capturekit.meta", b"{oops"),
+            REPORT,
+            True,
+        ),
+        Case("report-truth-truncated", mut.truncate(TRUTH), REPORT, True),
+        Case("report-scenario-not-toml", mut.write_bytes("scenario.toml", b"[[["), REPORT, True),
+        Case("report-figures-stray-file", mut.add_file("figures/extra.png", b"x"), REPORT),
+        Case("report-events-not-utf8", mut.write_bytes(EVENTS, b'{"\xff": 1}'), REPORT, True),
+        Case("report-events-string", mut.events_with("propellant_kg", "0.1"), REPORT, True),
+        Case("report-closed-loop-garbage", mut.write_bytes(CLOSED_LOOP, b"PAR1 no"), REPORT, True),
+        Case("report-run-folder-is-a-file", None, (*REPORT, "--run", "@calibration.json/sub")),
+    ]
+
+
+def _import_cases() -> list[Case]:
+    """import: the recording, its topics, the calibration and the run folder checked
+    before any work; a run folder made by import is not simulated over."""
+    recording, left = 1, 3  # positions in IMPORT
+    no_info = IMPORT[:6]
+    with_imported = mut.imported()
+    return [
+        Case(
+            "import-recording-missing", None, (*IMPORT[:recording], "@nope", *IMPORT[2:], *IMPORTED)
+        ),
+        Case(
+            "import-topic-missing", None, (*IMPORT[:left], "/nope", *IMPORT[left + 1 :], *IMPORTED)
+        ),
+        Case("import-no-calibration", None, (*no_info, *IMPORTED)),
+        Case(
+            "import-calibration-singular",
+            mut.set_key(CAL, "C_R", SINGULAR_C),
+            (*no_info, "--calibration", "@calibration.json", *IMPORTED),
+        ),
+        Case("import-recording-damaged", mut.mcap_record_length(MCAP), (*IMPORT, *IMPORTED)),
+        Case("import-run-folder-is-a-file", None, (*IMPORT, "--run", "@calibration.json/sub")),
+        Case(
+            "import-manifest-truncated",
+            mut.both(with_imported, mut.truncate("imported/manifest.json")),
+            (*IMPORT, *IMPORTED),
+        ),
+        Case("imported-simulate", with_imported, ("simulate", "-q", "--run", "@imported")),
+        Case("imported-calibrate", with_imported, ("calibrate", "-q", "--run", "@imported")),
+        Case("imported-render", with_imported, ("render", "-q", "--run", "@imported")),
+    ]
+
+
 def _scenario_cases() -> list[Case]:
     return [
         Case("scenario-missing", None, (*MEASURE, "--scenario", "no/such.toml")),
@@ -178,10 +266,18 @@ def _scenario_cases() -> list[Case]:
     ]
 
 
-CASES += _scenario_cases()
+CASES += _scenario_cases() + _staged_stage_cases() + _import_cases()
 PARAMS = [pytest.param(c, False, id=c.name) for c in CASES] + [
     pytest.param(c, True, id=f"{c.name}-no-verify") for c in CASES if c.no_verify
 ]
+
+
+def command_line(case: Case, run: Path, no_verify: bool) -> list[str]:
+    """The case's command on the copy ``run`` (``@`` in its arguments stands for it)."""
+    argv = [a.replace("@", f"{run}/") for a in case.argv]
+    if "--run" not in argv and argv[0] in RUN_FIRST:
+        argv[1:1] = ["--run", str(run)]
+    return [*(["--no-verify"] if no_verify else []), *argv]
 
 
 @pytest.mark.parametrize(("case", "no_verify"), PARAMS)
@@ -191,10 +287,7 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(
     if case.mutate is not None:
         case.mutate(run_copy)
     before = snapshot(run_copy)
-    argv = [a.replace("@", f"{run_copy}/") for a in case.argv]
-    if "--run" not in argv and argv[0] in ("measure", "render", "replay", "simulate"):
-        argv[1:1] = ["--run", str(run_copy)]
-    code, err = run_cli(*(["--no-verify"] if no_verify else []), *argv)
+    code, err = run_cli(*command_line(case, run_copy, no_verify))
     lines = err.strip().splitlines()
     assert code == 2, err
     assert len(lines) == 1 and lines[0].startswith("capturekit: error: "), err
