@@ -97,6 +97,15 @@ class BagWriter:
         conn, msgtype = self._connections[topic]
         self._writer.write(conn, ns, TYPESTORE.serialize_cdr(msg, msgtype))
 
+    def serialize(self, topic: str, msg: Any) -> bytes:
+        """``msg`` as ``write`` stores it on ``topic`` (CDR): a writer that holds messages
+        back holds these few bytes, not the message objects."""
+        return bytes(TYPESTORE.serialize_cdr(msg, self._connections[topic][1]))
+
+    def write_serialized(self, topic: str, ns: int, data: bytes) -> None:
+        """A message ``serialize`` gave, written on ``topic`` at ``ns``."""
+        self._writer.write(self._connections[topic][0], ns, data)
+
 
 @contextlib.contextmanager
 def open_bag(path: Path, epoch_ns: int = 0) -> Iterator[BagWriter]:

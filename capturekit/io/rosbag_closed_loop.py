@@ -174,7 +174,7 @@ class ClosedLoopBagStream:
         self._gyro_var = 0.0 if gyro_variance_rad2_s2 is None else float(gyro_variance_rad2_s2)
         self._descriptions = descriptions
         self._layout = _thruster_layout(n_thrusters)
-        self._vision: list[tuple[int, Any]] = []
+        self._vision: list[tuple[int, bytes]] = []
         self._started = False
         _add_topics(bag, gyro)
 
@@ -201,8 +201,8 @@ class ClosedLoopBagStream:
             _write_truth_poses(bag, ns, table, i)
             est = _write_estimate(bag, ns, table, i)
             measured = _vision_message(bag, table, i, self._vision_covariance)
-            if measured is not None:
-                self._vision.append(measured)  # written in stamp order at the end
+            if measured is not None:  # written in stamp order at the end, kept serialized
+                self._vision.append((measured[0], bag.serialize(TOPIC_VISION_POSE, measured[1])))
             _write_thrusters(bag, ns, table, i, self._layout, self._n_thr)
             # The estimate as a frame beside the true r2, in the same /tf message.
             extra = [transform_stamped(ns, "r1", "r2_est", *est)] if est is not None else []
@@ -214,8 +214,8 @@ class ClosedLoopBagStream:
     def finish(self, static_frames: list[StaticFrame]) -> None:
         """The vision measurements, in stamp order (and the fixed frames, if no row came)."""
         self._start(self._bag.stamp(0), static_frames)
-        for ns, msg in sorted(self._vision, key=lambda v: v[0]):
-            self._bag.write(TOPIC_VISION_POSE, ns, msg)
+        for ns, data in sorted(self._vision, key=lambda v: v[0]):
+            self._bag.write_serialized(TOPIC_VISION_POSE, ns, data)
         self._vision.clear()
 
 

@@ -69,8 +69,8 @@ class ClosedLoopWriter:
         self._T_grasp = T_cap_from_grasp(scenario.capture)
         self._first_row = 0
         self._kept: dict[str, list[np.ndarray]] = {name: [] for name in EVENT_COLUMNS}
-        self._err: list[FloatArray] = []
-        self._nees: list[float] = []
+        self._err: list[FloatArray] = []  # a (rows, 6) array per block
+        self._nees: list[FloatArray] = []
         self.wall_s = 0.0  # time spent writing, apart from the loop's
 
     def block(self, truth: TruthTrajectory) -> None:
@@ -83,16 +83,18 @@ class ClosedLoopWriter:
             count += 1
         cols = truth.to_columns()
         n_thr = self._gnc.thrusters.count
-        rows, ks = [], []
+        rows, ks, errs, nees = [], [], [], []
         for rec in records[:count]:
             k = round(rec.time_s / self._step_s) - first
             jc = rec.joint_command.tolist() if rec.joint_command is not None else self._hold
             row, err, ne = table_row(rec, cols, k, n_thr, self._step_s * 1e3, jc, self._T_grasp)
             rows.append(row)
             ks.append(k)
-            self._err.append(err)
-            self._nees.append(float(ne[0]))
+            errs.append(err)
+            nees.append(float(ne[0]))
         del records[:count]  # written: the loop's memory stays that of one block
+        self._err.append(np.array(errs).reshape(-1, 6))
+        self._nees.append(np.array(nees, dtype=float))
         self._first_row += n
         if rows:
             table = table_columns(rows, self.specs)
@@ -113,7 +115,9 @@ class ClosedLoopWriter:
 
     def errors(self) -> tuple[FloatArray, FloatArray]:
         """Each row's pose error (n, 6) and NEES (n,)."""
-        return np.array(self._err).reshape(-1, 6), np.array(self._nees)
+        return np.concatenate([np.zeros((0, 6)), *self._err]), np.concatenate(
+            [np.zeros(0), *self._nees]
+        )
 
 
 def _empty_truth() -> TruthTrajectory:

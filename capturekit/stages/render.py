@@ -130,8 +130,8 @@ class _Frames:
     """What render draws: the truth rows at the vision rate, their scenes and stamps, the
     camera and its rectified projections, the PNG frames and the render processes."""
 
-    truth: TruthTrajectory
-    rows: np.ndarray
+    truth: TruthTrajectory  # the truth's rows at the vision instants, one per frame
+    rows: np.ndarray  # 0 … frames − 1
     states: Sequence[SceneState]
     stamps: np.ndarray
     cam: PinholeCamera
@@ -212,8 +212,8 @@ def _render(
     )
     _write_images_bag(config, frames, staged)
     wall = time.perf_counter() - t0
-    columns = {k: v[rows] for k, v in truth.to_columns().items()}
-    columns.update(frame=np.arange(rows.size), stamp_ns=stamps, time=truth.time_s[rows])
+    columns: dict[str, np.ndarray] = dict(truth.to_columns())  # each row a frame: no copy
+    columns.update(frame=np.arange(rows.size), stamp_ns=stamps, time=truth.time_s)
     write_table(
         staged.path(FRAMES_PARQUET),
         columns,
@@ -256,11 +256,10 @@ def _write_images_bag(config: RenderImagesConfig, frames: _Frames, staged: Stagi
     """images.bag (the stereo pairs, their camera_info and the TF tree) and the PNGs of
     ``frames.keep``, rendered by ``frames.workers`` processes, into ``staged``."""
     sc, cam, P, stamps, states = config.scenario, frames.cam, frames.P, frames.stamps, frames.states
-    truth, rows, keep, workers, K = frames.truth, frames.rows, frames.keep, frames.workers, cam.K
-    # The TF tree at each image, so that the images bag alone shows the scene.
-    tf_dynamic, tf_static = tf_tree(
-        sc, TruthTrajectory.from_columns({k: v[rows] for k, v in truth.to_columns().items()})
-    )
+    truth, keep, workers, K = frames.truth, frames.keep, frames.workers, cam.K
+    # The TF tree at each image (every row of frames.truth), so that the images bag alone
+    # shows the scene.
+    tf_dynamic, tf_static = tf_tree(sc, truth)
     with (
         open_bag(staged.path(IMAGES_BAG), sc.simulation.epoch_ns) as bag,
         progress(len(states), "render", "pair", config.quiet) as bar,

@@ -70,9 +70,10 @@ def simulate(config: SimulateConfig) -> SimulateResult:
     refuse_imported(run_dir, "simulate")  # a recording's folder: nothing to simulate over it
     t_start = time.perf_counter()
     n_steps = round(scenario.simulation.duration_s * scenario.simulation.control_rate_hz)
-    # Before any work. simulate itself streams (its memory is that of one block), but the
-    # stages after it read the truth whole (render, the report): the run must fit in memory
-    # as the unstreamed simulation held it, and its files on the disk.
+    # Before any work. simulate streams (its memory is that of one block), and so do render
+    # and replay; the report reads the truth's columns it draws. The guard still sizes the
+    # run as the unstreamed simulation held it (a deliberately conservative bound: it
+    # refuses the 18 million steps of 3600 s at 5000 Hz), and its files on the disk.
     check_resources(n_steps)
     check_disk(run_dir, n_steps)
     with staging(run_dir, "simulate") as staged:
