@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from capturekit.core.arm.capture import T_cap_from_grasp
 from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC
@@ -34,8 +32,6 @@ from capturekit.core.mission.events import (
     record_from_dict,
 )
 from capturekit.core.mission.metrics import measurement_error, nees_summary, tracking_error
-from capturekit.core.mission.tf_tree import tf_tree
-from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.core.spatial.frames import (
     FloatArray,
     rotation_from_quat_wxyz,
@@ -44,12 +40,9 @@ from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.events import write_events
-from capturekit.io.parquet import write_table
-from capturekit.io.rosbag_closed_loop import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
-from capturekit.io.urdf import robot_descriptions
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
-from capturekit.stages._replay_table import closed_loop_columns, closed_loop_table, wrist_rows
+from capturekit.stages._replay_writer import open_closed_loop_writer
 
 log = logging.getLogger(__name__)
 
@@ -195,29 +188,6 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
     return _Loop(sim, gnc, source, hooks, gyro)
 
 
-def _tabulate(
-    sc: Scenario, loop: _Loop, cols: dict[str, np.ndarray]
-) -> tuple[dict[str, np.ndarray], list[ColumnSpec], list[int], tuple[FloatArray, FloatArray]]:
-    """The closed-loop table's columns, one row per GNC record; the records' control steps and
-    their (estimate − truth) errors and NEES."""
-    step_s = 1.0 / sc.simulation.control_rate_hz
-    n_thr = loop.gnc.thrusters.count
-    records = loop.gnc.records
-    ks = [round(rec.time_s / step_s) for rec in records]
-    hold = loop.sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
-    T_grasp = T_cap_from_grasp(sc.capture)
-    wrist_sensor = loop.hooks.wrist if loop.hooks is not None else None
-    wrist = wrist_rows(
-        wrist_sensor.log() if wrist_sensor is not None else None,
-        np.array([rec.time_s for rec in records]),
-        step_s,
-    )
-    table, err, nees = closed_loop_table(
-        records, cols, ks, n_thr, step_s * 1e3, hold, T_grasp, wrist
-    )
-    return table, closed_loop_columns(n_thr), ks, (err, nees)
-
-
 def replay(config: ReplayConfig) -> ReplayResult:
     """Fly the closed loop and write closed_loop.parquet, closed_loop.bag, events.json."""
     from capturekit.vision.algorithms import get_algorithm
@@ -231,31 +201,23 @@ def replay(config: ReplayConfig) -> ReplayResult:
     t_start = time.perf_counter()
     planner = config.planner or sc.capture.planner
     loop = _build_loop(config, sc, planner)
-    n_steps = round(duration * sc.simulation.control_rate_hz)
-    step_s = 1.0 / sc.simulation.control_rate_hz
-    marks: list[tuple[float, float]] = []  # (simulated s, wall s of the loop)
-
-    def on_progress(k: int, n: int) -> None:
-        marks.append((k * step_s, time.perf_counter()))
-        bar.update(k - bar.n)
-
-    try:
-        # The vision processes started with the loop's set-up; the loop starts once they are
-        # ready (their start is the stage's, not the loop's).
-        vision_start_s = loop.source.wait_ready() if hasattr(loop.source, "wait_ready") else 0.0
-        with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
-            result = loop.sim.run(progress=on_progress)
-    finally:
-        loop.source.close()
-    loop_wall = time.perf_counter() - t_start
-    marks = [(t, w - marks[0][1]) for t, w in marks]  # the first mark: the loop's first step
-    cols = result.truth.to_columns()
-    table, specs, ks, errors = _tabulate(sc, loop, cols)
-    times = (loop_wall, duration)
-    events = _mission_events(config, sc, loop.gnc, table, errors, loop.hooks, planner, times)
-    sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
     with staging(run_dir, "replay") as staged:
-        _write_outputs(config, sc0, sc, loop, staged, (table, specs, sub, events))
+        # Its own file: scenario.toml is simulate's and must keep matching truth.parquet
+        # after a replay with --set.
+        write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
+        result, writer, marks, vision_start_s = _fly(config, sc0, sc, loop, staged)
+        times = (time.perf_counter() - t_start - writer.wall_s, duration)
+        events = _mission_events(
+            config,
+            sc,
+            loop.gnc,
+            writer.event_columns(),
+            writer.errors(),
+            loop.hooks,
+            planner,
+            times,
+        )
+        write_events(staged.path(EVENTS_JSON), events)
         wall = time.perf_counter() - t_start
         record_stage(
             run_dir,
@@ -281,67 +243,69 @@ def replay(config: ReplayConfig) -> ReplayResult:
         run_dir,
         events,
         wall,
-        loop_wall_s=result.wall_time_s,
+        loop_wall_s=result.wall_time_s - writer.wall_s,
         approach_wall_s=_wall_at(marks, events.reached_desired_pose_s),
         vision_wait_s=getattr(loop.source, "wait_s", None),
         vision_start_wait_s=vision_start_s if config.sensing is Sensing.VISION else None,
     )
 
 
+def _fly(
+    config: ReplayConfig, sc0: Scenario, sc: Scenario, loop: _Loop, staged: Staging
+) -> tuple[Any, Any, list[tuple[float, float]], float]:
+    """The loop flown, its table and bag written into ``staged`` as it runs
+    (``_replay_writer``: memory flat in the mission's length): the run, the writer, the
+    loop's progress marks (simulated s, wall s from its first step) and the wait for the
+    vision processes to start."""
+    from capturekit.sim import engine  # dartpy: heavy, only here
+
+    n_steps = round(sc.simulation.duration_s * sc.simulation.control_rate_hz)
+    step_s = 1.0 / sc.simulation.control_rate_hz
+    marks: list[tuple[float, float]] = []
+    try:
+        # The vision processes started with the loop's set-up; the loop starts once they
+        # are ready (their start is the stage's, not the loop's).
+        vision_start_s = loop.source.wait_ready() if hasattr(loop.source, "wait_ready") else 0.0
+        with (
+            open_closed_loop_writer(
+                (staged.path(CLOSED_LOOP_PARQUET), staged.path(CLOSED_LOOP_BAG)),
+                sc,
+                loop,
+                _table_meta(config, sc0, sc, loop.gnc),
+            ) as writer,
+            progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar,
+        ):
+
+            def on_progress(k: int, n: int) -> None:
+                marks.append((k * step_s, time.perf_counter()))
+                bar.update(k - bar.n)
+
+            result = loop.sim.run_streamed(
+                writer.block, progress=on_progress, block_rows=engine.STREAM_BLOCK_ROWS
+            )
+    finally:
+        loop.source.close()
+    marks = [(t, w - marks[0][1]) for t, w in marks] if marks else []
+    return result, writer, marks, vision_start_s
+
+
 def _algorithm(config: ReplayConfig) -> str | None:
     return config.algorithm if config.sensing is Sensing.VISION else None
 
 
-def _write_outputs(
-    config: ReplayConfig,
-    sc0: Scenario,
-    sc: Scenario,
-    loop: _Loop,
-    staged: Staging,
-    outputs: tuple[dict[str, np.ndarray], list[ColumnSpec], TruthTrajectory, MissionEvents],
-) -> None:
-    """replay's artifacts into the staging folder: its resolved scenario (in its own file:
-    scenario.toml is simulate's and must keep matching truth.parquet after a replay with
-    --set), the table, the bag and the events."""
-    table, specs, sub, events = outputs
-    write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
-    meta = {
+def _table_meta(
+    config: ReplayConfig, sc0: Scenario, sc: Scenario, gnc: ClosedLoopGNC
+) -> dict[str, Any]:
+    """The run metadata of the closed-loop table."""
+    return {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc0.digest(),
         "seed": sc.seed,
         "sensing": config.sensing.value,
         "algorithm": _algorithm(config),
-        "latency_compensation": events.latency_compensation,
+        "latency_compensation": gnc.filter.config.latency_compensation,
         "epoch_utc": sc.simulation.epoch_utc,
     }
-    write_table(staged.path(CLOSED_LOOP_PARQUET), table, specs, CLOSED_LOOP_SCHEMA, meta)
-    dynamic, statics = tf_tree(sc, sub)
-    write_closed_loop_bag(
-        staged.path(CLOSED_LOOP_BAG),
-        sub,
-        table,
-        dynamic,
-        statics,
-        vision_covariance=_fused_covariance(loop.gnc),
-        gyro_variance_rad2_s2=loop.gyro.noise_variance_rad2_s2,
-        epoch_ns=sc.simulation.epoch_ns,
-        descriptions=robot_descriptions(sc),
-    )
-    write_events(staged.path(EVENTS_JSON), events)
-
-
-def _fused_covariance(gnc: ClosedLoopGNC) -> Callable[[int, FloatArray], FloatArray]:
-    """The R the filter gave the measurement of table row i (its own covariance, or the
-    configured model's: ``RelativeNavigationFilter.measurement_covariance``)."""
-    records = gnc.records
-
-    def R(i: int, T_r1_from_r2: FloatArray) -> FloatArray:
-        a = records[i].arrival
-        return gnc.filter.measurement_covariance(
-            T_r1_from_r2, a.covariance if a is not None else None
-        )
-
-    return R
 
 
 def _log_outcome(config: ReplayConfig, events: MissionEvents) -> None:
