@@ -175,3 +175,15 @@ def test_the_numpy_generator_is_the_previous_images(scenario):
     got = noisy_image(r, sc, state, 3, 1)
     want = add_noise(r.render_state(state, "base_right"), sc.noise, frame_rng(sc.seed, 3, 1))
     np.testing.assert_array_equal(got, want)
+
+
+def test_a_distorted_camera_gets_the_noise_after_its_lens():
+    """With lens distortion the image is resampled on the CPU, uploaded and given the same
+    per-pixel noise: still the numpy twin's, bit for bit."""
+    sc = load_scenario(None, ["cameras.distortion=[-0.08, 0.02, 0.001, -0.0005, 0.0]"])
+    r = Renderer(sc)
+    state = initial_state(sc)
+    clean = r.render_state(state, "base_left")
+    got = r.render_state_noisy(state, "base_left", sc.noise, (sc.seed, 2, 0))
+    r.release()
+    np.testing.assert_array_equal(got, counter_noise(clean, sc.noise, sc.seed, 2, 0))
