@@ -66,7 +66,7 @@ class VisionSource(DelayedSource):
         self.algorithm_name = algorithm
         self.workers = workers
         self.measure_ms: list[float] = []
-        self.wait_s = 0.0  # wall time the loop waited for vision results
+        self.wait_s = 0.0  # wall time the loop waited for vision (rendering, measuring)
         self._pipeline = pipeline
         if pipeline is None and workers >= 1:
             self._pipeline = VisionPipeline(sc, calibration, algorithm, workers)
@@ -97,7 +97,10 @@ class VisionSource(DelayedSource):
             return self._pipeline.submit(s)
         from capturekit.render.worker import render_pair
 
-        return render_pair(s.frame, self.scene(s), False)
+        t0 = time.perf_counter()
+        pair = render_pair(s.frame, self.scene(s), False)
+        self.wait_s += time.perf_counter() - t0  # in this process the loop waits for it all
+        return pair
 
     def _resolve(self, s: VisionSample, job: Any) -> Arrival:
         t0 = time.perf_counter()
