@@ -252,6 +252,28 @@ def _measure_main(
 
 # ---- the loop's side -------------------------------------------------------------------
 
+# What a vision process imports before it is set up: preloaded once by the fork server.
+_PRELOAD = [
+    "capturekit.stages._vision_pipeline",
+    "capturekit.render.renderer",
+    "capturekit.vision.algorithms",
+    "capturekit.vision.context",
+]
+
+
+def _context() -> Any:
+    """The processes' start method: a fork server that has imported the modules they need
+    (a process then starts in ~0.2 s instead of importing numpy, scipy, OpenGL and OpenCV
+    itself, 1–2 s each; the server starts once per Python process), else spawn. Nothing
+    of the loop's process is forked: the server is a fresh interpreter."""
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return get_context("spawn")
+    ctx = get_context("forkserver")
+    ctx.set_forkserver_preload(_PRELOAD)
+    return ctx
+
 
 class VisionPipeline:
     """Render workers and the measuring process of the module doc.
@@ -270,7 +292,7 @@ class VisionPipeline:
         in_flight = math.ceil(vis.latency_s * vis.rate_hz - 1e-9) + 2
         self.ring, self._shm = ImageRing.create(2 * in_flight, cams.height_px, cams.width_px)
         self.workers = workers
-        ctx = get_context("spawn")
+        ctx = _context()
         jobs = [ctx.Pipe(duplex=False) for _ in range(workers)]  # (read, write)
         rendered = [ctx.Pipe(duplex=False) for _ in range(workers)]
         self._results, results_w = ctx.Pipe(duplex=False)
