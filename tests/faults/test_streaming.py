@@ -174,3 +174,22 @@ def test_replay_streams_the_table_and_bag_of_the_whole_run(tmp_path, monkeypatch
     )
     bag = "closed_loop/closed_loop_0.mcap"
     assert (tmp_path / bag).read_bytes() == (tmp_path / "streamed" / bag).read_bytes()
+
+
+@pytest.mark.slow
+def test_peak_memory_of_the_stages_after_simulate_is_flat(tmp_path) -> None:
+    """render, replay (``--sensing truth``) and report on missions of 300 s and 600 s at
+    200 Hz (both longer than one streamed block): each stage's peak RSS on the longer
+    within 15 % of the shorter's (``python -m tests.faults.bench_rss`` prints the table)."""
+    pytest.importorskip("dartpy")
+    pytest.importorskip("moderngl")
+    from tests.faults.bench_rss import stage_peak_rss_mb
+
+    peaks: dict[str, list[float]] = {}
+    for duration_s in (300.0, 600.0):
+        run = tmp_path / f"run{duration_s:g}"
+        for stage in ("simulate", "render", "replay", "report"):
+            own, _, _ = stage_peak_rss_mb(stage, duration_s, run)
+            peaks.setdefault(stage, []).append(own)
+    for stage, (short_mb, long_mb) in peaks.items():
+        assert long_mb < 1.15 * short_mb, (stage, short_mb, long_mb)
