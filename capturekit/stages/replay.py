@@ -243,7 +243,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
         run_dir,
         events,
         wall,
-        loop_wall_s=result.wall_time_s - writer.wall_s,
+        loop_wall_s=result.wall_time_s,
         approach_wall_s=_wall_at(marks, events.reached_desired_pose_s),
         vision_wait_s=getattr(loop.source, "wait_s", None),
         vision_start_wait_s=vision_start_s if config.sensing is Sensing.VISION else None,
