@@ -64,18 +64,12 @@ class SimulateResult:
 def simulate(config: SimulateConfig) -> SimulateResult:
     """Run the ground-truth approach and write truth.parquet, truth.bag and the manifest."""
     from capturekit.sim.engine import STREAM_BLOCK_ROWS, Simulator  # dartpy: heavy, only here
-    from capturekit.sim.resources import check_resources
 
     scenario, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     refuse_imported(run_dir, "simulate")  # a recording's folder: nothing to simulate over it
     t_start = time.perf_counter()
     n_steps = round(scenario.simulation.duration_s * scenario.simulation.control_rate_hz)
-    # Before any work. simulate streams (its memory is that of one block), and so do render
-    # and replay; the report reads the truth's columns it draws. The guard still sizes the
-    # run as the unstreamed simulation held it (a deliberately conservative bound: it
-    # refuses the 18 million steps of 3600 s at 5000 Hz), and its files on the disk.
-    check_resources(n_steps)
-    check_disk(run_dir, n_steps)
+    check_run_fits(run_dir, n_steps)
     with staging(run_dir, "simulate") as staged:
         return _simulate(config, Simulator(scenario), n_steps, STREAM_BLOCK_ROWS, t_start, staged)
 
@@ -144,6 +138,18 @@ def _simulate(
 BYTES_PER_STEP_ON_DISK = 1_700
 """truth.parquet and truth.bag per control step. Measured: the folder of a 600 s run at
 200 Hz (120,000 steps) holds 190 MB (``du -sh``)."""
+
+
+def check_run_fits(run_dir: Path, n_steps: int) -> None:
+    """ScenarioError before any work where ``n_steps`` would not fit in memory or on disk."""
+    from capturekit.sim.engine import STREAM_BLOCK_ROWS
+    from capturekit.sim.resources import check_resources
+
+    # simulate streams, so its memory is that of one block of rows whatever the mission's
+    # length (render and replay stream too; the report reads only the truth's columns it
+    # draws): the memory guard sizes one block, the disk guard the whole run.
+    check_resources(min(n_steps, STREAM_BLOCK_ROWS))
+    check_disk(run_dir, n_steps)
 
 
 def check_disk(run_dir: Path, n_steps: int) -> None:

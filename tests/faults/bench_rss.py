@@ -1,5 +1,6 @@
-"""Peak RSS of the stages against mission length at 200 Hz:
-``python -m tests.faults.bench_rss [--stages simulate,render,replay,report] 75 600 3600``
+"""Peak RSS of the stages against mission length at 200 Hz (or ``--rate HZ``):
+``python -m tests.faults.bench_rss [--stages simulate,render,replay,report] [--rate HZ]
+75 600 3600``
 prints one row per duration and stage (each command in its own process, one run folder
 per duration: simulate, then render of its truth, then the closed loop of the same length
 with ``--sensing truth`` (the ideal measurements: the cameras in the loop would render and
@@ -31,10 +32,11 @@ sys.exit(code)
 STAGES = ("simulate", "render", "replay", "report")
 
 
-def _argv(stage: str, duration_s: float, run_dir: Path) -> list[str]:
+def _argv(stage: str, duration_s: float, run_dir: Path, rate_hz: float = 200.0) -> list[str]:
     run = ["--run", str(run_dir), "-q"]
     if stage == "simulate":
-        return ["simulate", *run, "--set", f"simulation.duration_s={duration_s}"]
+        rate = ["--set", f"simulation.control_rate_hz={rate_hz:g}"]
+        return ["simulate", *run, "--set", f"simulation.duration_s={duration_s}", *rate]
     if stage == "render":
         return ["render", *run, "--set", f"simulation.duration_s={duration_s}"]
     if stage == "replay":
@@ -53,12 +55,14 @@ def _argv(stage: str, duration_s: float, run_dir: Path) -> list[str]:
     raise ValueError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}")
 
 
-def stage_peak_rss_mb(stage: str, duration_s: float, run_dir: Path) -> tuple[float, float, float]:
+def stage_peak_rss_mb(
+    stage: str, duration_s: float, run_dir: Path, rate_hz: float = 200.0
+) -> tuple[float, float, float]:
     """Peak RSS (MB) of the stage's process and of its largest child process, and its
     wall time (s), for one command on ``run_dir`` (a mission of ``duration_s``)."""
     t0 = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-c", _CHILD, *_argv(stage, duration_s, run_dir)],
+        [sys.executable, "-c", _CHILD, *_argv(stage, duration_s, run_dir, rate_hz)],
         capture_output=True,
         text=True,
         check=False,
@@ -82,6 +86,13 @@ def main() -> None:
         k = args.index("--stages")
         stages = tuple(args[k + 1].split(","))
         del args[k : k + 2]
+    rate_hz = 200.0
+    if "--rate" in args:
+        k = args.index("--rate")
+        rate_hz = float(args[k + 1])
+        del args[k : k + 2]
+        if set(stages) - {"simulate"}:
+            raise SystemExit("--rate sets simulate's control rate; give --stages simulate")
     durations = [float(a) for a in args] or [75.0, 600.0]
     print("| duration (s) | steps | stage | peak RSS (MB) | largest child (MB) | wall (s) |")
     print("|---|---|---|---|---|---|")
@@ -89,12 +100,13 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             run = Path(tmp) / "run"
             for stage in stages:
-                own, child, wall = stage_peak_rss_mb(stage, d, run)
+                own, child, wall = stage_peak_rss_mb(stage, d, run, rate_hz)
                 # Only render has children worth the name: its render workers (the others
                 # fork short-lived helpers, e.g. ``uname``, whose peak is the parent's).
                 kids = f"{child:.0f}" if stage == "render" else "—"
                 print(
-                    f"| {d:g} | {round(d * 200):,} | {stage} | {own:.0f} | {kids} | {wall:.0f} |",
+                    f"| {d:g} | {round(d * rate_hz):,} | {stage} | {own:.0f} | {kids} "
+                    f"| {wall:.0f} |",
                     flush=True,
                 )
 

@@ -150,16 +150,9 @@ CASES: list[Case] = [
     Case("usage-bad-choice", None, ("replay", "--sensing", "psychic")),
     Case("png-out-of-range", None, (*RENDER, "--png", "0,999")),
     Case(
-        "simulate-too-many-steps",
+        "set-rate-out-of-range",
         None,
-        (
-            "simulate",
-            "-q",
-            "--set",
-            "simulation.duration_s=3600",
-            "--set",
-            "simulation.control_rate_hz=5000",
-        ),
+        ("simulate", "-q", "--set", "simulation.control_rate_hz=50000"),
     ),
     Case("run-folder-is-a-file", None, ("measure", "-q", "--run", "@calibration.json/sub")),
     Case(

@@ -71,3 +71,24 @@ def test_resource_guard_refuses_absurd_step_counts() -> None:
     check_resources(720_000, available=23 * 10**9)  # 3600 s at 200 Hz: fits
     with pytest.raises(ScenarioError, match="simulation.duration_s × simulation.control_rate"):
         check_resources(18_000_000, available=23 * 10**9)  # 3600 s at 5000 Hz
+
+
+def test_simulate_guards_size_memory_by_block_and_disk_by_run(tmp_path, monkeypatch) -> None:
+    """simulate streams: 3600 s at 5000 Hz needs one block of memory, but 30 GB of disk."""
+    pytest.importorskip("dartpy")
+    import shutil
+    from collections import namedtuple
+
+    from capturekit.sim import resources
+    from capturekit.stages import simulate as stage
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda _p: usage(10**12, 0, 20 * 10**9))
+    with pytest.raises(ScenarioError, match=r"18,000,000 control steps write about 30\.6 GB"):
+        stage.check_disk(tmp_path, 18_000_000)
+    monkeypatch.setattr(shutil, "disk_usage", lambda _p: usage(10**12, 0, 40 * 10**9))
+    stage.check_disk(tmp_path, 18_000_000)
+    monkeypatch.setattr(resources, "available_memory_bytes", lambda: 2 * 10**9)
+    stage.check_run_fits(tmp_path, 18_000_000)  # one block of rows: fits in 2 GB
+    with pytest.raises(ScenarioError, match="need about"):
+        resources.check_resources(18_000_000)  # the unstreamed run would not
