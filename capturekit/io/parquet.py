@@ -203,6 +203,18 @@ class ColumnTable(Mapping[str, np.ndarray]):
     def __contains__(self, name: object) -> bool:
         return name in self._names
 
+    def head(self, rows: int = 1) -> dict[str, np.ndarray]:
+        """The table's first ``rows`` rows of every column, read without the rest of the
+        file (a reader of one row of a long table keeps its memory flat)."""
+        try:
+            batches = pq.ParquetFile(self.path).iter_batches(batch_size=rows)
+            batch = next(batches, None)
+        except (OSError, pa.ArrowException) as exc:
+            raise ArtifactError(f"{self.path}: first rows unreadable ({exc})") from None
+        if batch is None:
+            return {name: np.empty(0) for name in self._names}
+        return {name: batch.column(name).to_numpy(zero_copy_only=False) for name in self._names}
+
     @property
     def columns_read(self) -> list[str]:
         """The columns read so far, in the order first used."""

@@ -37,6 +37,7 @@ from capturekit.core.spatial.geometry import panel_root_y
 from capturekit.errors import ArtifactError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
+from capturekit.io.parquet import ColumnTable
 from capturekit.io.published import read_published
 from capturekit.report.build import ExternalViews, Snapshot, build_report, snapshot_times
 from capturekit.report.compare import build_compare, run_labels
@@ -154,9 +155,11 @@ def _render_views(config: ReportConfig, run: RunData, snaps: list[Snapshot]) -> 
         first = run.frames if run.frames is not None else run.truth
         clean = None
         if first is not None:
+            # Row 0 alone: the truth of a 3600 s run is 720,000 rows
+            row0 = first.head(1) if isinstance(first, ColumnTable) else first
             clean = quantize(
                 Renderer(sc, None, ctx).render_state(
-                    scene_state_from_columns(sc, first, 0), "base_left"
+                    scene_state_from_columns(sc, row0, 0), "base_left"
                 )
             )
     finally:

@@ -93,3 +93,28 @@ def test_open_columns_checks_now_and_reads_each_column_when_used(tmp_path):
     pq.write_table(pq.read_table(path).drop_columns(["b"]), path)  # changed since opened
     with pytest.raises(ArtifactError, match=r"t.parquet: column 'b' unreadable"):
         later["b"]
+
+
+def test_column_table_head_reads_the_first_rows_only(tmp_path):
+    """``ColumnTable.head``: the first rows of every column, equal to the whole table's,
+    without reading (or caching) any whole column."""
+    from capturekit.io.parquet import open_columns
+
+    specs = [ColumnSpec("a", "m", "x"), ColumnSpec("b", "", "y", "str")]
+    path = tmp_path / "t.parquet"
+    n = 50_000
+    cols = {"a": np.arange(n, dtype=float), "b": np.array([f"r{k}" for k in range(n)])}
+    write_table(path, cols, specs, "s/1")
+    table, _ = open_columns(path, "s/1", specs)
+    for rows in (1, 3):
+        head = table.head(rows)
+        assert list(head) == ["a", "b"]
+        np.testing.assert_array_equal(head["a"], cols["a"][:rows])
+        assert head["b"].tolist() == cols["b"][:rows].tolist()
+    assert table.columns_read == []
+    empty = tmp_path / "e.parquet"
+    write_table(empty, {"a": np.zeros(0), "b": np.array([], dtype=str)}, specs, "s/1")
+    assert {k: len(v) for k, v in open_columns(empty, "s/1", specs)[0].head().items()} == {
+        "a": 0,
+        "b": 0,
+    }
