@@ -1,19 +1,25 @@
 """Autonomous acquisition: the support found anywhere in an image, without the operator's
 reference points (``vision.acquisition = "auto"``).
 
-The support is a frame of bright bars around a dark triangular opening. Each image is
-median-filtered and thresholded (Otsu, and a lower threshold for a dimly lit support);
-every hole of the bright regions whose outline is a triangle is a candidate opening. Its
-three sides, fitted to the hole's boundary, are the inner lines; each outer line is its
-inner line moved out by the bar's width measured across the bar in the mask. Which side
-is the right edge (Q1–Q2, at the panel) is not decided here: each candidate opening gives
-three hypotheses, one per side, with the upper and lower edges ordered by image row as in
-the paper's recognition. The algorithms refine each hypothesis and keep one only if its
-pose passes the model's checks (``algorithms.pose_from_corners``).
+The support is a frame of bright bars around a triangular opening. Each image is
+median-filtered and thresholded three ways: Otsu, halfway between the background and Otsu
+(a dimly lit support), and Otsu on the white top-hat, the image less its morphological
+opening by a square wider than any bar, which keeps thin bright structures and drops large
+ones (the bus behind the support). Every hole of the bright regions is a candidate opening:
+its convex outline, reduced to a polygon of three to six sides, where the sides beyond three
+are edges of what is seen through or in front of the opening (the bus near the apex). Each
+three of its sides whose triangle holds the outline give an opening; its sides, fitted to
+the hole's boundary, are the inner lines, and each outer line is its inner line moved out
+by the bar's width measured across the bar in the mask. Which side is the right edge
+(Q1–Q2, at the panel) is not decided here: each opening gives three hypotheses, one per
+side, with the upper and lower edges ordered by image row as in the paper's recognition.
+The algorithms start model fits from them and keep a pose only if it passes the model's
+checks (``subpixel``, ``verify``).
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import cv2
@@ -22,7 +28,13 @@ import numpy as np
 from capturekit.vision.steps import Line
 
 MIN_HOLE_AREA_PX = 40.0
-MAX_HOLES = 3  # per image, largest first (each gives one triangle, or four of a quadrilateral)
+MAX_HOLES = 8  # per image, largest first (each gives one triangle or more)
+MAX_SIDES = 6
+# A triangle of three of the outline's sides must cover the outline: at least this much of
+# its area is the hole (the rest is hidden by what cuts the opening).
+MIN_COVER = 0.45
+TOPHAT_PX = 41  # wider than the bars at the closest range (~20 px at 1.6 m)
+_WIDTH_STEPS = np.arange(1, 81) * 0.5  # px outwards, where the bar's width is read
 
 
 @dataclass(frozen=True)
@@ -41,7 +53,10 @@ def _threshold_masks(image: np.ndarray) -> list[np.ndarray]:
     background = float(np.median(med))
     low = background + 0.5 * (otsu - background)
     _, mask_low = cv2.threshold(med, low, 255, cv2.THRESH_BINARY)
-    return [mask, mask_low]
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (TOPHAT_PX, TOPHAT_PX))
+    tophat = cv2.morphologyEx(med, cv2.MORPH_TOPHAT, kernel)
+    _, mask_thin = cv2.threshold(tophat, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return [mask, mask_low, mask_thin]
 
 
 def _side_line(contour: np.ndarray, a: np.ndarray, b: np.ndarray) -> Line | None:
@@ -56,9 +71,7 @@ def _side_line(contour: np.ndarray, a: np.ndarray, b: np.ndarray) -> Line | None
     if len(pts) < 4:
         return None
     vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
-    # The boundary runs on the bar's first pixels: the edge is half a pixel into the hole.
-    line = Line.through(np.array([x0, y0], float), np.array([vx, vy], float))
-    return line
+    return Line.through(np.array([x0, y0], float), np.array([vx, vy], float))
 
 
 def _bar_width(
@@ -66,98 +79,140 @@ def _bar_width(
 ) -> float:
     """Median run of bright pixels outward (``out``) from side a → b, in px."""
     h, w = mask.shape
-    runs = []
-    for s in np.linspace(0.3, 0.7, 7):
-        p = a + s * (b - a)
-        p = p - line.signed_distance(p[None])[0] * line.n  # on the fitted line
-        run = 0
-        for k in range(1, 80):
-            q = p + k * 0.5 * out
-            x, y = round(q[0]), round(q[1])
-            if not (0 <= x < w and 0 <= y < h) or mask[y, x] == 0:
-                break
-            run = k
-        runs.append(run * 0.5)
-    return float(np.median(runs))
+    s = np.linspace(0.3, 0.7, 7)[:, None]
+    p = a + s * (b - a)
+    p = p - line.signed_distance(p)[:, None] * line.n  # on the fitted line
+    q = p[:, None, :] + _WIDTH_STEPS[None, :, None] * out  # (7, steps, 2)
+    x, y = np.rint(q[..., 0]).astype(int), np.rint(q[..., 1]).astype(int)
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    bright = np.zeros(x.shape, bool)
+    bright[inside] = mask[y[inside], x[inside]] > 0
+    # The run ends at the first dark (or outside) step.
+    first_dark = np.where((~bright).any(axis=1), np.argmin(bright, axis=1), bright.shape[1])
+    return 0.5 * float(np.sort(first_dark)[len(first_dark) // 2])  # the median of 7
 
 
 def _intersection(a: Line, b: Line) -> np.ndarray | None:
-    A = np.vstack([a.n, b.n])
-    if abs(float(np.linalg.det(A))) < 1e-6:
+    det = float(a.n[0] * b.n[1] - a.n[1] * b.n[0])
+    if abs(det) < 1e-6:
         return None
-    return np.linalg.solve(A, np.array([a.c, b.c]))
+    return np.array([(a.c * b.n[1] - b.c * a.n[1]) / det, (a.n[0] * b.c - b.n[0] * a.c) / det])
+
+
+def _holes(mask: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """(area, boundary points) of the mask's holes of at least ``MIN_HOLE_AREA_PX``."""
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    if hierarchy is None:
+        return []
+    out = []
+    for c, (_, _, _, parent) in zip(contours, hierarchy[0], strict=True):
+        if parent < 0:
+            continue  # an outer boundary, not a hole
+        area = float(cv2.contourArea(c))
+        if area >= MIN_HOLE_AREA_PX:
+            out.append((area, c))
+    return out
 
 
 def find_openings(image: np.ndarray) -> list[Opening]:
-    """The triangular openings of the bright regions, largest first (see the module doc).
-
-    A hole whose outline has four sides is taken too: where the bus is behind the support's
-    apex, the opening is cut by the bus's edge; any three of its sides may be the triangle's.
-    """
+    """The triangular openings of the bright regions, largest first (see the module doc)."""
+    holes = [(area, c, mask) for mask in _threshold_masks(image) for area, c in _holes(mask)]
+    holes.sort(key=lambda h: -h[0])
     openings: list[Opening] = []
-    for mask in _threshold_masks(image):
-        contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-        if hierarchy is None:
+    kept: list[np.ndarray] = []
+    for area, c, mask in holes:
+        hull = cv2.convexHull(c)
+        polygon = cv2.approxPolyDP(hull, 0.04 * cv2.arcLength(hull, True), True).reshape(-1, 2)
+        if not 3 <= len(polygon) <= MAX_SIDES:
             continue
-        for c, (_, _, _, parent) in zip(contours, hierarchy[0], strict=True):
-            if parent < 0:
-                continue  # an outer boundary, not a hole
-            area = float(cv2.contourArea(c))
-            if area < MIN_HOLE_AREA_PX:
-                continue
-            approx = cv2.approxPolyDP(c, 0.06 * cv2.arcLength(c, True), True).reshape(-1, 2)
-            if len(approx) not in (3, 4) or not cv2.isContourConvex(approx.reshape(-1, 1, 2)):
-                continue
-            poly_area = float(cv2.contourArea(approx.reshape(-1, 1, 2).astype(np.float32)))
-            if poly_area <= 0 or not 0.8 < area / poly_area < 1.2:
-                continue
-            openings += _openings_of(
-                mask, c.reshape(-1, 2).astype(float), approx.astype(float), area
-            )
-    openings.sort(key=lambda o: -o.area_px)
-    # The two thresholds often find the same opening: keep one of each, of the largest holes.
-    unique: list[Opening] = []
-    areas: list[float] = []
-    for o in openings:
-        if all(np.abs(o.vertices_uv - u.vertices_uv).max() > 3.0 for u in unique):
-            if o.area_px not in areas:
-                if len(areas) == MAX_HOLES:
-                    continue
-                areas.append(o.area_px)
-            unique.append(o)
-    return unique
+        found = _openings_of(mask, c.reshape(-1, 2).astype(float), polygon.astype(float), area)
+        # The thresholds often find the same opening: keep one of each.
+        new = [o for o in found if all(_apart(o.vertices_uv, v) for v in kept)]
+        if not new:
+            continue
+        openings += new
+        kept += [o.vertices_uv for o in new]
+        if len({o.area_px for o in openings}) >= MAX_HOLES:
+            break
+    return openings
+
+
+def _apart(a: np.ndarray, b: np.ndarray, tol_px: float = 3.0) -> bool:
+    """Whether two triangles differ by more than ``tol_px`` in some vertex (any order)."""
+    return bool(np.linalg.norm(a[:, None] - b[None], axis=2).min(axis=1).max() > tol_px)
 
 
 def _openings_of(
     mask: np.ndarray, contour: np.ndarray, polygon: np.ndarray, area: float
 ) -> list[Opening]:
-    """The triangles of a hole's outline: itself, or those of three of its four sides."""
+    """The triangles of a hole's outline: three of its sides whose triangle holds it."""
     m = len(polygon)
     centroid = polygon.mean(axis=0)
-    sides: list[tuple[Line, float]] = []
-    for k in range(m):
-        a, b = polygon[k], polygon[(k + 1) % m]
-        line = _side_line(contour, a, b)
-        if line is None:
-            return []
-        out = line.n * -np.sign(line.signed_distance(centroid[None])[0])
-        sides.append((line, _bar_width(mask, line, a, b, out)))
-    triples = [(0, 1, 2)] if m == 3 else [tuple(i % 4 for i in range(k, k + 3)) for k in range(4)]
+    hull_area = float(cv2.contourArea(polygon.astype(np.float32)))
+    chords = [Line.through(polygon[k], polygon[(k + 1) % m] - polygon[k]) for k in range(m)]
+    sides: dict[int, tuple[Line, float] | None] = {}
     found = []
-    for tri in triples:
-        lines = [sides[i][0] for i in tri]
-        wd = np.array([sides[i][1] for i in tri])
-        if np.any(wd < 1.0):
+    for tri in itertools.combinations(range(m), 3):
+        # First the polygon's own sides (cheap): do they make a triangle that holds it?
+        V0 = _triangle([chords[i] for i in tri])
+        if V0 is None or not _covers(V0, polygon, hull_area):
             continue
-        verts = [_intersection(lines[k - 1], lines[k]) for k in range(3)]
-        if any(v is None for v in verts):
+        for i in tri:
+            if i not in sides:
+                sides[i] = _side(mask, contour, polygon, i, centroid)
+        chosen = [sides[i] for i in tri]
+        if any(c is None for c in chosen):
             continue
-        V = np.array(verts)
+        lines = [c[0] for c in chosen if c is not None]
+        wd = np.array([c[1] for c in chosen if c is not None])
+        V = _triangle(lines)
+        if V is None or np.any(wd < 1.0) or not _covers(V, polygon, hull_area):
+            continue
         # Vertex k is where side k - 1 meets side k: side k runs from vertex k to k + 1.
         # One bar may run into the panel's grid in the mask: all bars are alike.
         wd = np.minimum(wd, 1.5 * float(np.median(wd)))
         found.append(Opening(V, (lines[0], lines[1], lines[2]), wd, area))
     return found
+
+
+def _side(
+    mask: np.ndarray, contour: np.ndarray, polygon: np.ndarray, k: int, centroid: np.ndarray
+) -> tuple[Line, float] | None:
+    """Side k of the outline: the line fitted to the hole's boundary along it, and the bar's
+    width beyond it."""
+    a, b = polygon[k], polygon[(k + 1) % len(polygon)]
+    line = _side_line(contour, a, b)
+    if line is None:
+        return None
+    out = line.n * -np.sign(line.signed_distance(centroid[None])[0])
+    return line, _bar_width(mask, line, a, b, out)
+
+
+def _triangle(lines: list[Line]) -> np.ndarray | None:
+    """The vertices (3, 2) of three lines, vertex k where line k - 1 meets line k."""
+    verts = [_intersection(lines[k - 1], lines[k]) for k in range(3)]
+    if any(v is None for v in verts):
+        return None
+    return np.array(verts)
+
+
+def _covers(V: np.ndarray, polygon: np.ndarray, hull_area: float) -> bool:
+    """Whether the triangle holds the outline and the outline fills enough of it."""
+    (ax, ay), (bx, by) = (V[1] - V[0]).tolist(), (V[2] - V[0]).tolist()
+    tri_area = 0.5 * abs(ax * by - ay * bx)
+    return tri_area > 0 and hull_area / tri_area >= MIN_COVER and _holds(V, polygon)
+
+
+def _holds(triangle: np.ndarray, points: np.ndarray, tol_px: float = 3.0) -> bool:
+    """Whether every point lies inside the triangle, or within ``tol_px`` of it."""
+    a, b, c = triangle, np.roll(triangle, -1, axis=0), np.roll(triangle, -2, axis=0)
+    d = b - a
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(
+        np.linalg.norm(d, axis=1, keepdims=True), 1e-9
+    )
+    n *= np.sign(np.einsum("ij,ij->i", n, c - a))[:, None]  # inwards
+    dist = np.einsum("kj,pj->kp", n, points) - np.einsum("kj,kj->k", n, a)[:, None]
+    return bool(dist.min() >= -tol_px)
 
 
 def hypotheses(opening: Opening) -> list[dict[str, Line]]:
@@ -179,6 +234,27 @@ def hypotheses(opening: Opening) -> list[dict[str, Line]]:
             named[f"{name}_outer"] = Line(inner.n, inner.c + float(out_sign) * opening.widths_px[i])
         out.append(named)
     return out
+
+
+def refit(opening: Opening, labelled: dict[str, Line], refined: dict[str, Line]) -> Opening:
+    """The opening with the lines of one of its labellings (``hypotheses``) re-fitted:
+    its inner lines, vertices and bar widths from ``refined`` (the same names)."""
+    verts = opening.vertices_uv
+    inner = list(opening.inner)
+    widths = opening.widths_px.copy()
+    for edge in ("right", "upper", "lower"):
+        old = labelled[f"{edge}_inner"]
+        k = next(i for i in range(3) if opening.inner[i] is old)
+        new_inner, new_outer = refined[f"{edge}_inner"], refined[f"{edge}_outer"]
+        inner[k] = new_inner
+        mid = 0.5 * (verts[k] + verts[(k + 1) % 3])
+        widths[k] = abs(float(new_outer.signed_distance(mid[None])[0])) + abs(
+            float(new_inner.signed_distance(mid[None])[0])
+        )
+    vertices = [_intersection(inner[k - 1], inner[k]) for k in range(3)]
+    if any(v is None for v in vertices):
+        return opening
+    return Opening(np.array(vertices), (inner[0], inner[1], inner[2]), widths, opening.area_px)
 
 
 def reference_points(opening: Opening) -> list[tuple[np.ndarray, np.ndarray]]:

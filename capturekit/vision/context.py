@@ -94,9 +94,21 @@ def vision_context(
         scenario.target.support.bar_thickness,
         support_centre_triangle(scenario.target),
         np.linalg.norm(P[0::2] - P[1::2], axis=1),
-        Illumination(sun_direction_r1(scenario, first), render.ambient, render.sun_irradiance),
+        Illumination(
+            sun_direction_r1(scenario, first),
+            render.ambient,
+            render.sun_irradiance,
+            255.0 * render.exposure * render.albedo.support,
+            scenario.noise.mean,
+            255.0,
+            255.0 * render.exposure * render.albedo.bus,
+        ),
         acquisition,
         P @ T_r2_from_target[:3, :3].T + T_r2_from_target[:3, 3],
+        scenario.vision.verify,
+        scenario.target.panel.gap,
+        np.asarray(scenario.target.body_size, float),
+        invert_transform(T_r2_from_target),  # the bus is the box about the body frame
     )
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.measurement import SupportMeasurement
-from capturekit.core.config.sensing import Acquisition
+from capturekit.core.config.sensing import Acquisition, VerifyConfig
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.vision.walls import Illumination
 
@@ -38,6 +38,14 @@ class VisionContext:
     acquisition: Acquisition = Acquisition.OPERATOR
     # The model check: P1–P6 of the support's model in Σ_R2 (NaN: no check).
     corners_r2_xyz: FloatArray = field(default_factory=lambda: np.full((6, 3), np.nan))
+    # The thresholds of the verification of every pose (vision.verify).
+    verify: VerifyConfig = field(default_factory=VerifyConfig)
+    # The panel's clearance beyond the right bar (m; 0: unknown).
+    panel_gap_m: float = 0.0
+    # The target's bus (the box that may hide part of the support): its size (m; zeros:
+    # unknown) and the frame its box is centred in, from Σ_R2.
+    bus_size_m: FloatArray = field(default_factory=lambda: np.zeros(3))
+    T_bus_from_r2: FloatArray = field(default_factory=lambda: np.eye(4))
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ import pytest
 
 from capturekit.core.camera.pinhole import PinholeCamera, project, projection_matrix
 from capturekit.core.spatial.geometry import target_corner_points
-from capturekit.vision.acquire import find_openings, hypotheses
+from capturekit.vision.acquire import MAX_HOLES, find_openings, hypotheses
 from capturekit.vision.algorithms import get_algorithm
 from tests.vision.conftest import noisy_pair, pose_error, truth_r1_r2
 
@@ -24,8 +24,10 @@ def _true_inner_uv(scene, cam):
 def test_the_opening_is_found_without_reference_points(scene):
     left = noisy_pair(scene, 21)[0]
     openings = find_openings(left)
-    # At most three holes, each one triangle (or four of a quadrilateral).
-    assert 1 <= len({o.area_px for o in openings}) <= 3 and len(openings) <= 12
+    # At most MAX_HOLES holes (the panel's cells are holes too), each one triangle or a few
+    # (three sides of an outline cut by the bus).
+    assert 1 <= len({o.area_px for o in openings}) <= MAX_HOLES
+    assert len(openings) <= 4 * MAX_HOLES
     truth = _true_inner_uv(scene, "base_left")
     # The largest opening is the support's: its vertices near the inner corners.
     d = np.linalg.norm(openings[0].vertices_uv[:, None] - truth[None], axis=2).min(axis=0)
@@ -68,24 +70,23 @@ def test_inconsistent_stereo_is_never_a_pose(scene, name, shift_px):
     assert np.isnan(m.T_r1_from_r2).all()
 
 
-def test_the_model_check_rejects_a_corner_off_the_model(scene):
-    """Every fit (acquisition and tracking) goes through the model check: one corner moved
-    by a third of a bar width (a line on a wrong edge) makes the pose degenerate."""
-    from capturekit.vision.algorithms import SubpixelAlgorithm
+def test_the_corner_model_check_rejects_a_corner_off_the_model(scene):
+    """The paper's method checks its corners against the model (``pose_from_corners``):
+    one corner moved by a bar width (a line on a wrong edge) makes the pose degenerate.
+    (``subpixel`` verifies its model fit instead: tests/vision/test_verify.py.)"""
+    from capturekit.vision.algorithms import PaperAlgorithm
     from capturekit.vision.pose import Timer, pose_from_corners
 
     ctx = scene["ctx_auto"]
     m = get_algorithm("subpixel")(ctx).measure(*noisy_pair(scene, 60))
     assert m.ok and m.residual_px < 1.0
     uv_l, uv_r = m.corners_left_uv.copy(), m.corners_right_uv.copy()
-    again = pose_from_corners(
-        ctx, uv_l, uv_r, False, Timer(), max_residual=SubpixelAlgorithm.MAX_RESIDUAL
-    )
+    limit = PaperAlgorithm.MAX_RESIDUAL
+    again = pose_from_corners(ctx, uv_l, uv_r, True, Timer(), max_residual=limit)
+    assert again.ok, again.detail
     bar_px = float(np.linalg.norm(uv_l[0] - uv_l[1]))
-    uv_l[0] += (uv_l[0] - uv_l[1]) / bar_px * (bar_px / 3.0)  # P1 outward
-    moved = pose_from_corners(
-        ctx, uv_l, uv_r, False, Timer(), max_residual=SubpixelAlgorithm.MAX_RESIDUAL
-    )
+    uv_l[0] += (uv_l[0] - uv_l[1]) / bar_px * bar_px  # P1 outward
+    moved = pose_from_corners(ctx, uv_l, uv_r, True, Timer(), max_residual=limit)
     assert not moved.ok and "from the model" in moved.detail, moved.detail
     assert np.isnan(moved.T_r1_from_r2).all()
     assert again.residual_px < moved.residual_px

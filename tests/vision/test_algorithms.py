@@ -118,18 +118,29 @@ def test_at_the_edge_of_the_noise_a_pose_is_right_or_refused(scene, name, pos_to
 
 
 def test_side_wall_correction_removes_the_thickness_bias(scene):
-    """On the clean image of the initial state, the visible side walls bias depth and yaw
-    unless they are modelled (vision/walls.py)."""
+    """On the clean image of the initial state the side walls the cameras see move the
+    bars' edges (vision/walls.py): with the wall model the subpixel pose is within 1 mm and
+    0.1° in x and ψ1; the same lines fitted to the front faces' edges alone are 5 mm and 1°
+    off, and the model check refuses them."""
     from dataclasses import replace
+
+    from capturekit.vision.model_fit import model_lines
+    from capturekit.vision.pose import Timer
+    from capturekit.vision.subpixel import SubpixelAlgorithm
 
     pair = clean_pair(scene)
     T_true = truth_r1_r2(scene)
     with_walls = get_algorithm("subpixel")(scene["ctx"]).measure(*pair)
-    without = get_algorithm("subpixel")(replace(scene["ctx"], illumination=None)).measure(*pair)
+    assert with_walls.ok, with_walls.detail
     dp, da = pose_error(with_walls.T_r1_from_r2, T_true)
-    dp0, da0 = pose_error(without.T_r1_from_r2, T_true)
-    assert abs(dp[0]) < 2.5e-3 and abs(da[0]) < 0.3
-    assert abs(dp0[0]) > 3e-3 and abs(da0[0]) > 0.5
+    assert abs(dp[0]) < 1e-3 and abs(da[0]) < 0.1
+    alg = SubpixelAlgorithm(replace(scene["ctx"], illumination=None))
+    lines = model_lines(alg.model, T_true, None)
+    fitted = alg._fit_round(tuple(pair), T_true, lines, Timer(), iterations=3)
+    assert fitted is not None
+    dp0, da0 = pose_error(fitted.fit.T_r1_from_r2, T_true)
+    assert abs(dp0[0]) > 5e-3 and abs(da0[0]) > 1.0
+    assert not fitted.verdict.ok and "from the model's" in fitted.verdict.detail
 
 
 def test_outer_corners_rebuilt_from_the_inner_triangle(scene):

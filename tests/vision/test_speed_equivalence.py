@@ -1,9 +1,11 @@
 """The subpixel method's fast paths give the results of the straightforward code.
 
 Each fast path (batched line fits, closed-form corners, cropped sampling, frames translated
-instead of recomputed, the vectorised triangulation) is checked against a plain
-implementation of the same step, and the whole tracking chain against the method as it was
-written before, one image and one line at a time.
+instead of recomputed, the vectorised triangulation, sampling the 8-bit images) is checked
+against a plain implementation of the same step, and the batched refinement against the
+refinement as first written, one image and one line at a time. (The tracker's pose is the
+model fit of ``vision.model_fit`` now, not the corners' Eqs. 9–11 and 18–31 that the
+chain as first written computed: tests/vision/test_model_fit.py tests the fit.)
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ from capturekit.core.camera.stereo import triangulate
 from capturekit.core.spatial.frames import cross3, transform, transform_from_pose
 from capturekit.core.target.support import frames_from_corner_points, support_corner_points
 from capturekit.vision import steps
-from capturekit.vision.algorithms import SubpixelAlgorithm
 from capturekit.vision.refine import (
     SEGMENTS,
     _crop_float32,
@@ -296,46 +297,28 @@ def _detected(ctx, image, side):
     return steps.recognise_support(found, edges, pr1, pr2)
 
 
-def _reference_subpixel(ctx, pairs):
-    """The subpixel method as first written: Line objects, one image after the other, and
-    Eqs. 18–31 computed again after the thickness correction."""
-    cal, last, out = ctx.calibration, None, []
-    for pair in pairs:
-        uv, new = {}, {}
-        for side, img in zip(("left", "right"), pair, strict=True):
-            lines = _detected(ctx, img, side) if last is None else last[side]
-            corners = steps.corner_points(lines)
-            for _ in range(2 if last is None else 1):
-                lines = _reference_refine(img, lines, corners)
-                corners = steps.corner_points(lines)
-            uv[side], new[side] = corners, lines
-        P = triangulate(cal.C_left, cal.C_right, uv["left"], uv["right"])
-        frames = frames_from_corner_points(P)
-        P = P + 0.5 * ctx.bar_thickness_m * frames.T_points_from_r2[:3, 0][None, :]
-        frames = frames_from_corner_points(P)
-        out.append((frames.T_points_from_r2, frames.T_points_from_cap, uv["left"], uv["right"], P))
-        last = new
-    return out
+def test_sampling_the_8_bit_image_is_sampling_its_float_copy(scene):
+    """``grey_levels``: the tracker reads the 8-bit images as they are, each bilinear sample
+    rounded to a grey level, instead of a float32 copy of the support's bounding box: the
+    lines agree to hundredths of a pixel (the rounding, 0.29 grey levels RMS, beside the
+    images' noise of 20)."""
+    from capturekit.vision.refine import sample_lines
 
-
-def test_subpixel_tracking_matches_the_reference_method(scene):
-    from dataclasses import replace
-
-    # The reference predates the side-wall correction: compare without it.
-    ctx = replace(scene["ctx"], illumination=None)
-    pairs = [noisy_pair(scene, seed) for seed in range(20, 25)]
-    alg = SubpixelAlgorithm(ctx)
-    for m, (T_r2, T_cap, uv_l, uv_r, P) in zip(
-        (alg.measure(*pair) for pair in pairs),
-        _reference_subpixel(ctx, pairs),
-        strict=True,
-    ):
-        assert m.ok, m.detail
-        np.testing.assert_allclose(m.corners_left_uv, uv_l, rtol=0, atol=1e-6)
-        np.testing.assert_allclose(m.corners_right_uv, uv_r, rtol=0, atol=1e-6)
-        np.testing.assert_allclose(m.T_r1_from_r2, T_r2, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(m.T_r1_from_cap, T_cap, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(m.corners_xyz, P, rtol=0, atol=1e-9)
+    pair = noisy_pair(scene, 32)
+    ctx = scene["ctx"]
+    detected = [
+        _detected(ctx, img, side) for img, side in zip(pair, ("left", "right"), strict=True)
+    ]
+    corners = np.stack([steps.corner_points(lines) for lines in detected])
+    arrays = [steps.line_arrays(lines) for lines in detected]
+    n, c = np.stack([a[0] for a in arrays]), np.stack([a[1] for a in arrays])
+    as_float = sample_lines(pair, n, c, corners, 64, 0.12, 4, smooth=True, centroid=True)
+    as_grey = sample_lines(
+        pair, n, c, corners, 64, 0.12, 4, smooth=True, centroid=True, grey_levels=True
+    )
+    np.testing.assert_allclose(as_grey.normals, as_float.normals, atol=2e-4)
+    np.testing.assert_allclose(as_grey.offsets, as_float.offsets, atol=0.02)
+    assert np.abs(as_grey.centre - as_float.centre).max() < 0.02
 
 
 def test_refine_in_batches_and_on_crops_matches_the_reference(scene):

@@ -72,6 +72,37 @@ class Acquisition(enum.Enum):
 
 
 @dataclass(frozen=True, kw_only=True)
+class VerifyConfig:
+    """The verification of every pose against the support's model (docs/vision.md)."""
+
+    model_error_px: float = param(
+        0.04, ge=0.0, le=5.0, doc="1σ of a line's edge model (rendering, side walls), px"
+    )
+    locked_error_px: float = param(
+        0.07, ge=0.0, le=5.0, doc="1σ more of a line along the pixel rows or columns, px"
+    )
+    residual_sigmas: float = param(
+        4.0, gt=0.0, le=100.0, doc="a line may lie this many σ from the model's line"
+    )
+    max_edge_scatter_px: float = param(
+        1.0, gt=0.0, le=10.0, doc="RMS scatter of a line's edge points beyond which it is none"
+    )
+    min_edge_fraction: float = param(
+        0.5, ge=0.0, le=1.0, doc="of a line's stations in the image that must give its edge"
+    )
+    min_lines: int = param(8, ge=6, le=12, doc="lines in the images (of 12) for a pose")
+    max_chi2_dof: float = param(
+        1e9, gt=0.0, doc="χ² per degree of freedom of all lines' distances from the model's"
+    )
+    max_position_std_m: float = param(
+        0.006, gt=0.0, le=10.0, doc="a pose less certain than this (1σ per axis) is no pose"
+    )
+    max_attitude_std_deg: float = param(
+        0.5, gt=0.0, le=180.0, doc="a pose less certain than this (1σ per axis) is no pose"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
 class VisionConfig:
     rate_hz: float = param(4.0, gt=0.0, le=200.0)
     latency_s: float = param(0.5, ge=0.0, le=10.0, doc="image time to result (Section 6.2.2)")
@@ -85,6 +116,7 @@ class VisionConfig:
     pr2_left: Vec3 | None = param(None, shape=(2,), doc="on the panel, left image")
     pr1_right: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, right image")
     pr2_right: Vec3 | None = param(None, shape=(2,), doc="on the panel, right image")
+    verify: VerifyConfig = param(VerifyConfig(), doc="the model check of every pose")
 
 
 @dataclass(frozen=True, kw_only=True)
