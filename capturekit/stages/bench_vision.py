@@ -320,20 +320,26 @@ def _sweep_markdown(bins: list[BinScore], count: int, seed: int) -> str:
         "others). Depth along the line of sight, lateral across it (RMS, mm); attitude RMS",
         "per axis of Σ_R2 (°); 99th percentiles of |e_p| (mm) and of the rotation angle (°);",
         "NEES of the 6-dof pose error (expected 6) with the measurement's covariance.",
+        "Issue 13's yardsticks, each viewpoint's error by its own range R: depth / R² (mm/m²)",
+        "and attitude per axis / R (°/m), RMS (goals ≤ 0.1), and p99 / RMS of |e_p| and of",
+        "the angle (goal ≤ 3).",
         "",
         "| algorithm | range (m) | in view | recognised | wrong | wrong (out of view) "
-        "| depth RMS | lateral RMS | attitude RMS (°) | p99 pos | p99 att | NEES |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|",
+        "| depth RMS | lateral RMS | attitude RMS (°) | p99 pos | p99 att | NEES "
+        "| depth / R² | attitude / R | p99 / RMS pos, att |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---|",
     ]
     for b in bins:
         att = " / ".join(_fmt(v, 2) for v in b.attitude_rms_deg)
+        att_r = " / ".join(_fmt(v, 3) for v in b.attitude_rms_per_r)
         lines.append(
             f"| {b.algorithm} | {b.range_lo_m:.1f}–{b.range_hi_m:.1f} | "
             f"{b.in_view}/{b.viewpoints} | {b.ok} ({_pct(b.recognition)}) | "
             f"{b.wrong} ({_pct(b.wrong_rate)}) | {b.wrong_out_of_view} | "
             f"{_fmt(b.depth_rms_mm, 1)} | {_fmt(b.lateral_rms_mm, 1)} | {att} | "
             f"{_fmt(b.position_p99_mm, 1)} | {_fmt(b.attitude_p99_deg, 2)} | "
-            f"{_fmt(b.nees_mean, 1)} |"
+            f"{_fmt(b.nees_mean, 1)} | {_fmt(b.depth_rms_per_r2, 3)} | {att_r} | "
+            f"{_fmt(b.position_p99_over_rms, 1)}, {_fmt(b.attitude_p99_over_rms, 1)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -351,6 +357,8 @@ def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> 
             "wrong_out_of_view", "recognition", "wrong_rate", "depth_rms_mm", "lateral_rms_mm",
             "att1_rms_deg", "att2_rms_deg", "att3_rms_deg", "position_rms_mm",
             "attitude_rms_deg", "position_p99_mm", "attitude_p99_deg", "nees_mean",
+            "depth_rms_per_r2", "att1_rms_per_r", "att2_rms_per_r", "att3_rms_per_r",
+            "position_p99_over_rms", "attitude_p99_over_rms",
         ]
     )  # fmt: skip
     for b in bins:
@@ -360,6 +368,8 @@ def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> 
                 b.wrong_out_of_view, b.recognition, b.wrong_rate, b.depth_rms_mm,
                 b.lateral_rms_mm, *b.attitude_rms_deg, b.position_rms_mm,
                 b.attitude_angle_rms_deg, b.position_p99_mm, b.attitude_p99_deg, b.nees_mean,
+                b.depth_rms_per_r2, *b.attitude_rms_per_r, b.position_p99_over_rms,
+                b.attitude_p99_over_rms,
             ]
         )  # fmt: skip
     md = out_dir / catalog.BENCH_SWEEP_MD.path.rsplit("/", 1)[-1]

@@ -17,7 +17,7 @@ from capturekit.core.camera.measurement import MeasurementStatus, PoseNoise, Sup
 from capturekit.errors import CaptureKitError, ScenarioError
 from capturekit.vision import acquire, steps
 from capturekit.vision.interface import Algorithm, FrameInfo, VisionContext
-from capturekit.vision.pose import Timer, in_image, pose_from_corners
+from capturekit.vision.pose import Timer, in_image, pose_from_corners, recognised
 from capturekit.vision.steps import Line, NotRecognisedError
 from capturekit.vision.subpixel import SubpixelAlgorithm
 from capturekit.vision.tracked import SIDES, Tracked, best_result, reference_points
@@ -155,7 +155,7 @@ class PaperAlgorithm(Tracked):
         result = pose_from_corners(
             ctx, uv_l, uv_r, False, timer, max_residual=self.MAX_RESIDUAL, noise=self.POSE_NOISE
         )
-        if result.ok:
+        if recognised(result):  # tracked on, even where too uncertain to be a pose
             for side in SIDES:
                 lines, corners = found[side]
                 self.refs[side] = reference_points(

@@ -38,6 +38,13 @@ def in_image(uv: np.ndarray, w: int, h: int, margin: float = 2.0) -> bool:
 
 
 NEXT_VERTEX = [1, 2, 0]  # np.roll(Q, -1, axis=0) as an index
+TOO_UNCERTAIN = "too uncertain"  # the detail of a pose refused by the precision test
+
+
+def recognised(m: SupportMeasurement) -> bool:
+    """Whether the support was found and its lines fit the model: an ``ok`` pose, or one
+    refused only as too uncertain (its lines may still be tracked)."""
+    return m.ok or m.detail.startswith(TOO_UNCERTAIN)
 
 
 def pose_from_corners(
@@ -98,6 +105,19 @@ def pose_from_corners(
             detail=detail,
             residual_px=residual_px,
         )
+    covariance = (
+        noise.covariance(frames.T_points_from_r2) if noise is not None else np.full((6, 6), np.nan)
+    )
+    uncertain = _too_uncertain(ctx, covariance)
+    if uncertain is not None:
+        return SupportMeasurement(
+            MeasurementStatus.DEGENERATE,
+            corners_left_uv=uv_left,
+            corners_right_uv=uv_right,
+            timings_ms=timer.ms,
+            detail=uncertain,
+            residual_px=residual,
+        )
     return SupportMeasurement(
         MeasurementStatus.OK,
         frames.T_points_from_r2,
@@ -107,12 +127,21 @@ def pose_from_corners(
         P,
         timer.ms,
         residual_px=residual,
-        covariance=(
-            noise.covariance(frames.T_points_from_r2)
-            if noise is not None
-            else np.full((6, 6), np.nan)
-        ),
+        covariance=covariance,
     )
+
+
+def _too_uncertain(ctx: VisionContext, covariance: np.ndarray) -> str | None:
+    """The verification's precision test (``vision.verify``) on a pose's covariance: a pose
+    whose 1σ exceeds ``vision.verify.max_position_std_m`` or ``max_attitude_std_deg`` on
+    some axis is no pose (it would be more than 2 cm or 2° off too often)."""
+    if not np.all(np.isfinite(covariance)):
+        return None
+    sd = np.sqrt(np.diag(covariance))
+    cfg = ctx.verify
+    if sd[:3].max() > cfg.max_position_std_m or np.degrees(sd[3:].max()) > cfg.max_attitude_std_deg:
+        return f"{TOO_UNCERTAIN}: {1e3 * sd[:3].max():.1f} mm, {np.degrees(sd[3:].max()):.2f}°"
+    return None
 
 
 def _support_frames(

@@ -191,6 +191,13 @@ class BinScore:
     position_rms_mm: float
     attitude_angle_rms_deg: float
     nees_mean: float  # 6 dof
+    # The errors against issue 13's yardsticks, each viewpoint's by its own range R (m):
+    # RMS of the depth error / R² (mm/m²; goal ≤ 0.1), of the attitude per axis / R (°/m;
+    # goal ≤ 0.1), and the 99th percentiles over the RMS (goal ≤ 3).
+    depth_rms_per_r2: float = float("nan")
+    attitude_rms_per_r: tuple[float, float, float] = (float("nan"),) * 3
+    position_p99_over_rms: float = float("nan")
+    attitude_p99_over_rms: float = float("nan")
 
     @property
     def recognition(self) -> float:
@@ -256,6 +263,7 @@ def _bin(
             nan, nan, nan,
         )  # fmt: skip
     e = np.stack([x[0] for x in errs])
+    ranges = np.array([float(np.linalg.norm(x[2])) for x in errs])
     los = np.stack([x[2] / np.linalg.norm(x[2]) for x in errs])
     depth = np.sum(e[:, :3] * los, axis=1)
     lateral = np.linalg.norm(e[:, :3] - depth[:, None] * los, axis=1)
@@ -283,4 +291,8 @@ def _bin(
         rms(pos),
         rms(angle),
         float(np.mean(nees)),
+        rms(depth * 1e3 / ranges**2),
+        tuple(rms(att[:, k] / ranges) for k in range(3)),  # type: ignore[arg-type]
+        float(np.percentile(pos, 99)) / max(rms(pos), 1e-12),
+        float(np.percentile(angle, 99)) / max(rms(angle), 1e-12),
     )

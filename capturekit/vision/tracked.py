@@ -10,7 +10,7 @@ from capturekit.core.camera.measurement import SupportMeasurement
 from capturekit.core.config.sensing import Acquisition
 from capturekit.vision import steps
 from capturekit.vision.interface import VisionContext
-from capturekit.vision.pose import Timer
+from capturekit.vision.pose import Timer, recognised
 from capturekit.vision.steps import Line, NotRecognisedError
 
 
@@ -71,10 +71,11 @@ class Tracked:
 
 
 def best_result(results: list[SupportMeasurement]) -> int | None:
-    """The index of the ok result nearest the model (None: no ok one)."""
-    ok = [
-        (m.residual_px if np.isfinite(m.residual_px) else 0.0, k)
+    """The index of the recognised result nearest the model, ok ones first (None: none
+    recognised: ``pose.recognised``)."""
+    ranked = [
+        (not m.ok, m.residual_px if np.isfinite(m.residual_px) else 0.0, k)
         for k, m in enumerate(results)
-        if m.ok
+        if recognised(m)
     ]
-    return min(ok)[1] if ok else None
+    return min(ranked)[2] if ranked else None

@@ -35,6 +35,7 @@ import numpy as np
 from capturekit.core.config.sensing import VerifyConfig
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.vision.model_fit import PoseFit
+from capturekit.vision.pose import TOO_UNCERTAIN
 from capturekit.vision.refine import LineSamples
 from capturekit.vision.steps import LINE_NAMES
 
@@ -103,7 +104,7 @@ def verify(fit: PoseFit, samples: LineSamples, stations: int, config: VerifyConf
     ):
         return Verdict(
             False,
-            f"too uncertain: {1e3 * sd[:3].max():.1f} mm, {np.degrees(sd[3:].max()):.2f}°",
+            f"{TOO_UNCERTAIN}: {1e3 * sd[:3].max():.1f} mm, {np.degrees(sd[3:].max()):.2f}°",
             nan_cov,
             worst,
             True,

@@ -175,10 +175,11 @@ def test_calibration_file_gives_the_runs_measurements(measured, tmp_path):
     np.testing.assert_array_equal(got["status"], expected["status"])
     # The same images (rgb8 → grey is exact for grey pixels) and calibration: the same pose
     # at frame 0, where the scenario's initial scene (the lighting the algorithms are told,
-    # without a truth topic) is the run's; later the chaser has moved a little from it.
+    # without a truth topic) is the run's; later the chaser has moved a little from it, and
+    # the side walls' model (its Sun direction in Σ_R1) with it: 0.3 mm by frame 8.
     assert got["r1_r2_position_x"][0] == expected["r1_r2_position_x"][0]
     np.testing.assert_allclose(
-        got["r1_r2_position_x"][ok], expected["r1_r2_position_x"][ok], atol=1e-4
+        got["r1_r2_position_x"][ok], expected["r1_r2_position_x"][ok], atol=5e-4
     )
 
 

@@ -18,10 +18,23 @@ pytest.importorskip("dartpy")
 pytest.importorskip("cv2")
 
 
+def _gate_open_for_paper(sc, algorithm):
+    """The paper's poses (Hough corners: 1σ 1–2 cm, degrees) are refused by the precision
+    gate of vision.verify; open it to check their table and bag."""
+    from dataclasses import replace
+
+    if algorithm != "paper":
+        return sc
+    verify = replace(sc.vision.verify, max_position_std_m=1.0, max_attitude_std_deg=90.0)
+    return replace(sc, vision=replace(sc.vision, verify=verify))
+
+
 @pytest.mark.parametrize("algorithm", ["paper", "subpixel"])
 def test_measurements_table_and_vision_bag(run, algorithm):
     sc, run_dir = run
-    res = measure(MeasureConfig(sc, run_dir, algorithm, quiet=True))
+    res = measure(
+        MeasureConfig(_gate_open_for_paper(sc, algorithm), run_dir, algorithm, quiet=True)
+    )
     assert res.frames == 9 and res.ok == 9
     cols, meta = read_table(run_dir / "measurements.parquet", MEASUREMENTS_SCHEMA)
     assert meta["algorithm"] == algorithm
@@ -60,7 +73,7 @@ def test_our_error_figures_equal_evos(run):
     from capturekit.core.spatial.frames import rotation_from_quat_wxyz, transform
 
     sc, run_dir = run
-    measure(MeasureConfig(sc, run_dir, "paper", quiet=True))
+    measure(MeasureConfig(_gate_open_for_paper(sc, "paper"), run_dir, "paper", quiet=True))
     with Reader(run_dir / "vision") as reader:
         ref = file_interface.read_bag_trajectory(reader, "/truth/target_pose")
         est = file_interface.read_bag_trajectory(reader, "/vision/target_pose")

@@ -75,3 +75,17 @@ def pose_error(T_meas, T_true):
     p, psi = pose_of_transform(T_meas)
     p0, psi0 = pose_of_transform(T_true)
     return p - p0, psi - psi0
+
+
+def context_for(scene, key, name):
+    """The scene's context ``key`` for algorithm ``name``: for ``paper`` with the precision
+    gate open (its Hough corners give poses of 1σ 1–2 cm and 1–5° at these ranges, which
+    the gate refuses: tests/vision/test_algorithms.py), so that its steps can be tested."""
+    from dataclasses import replace
+
+    ctx = scene[key]
+    if name != "paper":
+        return ctx
+    return replace(
+        ctx, verify=replace(ctx.verify, max_position_std_m=1.0, max_attitude_std_deg=90.0)
+    )

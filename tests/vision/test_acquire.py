@@ -10,7 +10,7 @@ from capturekit.core.camera.pinhole import PinholeCamera, project, projection_ma
 from capturekit.core.spatial.geometry import target_corner_points
 from capturekit.vision.acquire import MAX_HOLES, find_openings, hypotheses
 from capturekit.vision.algorithms import get_algorithm
-from tests.vision.conftest import noisy_pair, pose_error, truth_r1_r2
+from tests.vision.conftest import context_for, noisy_pair, pose_error, truth_r1_r2
 
 
 def _true_inner_uv(scene, cam):
@@ -44,12 +44,12 @@ def test_auto_acquisition_matches_the_operators(scene, name, pos_tol, att_tol):
     T_true = truth_r1_r2(scene)
     for seed in range(3):
         pair = noisy_pair(scene, 30 + seed)
-        m = get_algorithm(name)(scene["ctx_auto"]).measure(*pair)
+        m = get_algorithm(name)(context_for(scene, "ctx_auto", name)).measure(*pair)
         assert m.ok, m.detail
         dp, da = pose_error(m.T_r1_from_r2, T_true)
         assert np.abs(dp).max() < pos_tol and np.abs(da).max() < att_tol, (seed, dp, da)
         assert np.isfinite(m.residual_px)
-    alg = get_algorithm(name)(scene["ctx_auto"])
+    alg = get_algorithm(name)(context_for(scene, "ctx_auto", name))
     first = alg.measure(*noisy_pair(scene, 40))
     second = alg.measure(*noisy_pair(scene, 41))
     assert first.ok and second.ok

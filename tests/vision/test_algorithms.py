@@ -6,7 +6,7 @@ import pytest
 from capturekit.core.camera.measurement import MeasurementStatus
 from capturekit.errors import ScenarioError
 from capturekit.vision.algorithms import REGISTRY, get_algorithm, register
-from tests.vision.conftest import clean_pair, noisy_pair, pose_error, truth_r1_r2
+from tests.vision.conftest import clean_pair, context_for, noisy_pair, pose_error, truth_r1_r2
 
 
 class ConstantGuess:
@@ -48,12 +48,24 @@ ACCURACY = [("paper", 0.06, 10.0), ("subpixel", 0.012, 1.5)]
 def test_pose_at_the_initial_state(scene, name, pos_tol, att_tol):
     T_true = truth_r1_r2(scene)
     for seed in range(3):
-        m = get_algorithm(name)(scene["ctx"]).measure(*noisy_pair(scene, seed))
+        m = get_algorithm(name)(context_for(scene, "ctx", name)).measure(*noisy_pair(scene, seed))
         assert m.ok, m.detail
         dp, da = pose_error(m.T_r1_from_r2, T_true)
         assert np.abs(dp).max() < pos_tol, (seed, dp)
         assert np.abs(da).max() < att_tol, (seed, da)
         assert np.isfinite(m.corners_xyz).all() and m.timings_ms["triangulate"] >= 0
+
+
+def test_the_papers_poses_are_too_uncertain_for_the_precision_gate(scene):
+    """The paper's Hough corners lie pixels from the model: its pose at the initial state
+    has a 1σ of about 2 cm in depth and several degrees (its fitted ``POSE_NOISE``), more
+    than the 2 cm and 2° of a wrong pose allow, so the default verification refuses it;
+    ``subpixel``'s passes."""
+    pair = noisy_pair(scene, 0)
+    m = get_algorithm("paper")(scene["ctx"]).measure(*pair)
+    assert not m.ok and m.detail.startswith("too uncertain"), m.detail
+    assert np.isnan(m.T_r1_from_r2).all()
+    assert get_algorithm("subpixel")(scene["ctx"]).measure(*pair).ok
 
 
 def test_subpixel_tracks_from_frame_to_frame(scene):
@@ -107,7 +119,8 @@ def test_at_the_edge_of_the_noise_a_pose_is_right_or_refused(scene, name, pos_to
     recognised = 0
     seeds = range(10)
     for seed in seeds:
-        m = get_algorithm(name)(scene["ctx"]).measure(*_pair_with_noise(scene, 28.0, seed))
+        ctx = context_for(scene, "ctx", name)
+        m = get_algorithm(name)(ctx).measure(*_pair_with_noise(scene, 28.0, seed))
         if not m.ok:
             continue
         recognised += 1

@@ -12,7 +12,7 @@ from capturekit.core.camera.noise import add_noise, frame_rng
 from capturekit.core.gnc.navigation import PoseMeasurement, RelativeNavigationFilter
 from capturekit.core.spatial.geometry import target_support_frames
 from capturekit.vision.algorithms import available, get_algorithm
-from tests.vision.conftest import noisy_pair, truth_r1_r2
+from tests.vision.conftest import context_for, noisy_pair, truth_r1_r2
 
 VISION_DT, GNC_DT, LATENCY = 0.25, 0.1, 0.5
 
@@ -43,7 +43,7 @@ def _bad_pairs(scene):
 @pytest.mark.parametrize("acquisition", ["ctx", "ctx_auto"])
 @pytest.mark.parametrize("name", available())
 def test_bad_frames_have_a_status_and_no_pose(scene, name, acquisition):
-    alg = get_algorithm(name)(scene[acquisition])
+    alg = get_algorithm(name)(context_for(scene, acquisition, name))
     assert alg.measure(*noisy_pair(scene, 1)).ok  # tracking, when the algorithm tracks
     for kind, (left, right) in _bad_pairs(scene).items():
         m = alg.measure(left, right)
@@ -69,7 +69,7 @@ def test_the_navigation_coasts_through_bad_frames(scene, name, acquisition):
         LATENCY,
         GNC_DT,
     )
-    alg = get_algorithm(name)(scene[acquisition])
+    alg = get_algorithm(name)(context_for(scene, acquisition, name))
     bad = list(_bad_pairs(scene).values())
     queue: list[tuple[float, np.ndarray | None]] = []
     fused: list[tuple[float, bool]] = []

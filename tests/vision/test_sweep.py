@@ -98,6 +98,24 @@ def test_score_bins_counts_wrong_poses_and_nees(sampled):
     assert all(b.nees_mean == 0.0 and b.depth_rms_mm == 0.0 for b in exact if b.ok)
 
 
+def test_score_bins_scale_the_errors_by_each_viewpoints_range(sampled):
+    """Issue 13's yardsticks: a depth error of 0.1 mm × R² and an attitude error of
+    0.1° × R about one axis score 0.1 in every bin, whatever the ranges in it."""
+    sc, _, vps = sampled
+    results = []
+    for v in vps:
+        T = v.T_r1_from_r2.copy()
+        r = v.range_m
+        T[:3, 3] += 1e-4 * r * r * (T[:3, 3] / r)  # along the line of sight
+        T[:3, :3] = T[:3, :3] @ Rotation.from_rotvec([0.0, np.radians(0.1 * r), 0.0]).as_matrix()
+        results.append(_measured(T))
+    for b in score_bins("x", vps, results, sc.navigation):
+        if b.ok:
+            assert b.depth_rms_per_r2 == pytest.approx(0.1, rel=1e-6)
+            assert b.attitude_rms_per_r == pytest.approx((0.0, 0.1, 0.0), abs=1e-9)
+            assert 1.0 <= b.position_p99_over_rms < 3.0
+
+
 def test_pose_error_and_model_covariance():
     sc = load_scenario()
     T_true = transform(np.eye(3), [4.6, 0.0, 0.0])
