@@ -9,7 +9,10 @@ where ``refine`` measures the edge) is no measurement
   edge of what hides the bar runs there), and
 - where the bus is what the camera sees just beyond the bar's edge and its lit face is
   nearly as bright as the bar's (less than ``MIN_CONTRAST`` of the bar's contrast against
-  the dark sky is left): the edge is faint, or turned round.
+  the dark sky is left): the edge is faint, or turned round;
+- where the bus's outline runs across the search beyond the edge (the bus behind the
+  station's edge but not ``SEARCH_BARS`` further out, or the other way round): its own edge
+  competes with the bar's.
 
 Both from the pose the station's line was predicted at, with the Lambertian model of
 ``walls.Illumination`` for the bus's faces.
@@ -24,6 +27,8 @@ from capturekit.vision.model_fit import ModelLines, SupportModel
 from capturekit.vision.walls import Illumination
 
 MARGIN_BARS = 0.5  # bar widths beyond the bus's box that count as hidden
+# The search for an edge reaches 4 px out, about a bar's width at the farthest ranges.
+SEARCH_BARS = 1.5
 MIN_CONTRAST = 0.5  # of the bar's step against the sky left against the bus behind it
 
 
@@ -62,13 +67,19 @@ def clear_stations(
     half = 0.5 * model.bus_size_m
     t_in, t_out, _ = _slabs(O_bus, X_bus, half + MARGIN_BARS * model.bar_width_m)
     spoilt = (t_in <= t_out) & (t_out > 0.0) & (t_in < 1.0)  # hidden
-    if light is not None and light.grey_per_unit > 0.0 and light.bus_grey_per_unit > 0.0:
-        # Just beyond the edge, outwards from the bar: what lies behind it there?
-        beyond = X_bus + (0.5 * model.bar_width_m) * (model.walls_r2 @ T[:3, :3].T)[:, None, :]
-        t_in, t_out, axis = _slabs(O_bus, beyond, half)
-        behind = (t_in <= t_out) & (t_in >= 1.0)
-        if behind.any():
-            spoilt |= behind & _bright_bus(model, T_bus_from_r1, O_bus, beyond, axis, light)
+    out_bus = (model.walls_r2 @ T[:3, :3].T)[:, None, :]  # outwards from each bar
+    # Just beyond the edge and a search's width further: is the bus behind there?
+    near = X_bus + (0.5 * model.bar_width_m) * out_bus
+    t_in, t_out, axis = _slabs(O_bus, near, half)
+    behind = (t_in <= t_out) & (t_in >= 1.0)
+    far = X_bus + (SEARCH_BARS * model.bar_width_m) * out_bus
+    t_in_far, t_out_far, _ = _slabs(O_bus, far, half)
+    behind_far = (t_in_far <= t_out_far) & (t_in_far >= 1.0)
+    spoilt |= behind != behind_far  # the bus's outline runs through the search
+    lit = light is not None and light.grey_per_unit > 0.0 and light.bus_grey_per_unit > 0.0
+    if lit and behind.any():
+        assert light is not None
+        spoilt |= behind & _bright_bus(model, T_bus_from_r1, O_bus, near, axis, light)
     return spoilt if spoilt.any() else None
 
 

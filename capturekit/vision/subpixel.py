@@ -50,7 +50,7 @@ from capturekit.vision.walls import Illumination
 
 STATIONS = 64  # per line, between its corners (the ends trimmed)
 GROUP = 4  # neighbouring stations' profiles averaged: 16 edge points per line
-TRIM = 0.12
+TRIM = 0.06  # of each line at either end, where the bars meet
 ROUNDS = 3  # model fits from a start found in the images
 # The side walls and the bus's shadow are worked out again once the view has changed by
 # this much (``SubpixelAlgorithm._view``).
