@@ -126,7 +126,8 @@ def _lines_of(uv: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Normals (..., 2) and offsets (...) of the lines through end points (..., 2, 2)."""
     d = uv[..., 1, :] - uv[..., 0, :]
     normals = _perp(d)
-    normals /= np.sqrt(normals[..., 0] ** 2 + normals[..., 1] ** 2)[..., None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normals /= np.sqrt(normals[..., 0] ** 2 + normals[..., 1] ** 2)[..., None]
     a = uv[..., 0, :]
     return normals, normals[..., 0] * a[..., 0] + normals[..., 1] * a[..., 1]
 
@@ -147,10 +148,8 @@ def model_lines(
     the wall is wider than ``walls.SEPARATED_PX``, on the edge of the larger step, with a
     search window that keeps refine off the other one."""
     R, p = _rotation(T_r1_from_r2), np.asarray(T_r1_from_r2[:3, 3])
-    n_r2 = model.normal_r2
     # The cameras see the face towards them: the back face is away from them.
-    towards = model.centres_r1.mean(axis=0) - (R @ model.corners_r2.mean(axis=0) + p)
-    away_r2 = -n_r2 if float((R @ n_r2) @ towards) > 0 else n_r2
+    away_r2 = _away_r2(model, R, p)
     front_ends = model.ends_r2 - 0.5 * model.thickness_m * away_r2  # (6, 2, 3)
     window = np.empty((2, len(LINE_NAMES), 2))
     window[..., 0], window[..., 1] = -SEARCH_PX, SEARCH_PX
@@ -168,7 +167,8 @@ def model_lines(
         # The wall's width: its back edge's distance from the front edge, across the line.
         d = front_uv[:, :, 1] - front_uv[:, :, 0]
         across = _perp(d)
-        across /= np.sqrt(across[..., 0] ** 2 + across[..., 1] ** 2)[..., None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            across /= np.sqrt(across[..., 0] ** 2 + across[..., 1] ** 2)[..., None]
         shift = (back_uv - front_uv).mean(axis=2)
         width = np.abs(across[..., 0] * shift[..., 0] + across[..., 1] * shift[..., 1])
         separated = width >= SEPARATED_PX
@@ -191,6 +191,20 @@ def model_lines(
         window[:, 0, 0] = np.maximum(window[:, 0, 0], -np.maximum(0.5 * gap_px, 1.0))
     corners, _ = intersect_arrays(normals, offsets)
     return ModelLines(ends, uv, normals, offsets, corners, window)
+
+
+def _away_r2(model: SupportModel, R: FloatArray, p: FloatArray) -> FloatArray:
+    """The support's normal in Σ_R2 that points away from the cameras (to the back face)."""
+    n_r2 = model.normal_r2
+    towards = model.centres_r1.mean(axis=0) - (R @ model.corners_r2.mean(axis=0) + p)
+    return -n_r2 if float((R @ n_r2) @ towards) > 0 else n_r2
+
+
+def face_corners_uv(model: SupportModel, T_r1_from_r2: FloatArray) -> FloatArray:
+    """(2, 6, 2) P1–P6 of the face the cameras see, in both images, at a pose."""
+    R, p = _rotation(T_r1_from_r2), np.asarray(T_r1_from_r2[:3, 3])
+    front = model.corners_r2 - 0.5 * model.thickness_m * _away_r2(model, R, p)
+    return _project(model.C, np.broadcast_to(front @ R.T + p, (2, 6, 3)))
 
 
 def reprojected(model: SupportModel, lines: ModelLines, T_r1_from_r2: FloatArray) -> ModelLines:

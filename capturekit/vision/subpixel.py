@@ -35,6 +35,7 @@ from capturekit.vision.model_fit import (
     ModelLines,
     PoseFit,
     SupportModel,
+    face_corners_uv,
     fit_pose,
     line_errors,
     model_lines,
@@ -152,7 +153,9 @@ class SubpixelAlgorithm(Tracked):
         iterations: int = 1,
     ) -> _Fitted | None:
         """Sample both images about the model's lines at T, fit (``iterations`` steps),
-        verify."""
+        verify; None where the model's lines are no lines there (a start far off)."""
+        if not (np.isfinite(lines.offsets).all() and np.isfinite(lines.corners_uv).all()):
+            return None
         if lines is self.lines and self._view_lines is not None:
             hidden = self._hidden  # tracking: what the bus hid at the last view
         else:
@@ -201,7 +204,7 @@ class SubpixelAlgorithm(Tracked):
         self.T, self.lines = T, lines
         self._refs_from = lines  # the reference points follow, when they are needed
         M = self.model.corners_r2
-        corners_uv = lines.corners_uv
+        corners_uv = face_corners_uv(self.model, T)  # P1–P6 of the face the cameras see
         timer.lap("frames")
         return SupportMeasurement(
             MeasurementStatus.OK,

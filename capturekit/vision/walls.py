@@ -220,8 +220,11 @@ def edge_shift_px(width_px: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Refine's peak from the front edge towards the back edge (px), bilinear in the table,
     for walls w px wide up to ``SEPARATED_PX`` (clipped there)."""
     t = _fraction_table()
-    x = np.clip(np.asarray(width_px, float), 0.0, _TABLE_W[-1]) / (_TABLE_W[1] - _TABLE_W[0])
-    y = (np.clip(np.asarray(theta, float), _TABLE_THETA[0], _TABLE_THETA[-1]) - _TABLE_THETA[0]) / (
+    # A line projected to a point (a start far off) has no width: none (NaN) is taken as 0.
+    w = np.nan_to_num(np.asarray(width_px, float), nan=0.0)
+    th = np.nan_to_num(np.asarray(theta, float), nan=0.5 * np.pi)
+    x = np.clip(w, 0.0, _TABLE_W[-1]) / (_TABLE_W[1] - _TABLE_W[0])
+    y = (np.clip(th, _TABLE_THETA[0], _TABLE_THETA[-1]) - _TABLE_THETA[0]) / (
         _TABLE_THETA[1] - _TABLE_THETA[0]
     )
     i = np.minimum(x.astype(int), len(_TABLE_W) - 2)

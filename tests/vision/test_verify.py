@@ -147,3 +147,21 @@ def test_a_stereo_mismatch_is_no_pose(views, shift_px):
     m = get_algorithm("subpixel")(ctx).measure(left, moved, info)
     assert not m.ok or not _wrong(m.T_r1_from_r2, vp.T_r1_from_r2)
     assert not m.ok, m.detail
+
+
+def test_starts_far_off_are_no_pose_and_no_error(views):
+    """A start the support would be edge-on at, or behind the cameras at, projects lines
+    to points or nowhere: no fit, no exception."""
+    from scipy.spatial.transform import Rotation
+
+    from capturekit.core.spatial.frames import transform
+    from capturekit.vision.pose import Timer
+    from capturekit.vision.subpixel import SubpixelAlgorithm
+
+    vp, ctx, info, left, right = views[1]
+    alg = SubpixelAlgorithm(ctx)
+    edge_on = transform(Rotation.from_euler("Z", 90.0, degrees=True).as_matrix(), [4.0, 0, 0])
+    behind = transform(np.eye(3), [-3.0, 0.0, 0.0])
+    for T0 in (edge_on, behind):
+        fitted = alg._rounds((left, right), T0, alg._light(info), Timer())
+        assert fitted is None or not fitted.verdict.ok
