@@ -92,9 +92,12 @@ def pose_from_corners(
     residual = model_residual(ctx, frames.T_points_from_r2, front, uv_left, uv_right, inner_only)
     bar_px = _bar_width_px(uv_left, uv_right)
     timer.lap("frames")
+    covariance = (
+        noise.covariance(frames.T_points_from_r2) if noise is not None else np.full((6, 6), np.nan)
+    )
     failed = _failed_check(
         worst, worst_pair, residual, residual > max_residual * bar_px, check_bar_widths
-    )
+    ) or _too_uncertain(ctx, covariance, residual)
     if failed is not None:
         detail, residual_px = failed
         return SupportMeasurement(
@@ -104,19 +107,6 @@ def pose_from_corners(
             timings_ms=timer.ms,
             detail=detail,
             residual_px=residual_px,
-        )
-    covariance = (
-        noise.covariance(frames.T_points_from_r2) if noise is not None else np.full((6, 6), np.nan)
-    )
-    uncertain = _too_uncertain(ctx, covariance)
-    if uncertain is not None:
-        return SupportMeasurement(
-            MeasurementStatus.DEGENERATE,
-            corners_left_uv=uv_left,
-            corners_right_uv=uv_right,
-            timings_ms=timer.ms,
-            detail=uncertain,
-            residual_px=residual,
         )
     return SupportMeasurement(
         MeasurementStatus.OK,
@@ -131,16 +121,20 @@ def pose_from_corners(
     )
 
 
-def _too_uncertain(ctx: VisionContext, covariance: np.ndarray) -> str | None:
+def _too_uncertain(
+    ctx: VisionContext, covariance: np.ndarray, residual: float
+) -> tuple[str, float] | None:
     """The verification's precision test (``vision.verify``) on a pose's covariance: a pose
     whose 1σ exceeds ``vision.verify.max_position_std_m`` or ``max_attitude_std_deg`` on
-    some axis is no pose (it would be more than 2 cm or 2° off too often)."""
+    some axis is no pose (it would be more than 2 cm or 2° off too often); the detail and
+    the residual to report with it."""
     if not np.all(np.isfinite(covariance)):
         return None
     sd = np.sqrt(np.diag(covariance))
     cfg = ctx.verify
     if sd[:3].max() > cfg.max_position_std_m or np.degrees(sd[3:].max()) > cfg.max_attitude_std_deg:
-        return f"{TOO_UNCERTAIN}: {1e3 * sd[:3].max():.1f} mm, {np.degrees(sd[3:].max()):.2f}°"
+        mm, deg = 1e3 * sd[:3].max(), np.degrees(sd[3:].max())
+        return f"{TOO_UNCERTAIN}: {mm:.1f} mm, {deg:.2f}°", residual
     return None
 
 

@@ -158,7 +158,7 @@ def test_starts_far_off_are_no_pose_and_no_error(views):
     from capturekit.vision.pose import Timer
     from capturekit.vision.subpixel import SubpixelAlgorithm
 
-    vp, ctx, info, left, right = views[1]
+    _, ctx, info, left, right = views[1]
     alg = SubpixelAlgorithm(ctx)
     edge_on = transform(Rotation.from_euler("Z", 90.0, degrees=True).as_matrix(), [4.0, 0, 0])
     behind = transform(np.eye(3), [-3.0, 0.0, 0.0])
