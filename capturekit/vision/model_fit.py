@@ -96,10 +96,10 @@ class SupportModel:
 class ModelLines:
     """The model's edges as both cameras see them at one pose: the 3-D end points of each
     line in Σ_R2 (2, 6, 2, 3), their pixels (2, 6, 2, 2), the lines in array form (normals
-    (2, 6, 2), offsets (2, 6)) and their corners (2, 6, 2), for sampling the next image, and
-    the offsets (2, 6, 2: low, high; px, towards the bar) about each line within which
-    refine may look for it: where a wide side wall makes two edges, only about the one the
-    model chose."""
+    (2, 6, 2), offsets (2, 6)) and their corners (2, 6, 2), for sampling the next image, the
+    offsets (2, 6, 2: low, high; px, towards the bar) about each line within which refine
+    may look for it (where a wide side wall makes two edges, only about the one the model
+    chose), and the corners of the face the cameras see."""
 
     ends_r2: FloatArray
     ends_uv: FloatArray
@@ -107,6 +107,8 @@ class ModelLines:
     offsets: FloatArray
     corners_uv: FloatArray
     window: FloatArray
+    face_r2: FloatArray  # (6, 3) P1–P6 of the face the cameras see, in Σ_R2
+    face_uv: FloatArray  # (2, 6, 2) their pixels
 
 
 # Where a wide wall's two steps are two edges, the back one is taken when the wall is lit
@@ -150,7 +152,8 @@ def model_lines(
     R, p = _rotation(T_r1_from_r2), np.asarray(T_r1_from_r2[:3, 3])
     # The cameras see the face towards them: the back face is away from them.
     away_r2 = _away_r2(model, R, p)
-    front_ends = model.ends_r2 - 0.5 * model.thickness_m * away_r2  # (6, 2, 3)
+    face_r2 = model.corners_r2 - 0.5 * model.thickness_m * away_r2
+    front_ends = face_r2[_ENDS]  # (6, 2, 3)
     window = np.empty((2, len(LINE_NAMES), 2))
     window[..., 0], window[..., 1] = -SEARCH_PX, SEARCH_PX
     if light is None:
@@ -190,7 +193,8 @@ def model_lines(
         gap_px = bar_px * model.panel_gap_m / model.bar_width_m
         window[:, 0, 0] = np.maximum(window[:, 0, 0], -np.maximum(0.5 * gap_px, 1.0))
     corners, _ = intersect_arrays(normals, offsets)
-    return ModelLines(ends, uv, normals, offsets, corners, window)
+    face_uv = _project(model.C, np.broadcast_to(face_r2 @ R.T + p, (2, 6, 3)))
+    return ModelLines(ends, uv, normals, offsets, corners, window, face_r2, face_uv)
 
 
 def _away_r2(model: SupportModel, R: FloatArray, p: FloatArray) -> FloatArray:
@@ -200,22 +204,22 @@ def _away_r2(model: SupportModel, R: FloatArray, p: FloatArray) -> FloatArray:
     return -n_r2 if float((R @ n_r2) @ towards) > 0 else n_r2
 
 
-def face_corners_uv(model: SupportModel, T_r1_from_r2: FloatArray) -> FloatArray:
-    """(2, 6, 2) P1–P6 of the face the cameras see, in both images, at a pose."""
-    R, p = _rotation(T_r1_from_r2), np.asarray(T_r1_from_r2[:3, 3])
-    front = model.corners_r2 - 0.5 * model.thickness_m * _away_r2(model, R, p)
-    return _project(model.C, np.broadcast_to(front @ R.T + p, (2, 6, 3)))
-
-
 def reprojected(model: SupportModel, lines: ModelLines, T_r1_from_r2: FloatArray) -> ModelLines:
     """``lines`` moved to another pose: the same edges of the model (their side-wall shifts
     and search windows as they were), projected from there. ``model_lines`` for a pose
     near the one ``lines`` were made for, at a fraction of its cost."""
     R, p = _rotation(T_r1_from_r2), np.asarray(T_r1_from_r2[:3, 3])
-    uv = _project(model.C, lines.ends_r2 @ R.T + p)
+    # The lines' ends and the face's corners in one projection.
+    points = np.concatenate(
+        [lines.ends_r2.reshape(2, -1, 3), np.broadcast_to(lines.face_r2, (2, 6, 3))], axis=1
+    )
+    both = _project(model.C, points @ R.T + p)
+    uv = both[:, :-6].reshape(lines.ends_uv.shape)
     normals, offsets = _lines_of(uv)
     corners, _ = intersect_arrays(normals, offsets)
-    return ModelLines(lines.ends_r2, uv, normals, offsets, corners, lines.window)
+    return ModelLines(
+        lines.ends_r2, uv, normals, offsets, corners, lines.window, lines.face_r2, both[:, -6:]
+    )
 
 
 def _project(C: FloatArray, X_r1: FloatArray) -> FloatArray:

@@ -344,6 +344,7 @@ def peak_offsets(
 
 
 CENTROID_REACH = 3  # samples (0.5 px) either side of the peak: the rise's whole blur
+_REACH = np.arange(-CENTROID_REACH, CENTROID_REACH + 1)
 
 
 def _centroids(
@@ -351,18 +352,15 @@ def _centroids(
 ) -> np.ndarray:
     """The offsets of the centroids of the positive rises ``raw`` within ``CENTROID_REACH``
     samples of each row's peak (and inside its window)."""
-    reach = np.arange(-CENTROID_REACH, CENTROID_REACH + 1)
-    idx = peak[:, None] + reach[None, :]
+    idx = peak[:, None] + _REACH[None, :]
     inside = (idx >= 0) & (idx < raw.shape[1])
     idx = np.clip(idx, 0, raw.shape[1] - 1)
     if allowed is not None:
         inside &= allowed[rows // per][np.arange(len(rows))[:, None], idx]
     g = np.where(inside, np.maximum(raw[rows[:, None], idx], 0.0), 0.0)
     total = g.sum(axis=1)
-    mids = _MIDS[idx]
-    return np.where(
-        total > 0, (g * mids).sum(axis=1) / np.where(total > 0, total, 1.0), _MIDS[peak]
-    )
+    weighted = (g * _MIDS[idx]).sum(axis=1)
+    return np.where(total > 0, weighted / np.where(total > 0, total, 1.0), _MIDS[peak])
 
 
 def check_edge_points(count: np.ndarray, names: Sequence[str] = LINE_NAMES) -> None:

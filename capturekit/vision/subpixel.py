@@ -20,6 +20,7 @@ that disagree are no measurement.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -35,7 +36,6 @@ from capturekit.vision.model_fit import (
     ModelLines,
     PoseFit,
     SupportModel,
-    face_corners_uv,
     fit_pose,
     line_errors,
     model_lines,
@@ -103,6 +103,7 @@ class SubpixelAlgorithm(Tracked):
         self._hidden: FloatArray | None = None
         self._refs_from: ModelLines | None = None  # the lines Pr1/Pr2 are to be taken from
         self._light_now: Illumination | None = ctx.illumination  # this frame's lighting
+        self._rig = self.model.centres_r1.mean(axis=0)  # the stereo pair's midpoint, Σ_R1
 
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
@@ -204,7 +205,7 @@ class SubpixelAlgorithm(Tracked):
         self.T, self.lines = T, lines
         self._refs_from = lines  # the reference points follow, when they are needed
         M = self.model.corners_r2
-        corners_uv = face_corners_uv(self.model, T)  # P1–P6 of the face the cameras see
+        corners_uv = lines.face_uv  # P1–P6 of the face the cameras see
         timer.lap("frames")
         return SupportMeasurement(
             MeasurementStatus.OK,
@@ -224,18 +225,9 @@ class SubpixelAlgorithm(Tracked):
         were, by more than ``VIEW_TURN_DEG`` (the support's attitude, or the direction it is
         seen from) or ``VIEW_RANGE`` of the range (they change slowly with the view), else
         the same edges projected from the new pose."""
-        if self._view_at is not None and self._view_lines is not None:
-            T0 = self._view_at
-            R_d = T0[:3, :3].T @ T[:3, :3]
-            turn = np.degrees(np.arccos(np.clip(0.5 * (np.trace(R_d) - 1.0), -1.0, 1.0)))
-            # Where the cameras are, seen from the support, then and now.
-            rig = self.model.centres_r1.mean(axis=0)
-            v0 = T0[:3, :3].T @ (rig - T0[:3, 3])
-            v1 = T[:3, :3].T @ (rig - T[:3, 3])
-            n0, n1 = float(np.linalg.norm(v0)), float(np.linalg.norm(v1))
-            seen = np.degrees(np.arccos(np.clip(float(v0 @ v1) / (n0 * n1), -1.0, 1.0)))
-            if max(turn, seen) < VIEW_TURN_DEG and abs(n1 / n0 - 1.0) < VIEW_RANGE:
-                return reprojected(self.model, self._view_lines, T)
+        known = self._view_at is not None and self._view_lines is not None
+        if known and _same_view(self._view_at, T, self._rig):  # type: ignore[arg-type]
+            return reprojected(self.model, self._view_lines, T)  # type: ignore[arg-type]
         lines = model_lines(self.model, T, light)
         self._view_at, self._view_lines = T, lines
         self._hidden = clear_stations(self.model, T, lines, _FRACTIONS, light)
@@ -416,6 +408,25 @@ class SubpixelAlgorithm(Tracked):
             if miss <= max_miss_px:
                 out.append((miss, T_r1_from_cam @ T_cam_from_r2))
         return out
+
+
+def _same_view(T0: FloatArray, T: FloatArray, rig: FloatArray) -> bool:
+    """Whether the support at T is seen as at T0 (``SubpixelAlgorithm._view``): turned by
+    less than ``VIEW_TURN_DEG``, the cameras seen from it within ``VIEW_TURN_DEG`` of the
+    direction and ``VIEW_RANGE`` of the distance they were. Plain floats: ~10 µs."""
+    R0, R = T0[:3, :3].tolist(), T[:3, :3].tolist()
+    trace = sum(R0[i][j] * R[i][j] for i in range(3) for j in range(3))
+    cos_limit = math.cos(math.radians(VIEW_TURN_DEG))
+    if 0.5 * (trace - 1.0) < cos_limit:
+        return False
+    # Where the cameras are, seen from the support (in Σ_R2), then and now.
+    d0 = (rig - T0[:3, 3]).tolist()
+    d1 = (rig - T[:3, 3]).tolist()
+    v0 = [sum(R0[i][j] * d0[i] for i in range(3)) for j in range(3)]
+    v1 = [sum(R[i][j] * d1[i] for i in range(3)) for j in range(3)]
+    n0, n1 = math.sqrt(sum(x * x for x in v0)), math.sqrt(sum(x * x for x in v1))
+    cos_seen = sum(a * b for a, b in zip(v0, v1, strict=True)) / (n0 * n1)
+    return cos_seen >= cos_limit and abs(n1 / n0 - 1.0) < VIEW_RANGE
 
 
 def _closeness(fitted: _Fitted) -> float:
