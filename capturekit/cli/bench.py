@@ -1,4 +1,4 @@
-"""``capturekit bench …``: the benchmarks (sim, replay, render, capture, vision).
+"""``capturekit bench …``: the benchmarks (sim, replay, render, capture, plan, vision).
 
 Registered on the CLI's ``main`` group when ``capturekit.cli`` is imported; ``bench
 campaign`` is in ``capturekit.cli.campaign``.
@@ -75,7 +75,7 @@ def bench_replay(scenario: Scenario, quiet: bool, algorithm: str, out: Path) -> 
 @click.option(
     "--frames",
     type=click.IntRange(min=2),
-    default=60,
+    default=240,
     show_default=True,
     help="Stereo pairs to render.",
 )
@@ -96,6 +96,33 @@ def bench_capture(scenario: Scenario, quiet: bool, out: Path) -> None:
     from capturekit.stages.capture_study import CaptureStudyConfig, capture_study
 
     click.echo(capture_study(CaptureStudyConfig(scenario, out)).markdown())
+
+
+@stage_command(bench, "plan", run_folder=False)
+@click.option(
+    "--attempts",
+    type=click.IntRange(min=1),
+    default=8,
+    show_default=True,
+    help="Planning attempts near the rendezvous pose (seeded).",
+)
+@click.option(
+    "--repeats",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Timings of each attempt and search (the fastest counts).",
+)
+@click.option("--seed", type=int, default=2010, show_default=True)
+@bench_out_option(catalog.BENCH_PLAN_JSON)
+def bench_plan(
+    scenario: Scenario, quiet: bool, attempts: int, repeats: int, seed: int, out: Path
+) -> None:
+    """Reach planning per attempt: the screened search against the reference search."""
+    from capturekit.stages.bench_plan import BenchPlanConfig
+    from capturekit.stages.bench_plan import bench_plan as run_bench
+
+    click.echo(run_bench(BenchPlanConfig(scenario, out, attempts, repeats, seed)).markdown())
 
 
 @stage_command(bench, "vision")
@@ -141,3 +168,50 @@ def bench_vision(
     for path in result.paths:
         if path.suffix == ".md":
             click.echo(path.read_text())
+
+
+@stage_command(bench, "features", run_folder=False)
+@click.option(
+    "--algorithm",
+    "algorithms",
+    multiple=True,
+    metavar="NAME",
+    help="Feature algorithms (repeatable; default: every one that measures a feature).",
+)
+@click.option(
+    "--per-bin",
+    type=click.IntRange(min=1),
+    default=20,
+    show_default=True,
+    help="Viewpoints per range bin (1.5–2–3–4–5–6 m).",
+)
+@click.option("--seed", type=int, default=2010, show_default=True, help="Viewpoints' seed.")
+@click.option(
+    "--track-frames",
+    type=click.IntRange(min=2),
+    default=12,
+    show_default=True,
+    help="Frames of each tracked sequence (two per range bin).",
+)
+@bench_out_option(
+    catalog.BENCH_FEATURES_JSON, "JSON result file (the Markdown and CSV tables beside it)."
+)
+def bench_features(
+    scenario: Scenario,
+    quiet: bool,
+    algorithms: tuple[str, ...],
+    per_bin: int,
+    seed: int,
+    track_frames: int,
+    out: Path,
+) -> None:
+    """The feature algorithms (a PAF ring's ``ring`` …) on rendered viewpoints of the
+    scenario's features: recognition, wrong poses, errors and speed per range bin
+    (e.g. --scenario pipelines/paf-ring.toml)."""
+    from capturekit.stages.bench_features import BenchFeaturesConfig
+    from capturekit.stages.bench_features import bench_features as run_bench
+
+    config = BenchFeaturesConfig(
+        scenario, out, algorithms, per_bin, seed, track_frames=track_frames, quiet=quiet
+    )
+    click.echo(run_bench(config).markdown())

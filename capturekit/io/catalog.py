@@ -420,6 +420,9 @@ BENCH_CAPTURE_JSON = Artifact(
     "json:loads",
     root=Root.BENCH,
 )
+BENCH_PLAN_JSON = Artifact(
+    "bench_plan", "plan.json", _K.JSON, "bench plan", _BYTES_W, "json:loads", root=Root.BENCH
+)
 BENCH_CAMPAIGN_JSON = Artifact(
     "bench_campaign",
     "campaign.json",
@@ -427,6 +430,27 @@ BENCH_CAMPAIGN_JSON = Artifact(
     "bench campaign",
     _BYTES_W,
     "json:loads",
+    root=Root.BENCH,
+)
+BENCH_FEATURES_JSON = Artifact(
+    "bench_features",
+    "features.json",
+    _K.JSON,
+    "bench features",
+    _BYTES_W,
+    "json:loads",
+    root=Root.BENCH,
+)
+BENCH_FEATURES_MD = Artifact(
+    "bench_features_md", "features.md", _K.MARKDOWN, "bench features", _BYTES_W, root=Root.BENCH
+)
+BENCH_FEATURES_CSV = Artifact(
+    "bench_features_csv",
+    "features.csv",
+    _K.CSV,
+    "bench features",
+    _BYTES_W,
+    "csv:DictReader",
     root=Root.BENCH,
 )
 

@@ -16,10 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from capturekit.core.arm.capture import T_cap_from_grasp
+from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC
-from capturekit.core.gnc.navigation import vision_measurement_covariance
 from capturekit.core.mission.events import (
     EVENTS_SCHEMA,
     CaptureRecord,
@@ -33,8 +32,6 @@ from capturekit.core.mission.events import (
     record_from_dict,
 )
 from capturekit.core.mission.metrics import measurement_error, nees_summary, tracking_error
-from capturekit.core.mission.tf_tree import tf_tree
-from capturekit.core.mission.truth import ColumnSpec, TruthTrajectory
 from capturekit.core.spatial.frames import (
     FloatArray,
     rotation_from_quat_wxyz,
@@ -43,12 +40,9 @@ from capturekit.errors import ArtifactError, ScenarioError
 from capturekit.io import catalog
 from capturekit.io.atomic import ensure_run_folder
 from capturekit.io.events import write_events
-from capturekit.io.parquet import write_table
-from capturekit.io.rosbag_closed_loop import write_closed_loop_bag
 from capturekit.io.scenario_file import write_scenario
-from capturekit.io.urdf import robot_descriptions
 from capturekit.stages._common import Staging, check_inputs, progress, record_stage, staging
-from capturekit.stages._replay_table import closed_loop_columns, table_row
+from capturekit.stages._replay_writer import open_closed_loop_writer
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +52,6 @@ CLOSED_LOOP_SCHEMA = catalog.CLOSED_LOOP_PARQUET.schema_id
 CLOSED_LOOP_BAG = catalog.CLOSED_LOOP_BAG.path
 EVENTS_JSON = catalog.EVENTS_JSON.path
 WITHIN_RANGE_M = 2.0  # the paper's "closer than 2 m" error bounds
-_GYRO_STREAM = 0x6779  # "gy": the gyro's random stream, apart from the images'
 
 
 @dataclass(frozen=True)
@@ -81,22 +74,27 @@ class ReplayConfig:
 class ReplayResult:
     run_dir: Path
     events: MissionEvents
-    wall_time_s: float
+    wall_time_s: float  # the stage: set-up, the loop, the outputs
+    loop_wall_s: float | None = None  # the simulation loop alone
+    approach_wall_s: float | None = None  # the loop up to the desired pose (None: not reached)
+    vision_wait_s: float | None = None  # of the loop's time, waiting for vision results
+    vision_start_wait_s: float | None = None  # before the loop, for the vision processes
 
     @property
     def table_path(self) -> Path:
         return self.run_dir / CLOSED_LOOP_PARQUET
 
 
-def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
-    from capturekit.sim.sensors import TruthSource
-    from capturekit.stages import sensors
+def _wall_at(marks: list[tuple[float, float]], time_s: float | None) -> float | None:
+    """Wall time since the loop's start at simulated ``time_s``, interpolated between the
+    loop's progress marks (simulated s, wall s)."""
+    if time_s is None or len(marks) < 2:
+        return None
+    t, w = np.array(marks).T
+    return float(np.interp(time_s, t, w))
 
-    args = (scenario, sim.T_base_from_r1, sim.T_target_from_r2, sim.T_target_from_cap)
-    if config.sensing is Sensing.TRUTH:
-        return TruthSource(*args)
-    if config.sensing is Sensing.RECORDED:
-        return sensors.recorded_source(*args, run_dir=config.recorded_run or config.run_dir)
+
+def _calibration(config: ReplayConfig) -> StereoCalibration:
     from capturekit.io.calibration import read_calibration
 
     cal_path = catalog.CALIBRATION_JSON.under(config.run_dir)
@@ -105,53 +103,74 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario) -> Any:
             f"{cal_path}: not found (--sensing vision needs the stereo calibration: "
             "run `capturekit calibrate` first)"
         )
+    return read_calibration(cal_path)
+
+
+def _start_vision(config: ReplayConfig, scenario: Scenario) -> Any:
+    """With vision in the loop and rendering processes, the processes started (they start
+    while the DART models are built); else None."""
+    from capturekit.stages._vision_pipeline import VisionPipeline
+    from capturekit.stages.sensors import default_workers
+
+    if config.sensing is not Sensing.VISION or config.render_in_process:
+        return None
+    workers = default_workers(scenario.closed_loop.render_workers)
+    return VisionPipeline(scenario, _calibration(config), config.algorithm, workers)
+
+
+def _source(config: ReplayConfig, sim: Any, scenario: Scenario, pipeline: Any = None) -> Any:
+    from capturekit.sim.sensors import TruthSource
+    from capturekit.stages import sensors
+
+    args = (scenario, sim.T_base_from_r1, sim.T_target_from_r2, sim.T_target_from_cap)
+    if config.sensing is Sensing.TRUTH:
+        return TruthSource(*args)
+    if config.sensing is Sensing.RECORDED:
+        return sensors.recorded_source(*args, run_dir=config.recorded_run or config.run_dir)
     return sensors.VisionSource(
         *args,
-        calibration=read_calibration(cal_path),
+        calibration=_calibration(config),
         algorithm=config.algorithm,
-        workers=0
-        if config.render_in_process
-        else sensors.default_workers(scenario.closed_loop.render_workers),
+        workers=0 if pipeline is None else pipeline.workers,
+        pipeline=pipeline,
     )
 
 
 @dataclass
 class _Loop:
-    """The closed loop's parts: DART, the GNC, the measurement source, the capture's hooks."""
+    """The closed loop's parts: DART, the GNC, the measurement source, the capture's hooks
+    (the arm, the contact monitor, the wrist sensor; None without the capture), the gyro."""
 
     sim: Any
     gnc: ClosedLoopGNC
     source: Any
-    holder: dict[str, Any]
+    hooks: Any
+    gyro: Any
 
 
 def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Loop:
-    """DART (with the arm controller and the contact monitor when capturing), the source
-    of measurements and the GNC wired into the simulation loop."""
+    """DART (with the arm, its sensors and the contact bookkeeping when capturing), the
+    source of measurements and the GNC wired into the simulation loop behind the chaser's
+    sensors: the GNC is handed the gyro's readings and the vision's results, the arm its
+    encoders', its wrist sensor's and the navigation's state."""
+    from capturekit.sim.arm_control import CaptureHooks
+    from capturekit.sim.chaser_sensors import Gyro, SensedNavigator, sensor_rng
     from capturekit.sim.engine import Simulator
 
-    holder: dict[str, Any] = {}
-
-    def monitor(models: Any) -> Any:
-        from capturekit.sim.contacts import ContactMonitor
-
-        holder["monitor"] = ContactMonitor(models)
-        return holder["monitor"]
-
-    def arm(models: Any) -> Any:
-        from capturekit.sim.arm_control import ArmController
-
-        holder["arm"] = ArmController(
-            sc, models, planner=planner, contact_monitor=holder["monitor"]
-        )
-        return holder["arm"]
-
-    if config.capture:
-        sim = Simulator(sc, contact_monitor=monitor, arm_controller=arm)
-    else:
-        sim = Simulator(sc)
-    source = _source(config, sim, sc)
-    rng = np.random.default_rng(np.random.SeedSequence([sc.seed, _GYRO_STREAM]))
+    pipeline = _start_vision(config, sc)
+    try:
+        hooks = CaptureHooks(sc, planner=planner) if config.capture else None
+        if hooks is not None:
+            sim = Simulator(
+                sc, contact_monitor=hooks.step_monitor, arm_controller=hooks.arm_controller
+            )
+        else:
+            sim = Simulator(sc)
+        source = _source(config, sim, sc, pipeline)
+    except BaseException:
+        if pipeline is not None:
+            pipeline.close()
+        raise
     gnc = ClosedLoopGNC(
         sc,
         source,
@@ -159,41 +178,14 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
         sim.T_target_from_r2,
         sim.chaser_mass_kg,
         sim.chaser_inertia_base,
-        rng,
         latency_compensation=config.latency_compensation,
     )
-    sim.navigator = gnc
+    gyro = Gyro(sc.navigation.gyro, gnc.period_s, sensor_rng(sc.seed, "gyro"))
+    sim.navigator = SensedNavigator(gnc, gyro)
     sim.controller = gnc
-    gnc.arm = holder.get("arm")
+    gnc.arm = hooks.arm if hooks is not None else None
     sim.samplers = [source]
-    return _Loop(sim, gnc, source, holder)
-
-
-def _tabulate(
-    sc: Scenario, loop: _Loop, cols: dict[str, np.ndarray]
-) -> tuple[dict[str, np.ndarray], list[ColumnSpec], list[int], tuple[FloatArray, FloatArray]]:
-    """The closed-loop table's columns, one row per GNC record; the records' control steps and
-    their (estimate − truth) errors and NEES."""
-    step_s = 1.0 / sc.simulation.control_rate_hz
-    n_thr = loop.gnc.thrusters.count
-    rows, errs, nees = [], [], []
-    ks = []
-    hold = loop.sim.joint_hold.setpoint_rad.tolist()  # the arm's command while it holds Θ0
-    T_grasp = T_cap_from_grasp(sc.capture)
-    for rec in loop.gnc.records:
-        k = round(rec.time_s / step_s)
-        ks.append(k)
-        jc = rec.joint_command.tolist() if rec.joint_command is not None else hold
-        row, err, ne = table_row(rec, cols, k, n_thr, step_s * 1e3, jc, T_grasp)
-        rows.append(row)
-        errs.append(err)
-        nees.append(ne[0])
-    specs = closed_loop_columns(n_thr)
-    table = {
-        s.name: np.array([r[i] for r in rows], dtype=object if s.dtype == "str" else None)
-        for i, s in enumerate(specs)
-    }
-    return table, specs, ks, (np.array(errs), np.array(nees))
+    return _Loop(sim, gnc, source, hooks, gyro)
 
 
 def replay(config: ReplayConfig) -> ReplayResult:
@@ -209,20 +201,23 @@ def replay(config: ReplayConfig) -> ReplayResult:
     t_start = time.perf_counter()
     planner = config.planner or sc.capture.planner
     loop = _build_loop(config, sc, planner)
-    n_steps = round(duration * sc.simulation.control_rate_hz)
-    try:
-        with progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar:
-            result = loop.sim.run(progress=lambda k, n: bar.update(k - bar.n))
-    finally:
-        loop.source.close()
-    loop_wall = time.perf_counter() - t_start
-    cols = result.truth.to_columns()
-    table, specs, ks, errors = _tabulate(sc, loop, cols)
-    times = (loop_wall, duration)
-    events = _mission_events(config, sc, loop.gnc, table, errors, loop.holder, planner, times)
-    sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
     with staging(run_dir, "replay") as staged:
-        _write_outputs(config, sc0, sc, loop, staged, (table, specs, sub, events))
+        # Its own file: scenario.toml is simulate's and must keep matching truth.parquet
+        # after a replay with --set.
+        write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
+        result, writer, marks, vision_start_s = _fly(config, sc0, sc, loop, staged)
+        times = (time.perf_counter() - t_start - writer.wall_s, duration)
+        events = _mission_events(
+            config,
+            sc,
+            loop.gnc,
+            writer.event_columns(),
+            writer.errors(),
+            loop.hooks,
+            planner,
+            times,
+        )
+        write_events(staged.path(EVENTS_JSON), events)
         wall = time.perf_counter() - t_start
         record_stage(
             run_dir,
@@ -244,49 +239,73 @@ def replay(config: ReplayConfig) -> ReplayResult:
             staged=staged,
         )
     _log_outcome(config, events)
-    return ReplayResult(run_dir, events, wall)
+    return ReplayResult(
+        run_dir,
+        events,
+        wall,
+        loop_wall_s=result.wall_time_s,
+        approach_wall_s=_wall_at(marks, events.reached_desired_pose_s),
+        vision_wait_s=getattr(loop.source, "wait_s", None),
+        vision_start_wait_s=vision_start_s if config.sensing is Sensing.VISION else None,
+    )
+
+
+def _fly(
+    config: ReplayConfig, sc0: Scenario, sc: Scenario, loop: _Loop, staged: Staging
+) -> tuple[Any, Any, list[tuple[float, float]], float]:
+    """The loop flown, its table and bag written into ``staged`` as it runs
+    (``_replay_writer``: memory flat in the mission's length): the run, the writer, the
+    loop's progress marks (simulated s, wall s from its first step) and the wait for the
+    vision processes to start."""
+    from capturekit.sim import engine  # dartpy: heavy, only here
+
+    n_steps = round(sc.simulation.duration_s * sc.simulation.control_rate_hz)
+    step_s = 1.0 / sc.simulation.control_rate_hz
+    marks: list[tuple[float, float]] = []
+    try:
+        # The vision processes started with the loop's set-up; the loop starts once they
+        # are ready (their start is the stage's, not the loop's).
+        vision_start_s = loop.source.wait_ready() if hasattr(loop.source, "wait_ready") else 0.0
+        with (
+            open_closed_loop_writer(
+                (staged.path(CLOSED_LOOP_PARQUET), staged.path(CLOSED_LOOP_BAG)),
+                sc,
+                loop,
+                _table_meta(config, sc0, sc, loop.gnc),
+            ) as writer,
+            progress(n_steps, f"replay {config.sensing.value}", "step", config.quiet) as bar,
+        ):
+
+            def on_progress(k: int, n: int) -> None:
+                marks.append((k * step_s, time.perf_counter()))
+                bar.update(k - bar.n)
+
+            result = loop.sim.run_streamed(
+                writer.block, progress=on_progress, block_rows=engine.STREAM_BLOCK_ROWS
+            )
+    finally:
+        loop.source.close()
+    marks = [(t, w - marks[0][1]) for t, w in marks] if marks else []
+    return result, writer, marks, vision_start_s
 
 
 def _algorithm(config: ReplayConfig) -> str | None:
     return config.algorithm if config.sensing is Sensing.VISION else None
 
 
-def _write_outputs(
-    config: ReplayConfig,
-    sc0: Scenario,
-    sc: Scenario,
-    loop: _Loop,
-    staged: Staging,
-    outputs: tuple[dict[str, np.ndarray], list[ColumnSpec], TruthTrajectory, MissionEvents],
-) -> None:
-    """replay's artifacts into the staging folder: its resolved scenario (in its own file:
-    scenario.toml is simulate's and must keep matching truth.parquet after a replay with
-    --set), the table, the bag and the events."""
-    table, specs, sub, events = outputs
-    write_scenario(staged.path(CLOSED_LOOP_SCENARIO_TOML), sc0)
-    meta = {
+def _table_meta(
+    config: ReplayConfig, sc0: Scenario, sc: Scenario, gnc: ClosedLoopGNC
+) -> dict[str, Any]:
+    """The run metadata of the closed-loop table."""
+    return {
         "scenario": sc.scenario.name,
         "scenario_sha256": sc0.digest(),
         "seed": sc.seed,
         "sensing": config.sensing.value,
         "algorithm": _algorithm(config),
-        "latency_compensation": events.latency_compensation,
+        "latency_compensation": gnc.filter.config.latency_compensation,
         "epoch_utc": sc.simulation.epoch_utc,
     }
-    write_table(staged.path(CLOSED_LOOP_PARQUET), table, specs, CLOSED_LOOP_SCHEMA, meta)
-    dynamic, statics = tf_tree(sc, sub)
-    write_closed_loop_bag(
-        staged.path(CLOSED_LOOP_BAG),
-        sub,
-        table,
-        dynamic,
-        statics,
-        vision_covariance=lambda T: vision_measurement_covariance(sc.navigation, T),
-        gyro_variance_rad2_s2=loop.gnc.gyro.noise_variance_rad2_s2,
-        epoch_ns=sc.simulation.epoch_ns,
-        descriptions=robot_descriptions(sc),
-    )
-    write_events(staged.path(EVENTS_JSON), events)
 
 
 def _log_outcome(config: ReplayConfig, events: MissionEvents) -> None:
@@ -307,7 +326,7 @@ def _mission_events(
     gnc: ClosedLoopGNC,
     table: dict[str, np.ndarray],
     errors: tuple[FloatArray, FloatArray],
-    holder: dict[str, Any],
+    hooks: Any,
     planner: PlannerKind,
     times_s: tuple[float, float],
 ) -> MissionEvents:
@@ -316,7 +335,7 @@ def _mission_events(
     loop_wall_s, duration_s = times_s
     events = _events(config, sc, gnc, table, err, nees, loop_wall_s, duration_s)
     if config.capture:
-        events = _capture_events(events, holder, planner)
+        events = _capture_events(events, hooks, planner)
     return replace(events, capture_attempts=gnc.capture_attempts)
 
 
@@ -410,12 +429,11 @@ def _approach_failure(gnc: ClosedLoopGNC, approach: np.ndarray, statuses: list[s
     return f"desired pose not reached by the end of the run ({ok} of {len(statuses)} results ok)"
 
 
-def _capture_events(
-    events: MissionEvents, holder: dict[str, Any], planner: PlannerKind
-) -> MissionEvents:
-    """The capture's part of events.json: the arm's events and the contact monitor's."""
-    arm = record_from_dict(CaptureRecord, holder["arm"].events.to_dict(), "capture")
-    contacts = dict(holder["monitor"].summary())
+def _capture_events(events: MissionEvents, hooks: Any, planner: PlannerKind) -> MissionEvents:
+    """The capture's part of events.json: the arm's events and the contact monitor's (the
+    simulator's record of every contact, for the report)."""
+    arm = record_from_dict(CaptureRecord, hooks.arm.events.to_dict(), "capture")
+    contacts = dict(hooks.contacts.summary())
     collisions = contacts.pop("collisions")
     if arm.success:
         failure = None

@@ -8,6 +8,7 @@ closed-loop stage plugs in a filter on vision measurements without touching the 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -51,7 +52,10 @@ class NavState:
     """What the chaser's controller may use: the relative state of Σ_R2 seen from Σ_R1.
 
     ``velocity_in_r1`` and ``omega_in_r1`` are the rates of R2 relative to R1, in R1 axes;
-    ``omega_base_in_base`` is the gyro-measured base rate.
+    ``omega_base_in_base`` is the gyro-measured base rate (less the estimated bias);
+    ``base_velocity_in_base`` the base CM's velocity in the target's orbital frame, base
+    axes (the navigation's: the relative velocity of the CMs, the target's CM being the
+    orbital frame's origin), None where the navigator gives none (taken as zero).
     """
 
     time_s: float
@@ -60,6 +64,7 @@ class NavState:
     omega_in_r1: FloatArray  # (3,)
     omega_base_in_base: FloatArray  # (3,)
     valid: bool = True
+    base_velocity_in_base: FloatArray | None = None  # (3,)
 
 
 @dataclass(frozen=True)
@@ -224,6 +229,7 @@ def _relative_state(
         velocity_in_r1=np.array(mat3_t_vec(R_o2_from_r1, d_dot_rel)),
         omega_in_r1=np.array(mat3_t_vec(R_o2_from_r1, _sub3(w_t, w_b))),
         omega_base_in_base=np.array(mat3_t_vec(R_b, w_b)),
+        base_velocity_in_base=np.array(mat3_t_vec(R_b, vb)),
     )
 
 
@@ -404,13 +410,55 @@ class JointHold:
         self.kp = inertia * wn * wn
         self.kd = inertia * 2.0 * z * wn
         self.max_torque = np.array([link.max_torque for link in arm.links])
-        self._neg_max = -self.max_torque
+        # Per joint (set point, kp, kd, limit) as floats for ``torques_list``: six joints
+        # (Table I; the configuration holds exactly six links).
+        self._joints = tuple(
+            zip(
+                self.setpoint_rad.tolist(),
+                self.kp.tolist(),
+                self.kd.tolist(),
+                self.max_torque.tolist(),
+                strict=True,
+            )
+        )
 
-    def torques(self, angles_rad: FloatArray, rates_rad_s: FloatArray) -> FloatArray:
-        # Angle error wrapped to [-π, π) so that a set point of 180° is held from either side.
-        err = (self.setpoint_rad - angles_rad + np.pi) % (2.0 * np.pi) - np.pi
-        tau = self.kp * err - self.kd * rates_rad_s
-        return np.minimum(np.maximum(tau, self._neg_max), self.max_torque)
+    def torques(self, angles_rad: ArrayLike, rates_rad_s: ArrayLike) -> FloatArray:
+        """Joint torques (6,) from the joint angles and rates."""
+        return np.array(
+            self.torques_list(
+                np.asarray(angles_rad, dtype=float).tolist(),
+                np.asarray(rates_rad_s, dtype=float).tolist(),
+            )
+        )
+
+    def torques_list(
+        self, angles_rad: Sequence[float], rates_rad_s: Sequence[float]
+    ) -> list[float]:
+        """``torques`` on plain floats for the 200 Hz loop, the six joints unrolled (~0.6 µs
+        against ~3 for numpy or a loop): per joint the same IEEE operations as numpy's
+        elementwise form (Python's float ``%`` is numpy's ``remainder``; the clip keeps
+        NaN as ``np.minimum``/``np.maximum`` do), so the same torques bit for bit."""
+        (s1, p1, d1, l1), (s2, p2, d2, l2), (s3, p3, d3, l3) = self._joints[:3]
+        (s4, p4, d4, l4), (s5, p5, d5, l5), (s6, p6, d6, l6) = self._joints[3:]
+        a1, a2, a3, a4, a5, a6 = angles_rad
+        w1, w2, w3, w4, w5, w6 = rates_rad_s
+        pi, two_pi = math.pi, 2.0 * math.pi
+        # Angle errors wrapped to [-π, π) so that a set point of 180° is held from either
+        # side; PD; saturation.
+        t1 = p1 * ((s1 - a1 + pi) % two_pi - pi) - d1 * w1
+        t2 = p2 * ((s2 - a2 + pi) % two_pi - pi) - d2 * w2
+        t3 = p3 * ((s3 - a3 + pi) % two_pi - pi) - d3 * w3
+        t4 = p4 * ((s4 - a4 + pi) % two_pi - pi) - d4 * w4
+        t5 = p5 * ((s5 - a5 + pi) % two_pi - pi) - d5 * w5
+        t6 = p6 * ((s6 - a6 + pi) % two_pi - pi) - d6 * w6
+        return [
+            -l1 if t1 < -l1 else (l1 if t1 > l1 else t1),
+            -l2 if t2 < -l2 else (l2 if t2 > l2 else t2),
+            -l3 if t3 < -l3 else (l3 if t3 > l3 else t3),
+            -l4 if t4 < -l4 else (l4 if t4 > l4 else t4),
+            -l5 if t5 < -l5 else (l5 if t5 > l5 else t5),
+            -l6 if t6 < -l6 else (l6 if t6 > l6 else t6),
+        ]
 
 
 class TargetController:
