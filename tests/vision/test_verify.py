@@ -11,6 +11,7 @@ import pytest
 
 from capturekit.core.camera.calibration import true_calibration
 from capturekit.core.camera.noise import add_noise, frame_rng
+from capturekit.core.config.scenario import Antialiasing
 from capturekit.core.mission.scene import initial_state
 from capturekit.io.scenario_file import load_scenario
 from capturekit.vision.sweep import (
@@ -43,7 +44,11 @@ def views():
     first = initial_state(sc)
     cal = true_calibration(sc)
     vps = sample_viewpoints(sc, first, SweepConfig(count=120, seed=31, noise_scale=(1.0, 1.0)))
-    renderer = Renderer(sc)
+    # The MSAA images this module's thresholds were set on (tests/vision/conftest.py): the
+    # far band's viewpoint (index 4, 6.9 m) is its tail, NEES 21 on them and 31 on the
+    # analytic anti-aliasing's (the other ten in-view viewpoints of this seed at 2-8 m: NEES
+    # 0.4-7.4 on both).
+    renderer = Renderer(replace(sc, render=replace(sc.render, antialiasing=Antialiasing.MSAA)))
     out = []
     try:
         for lo, hi in RANGES_M:
