@@ -214,8 +214,8 @@ class ClosedLoopGNC:
         for arrival in self.source.arrivals(time_s):
             last = arrival
             self.arrivals.append(arrival)
-            if arrival.T_r1_from_r2 is None:
-                continue
+            if arrival.status != "ok" or arrival.T_r1_from_r2 is None:
+                continue  # only a verified pose is fused; the filter coasts through the rest
             m = PoseMeasurement(arrival.image_time_s, arrival.T_r1_from_r2, arrival.covariance)
             res = f.fuse(m, time_s, self._gyro, self._accel_body)
             self.fusions.append((arrival, res))
