@@ -35,6 +35,7 @@ from capturekit.core.gnc.control import NavState, RigidState
 from capturekit.core.gnc.readings import GyroReading, WristWrench
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.sim.models import Models
+from capturekit.sim.sensors import encoder_angles
 
 SENSOR_STREAMS = {"gyro": 0x6779, "encoders": 0x656E, "wrist": 0x7772}
 """Each sensor's random stream, spawned from the scenario seed with this key ("gy", "en",
@@ -98,10 +99,8 @@ class JointEncoders:
 
     def read(self, angles_rad: ArrayLike, rates_rad_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """(angles, rates) as the encoders give them, from the true ones (6,)."""
-        q = np.array(angles_rad, dtype=float)
+        q = encoder_angles(self.config, angles_rad)
         qd = np.array(rates_rad_s, dtype=float)
-        if self._step:
-            q = np.round(q / self._step) * self._step
         if self._rate_sigma:
             qd = qd + self._rng.normal(0.0, self._rate_sigma, qd.shape)
         return q, qd

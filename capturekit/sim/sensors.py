@@ -18,6 +18,7 @@ recorded tables is the stage's job too: this module takes the tables' columns.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from capturekit.core.config.scenario import Scenario
+from capturekit.core.config.scenario import EncodersConfig, Scenario
 from capturekit.core.gnc.closed_loop import Arrival
 from capturekit.core.mission.truth import transform_from_columns
 from capturekit.core.spatial.frames import FloatArray, transform
@@ -38,14 +39,28 @@ def T_world_from_free_joint(rotvec: ArrayLike, position_xyz: ArrayLike) -> Float
     return transform(Rotation.from_rotvec(np.asarray(rotvec, float)).as_matrix(), position_xyz)
 
 
+def encoder_angles(config: EncodersConfig, angles_rad: ArrayLike) -> FloatArray:
+    """The joint angles as the encoders read them: the true ones (6,) to the nearest count
+    (``chaser.encoders.counts_per_revolution``; 0: as they are)."""
+    q = np.array(angles_rad, dtype=float)
+    n = config.counts_per_revolution
+    if n > 0:
+        step = 2.0 * math.pi / n
+        q = np.round(q / step) * step
+    return q
+
+
 @dataclass(frozen=True)
 class VisionSample:
-    """The simulator's state at one vision instant: DART positions of both bodies."""
+    """The simulator's state at one vision instant: DART positions of both bodies (for the
+    rendering), and the arm's joint angles as the encoders read them at that instant (for
+    the vision, which masks the arm's silhouette with them; None: not read)."""
 
     frame: int
     time_s: float
     chaser_q: FloatArray  # rotation vector (3), position (3), joint angles (6)
     target_q: FloatArray  # rotation vector (3), position (3)
+    encoder_angles_rad: FloatArray | None = None  # (6,)
 
 
 class DelayedSource:
@@ -84,7 +99,9 @@ class DelayedSource:
         return any(o.start_s <= time_s < o.end_s for o in self.scenario.vision.outages)
 
     def sample(self, time_s: float, chaser_q: FloatArray, target_q: FloatArray) -> None:
-        s = VisionSample(self._frame, time_s, np.array(chaser_q, float), np.array(target_q, float))
+        q_c = np.array(chaser_q, float)
+        encoders = encoder_angles(self.scenario.chaser.encoders, q_c[6:12])
+        s = VisionSample(self._frame, time_s, q_c, np.array(target_q, float), encoders)
         self._frame += 1
         T2, Tc = self.truth_poses(s.chaser_q, s.target_q)
         self.truth.append((s.frame, time_s, T2, Tc))

@@ -163,7 +163,7 @@ def measure_pair(
         state["algorithm"] = state["factory"](vision_context(sc, state["calibration"], known))
     left, right = state["undistort"].pair(left, right)
     t0 = time.perf_counter()
-    m = state["algorithm"].measure(left, right, frame_info(sc, known))
+    m = state["algorithm"].measure(left, right, frame_info(sc, known, s.encoder_angles_rad))
     ms = (time.perf_counter() - t0) * 1e3
     if not m.ok:
         return m.status.value, None, None, None, ms

@@ -88,6 +88,16 @@ class BenchVisionResult:
     sweep: list[BinScore] = field(default_factory=list)
 
 
+def _encoders(sc: Scenario, frames: dict[str, np.ndarray], row: int) -> FloatArray:
+    """The arm's joint angles at a row of frames.parquet as its encoders read them (what
+    the vision masks the arm's silhouette with)."""
+    from capturekit.sim.sensors import encoder_angles
+
+    return encoder_angles(
+        sc.chaser.encoders, [frames[f"joint_angle_{j}"][row] for j in range(1, 7)]
+    )
+
+
 def _true_transforms(frames: dict[str, np.ndarray], prefix: str, rows: np.ndarray) -> FloatArray:
     out = np.empty((rows.size, 4, 4))
     for k, r in enumerate(rows):
@@ -179,7 +189,10 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     ]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
-    infos = [frame_info(sc, scene_state_from_columns(sc, frames, k)) for k in range(len(pairs))]
+    infos = [
+        frame_info(sc, scene_state_from_columns(sc, frames, k), _encoders(sc, frames, k))
+        for k in range(len(pairs))
+    ]
     recorded = []
     for name in names:
         results, ms = _run(name, ctx, pairs, infos, fresh_each=False)
@@ -268,7 +281,7 @@ def _initial_study(
     rows = np.zeros(seeds, int)
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
     scores = []
-    infos = [frame_info(sc, state)] * seeds
+    infos = [frame_info(sc, state, _encoders(sc, frames, 0))] * seeds
     for name in names:
         results, ms = _run(name, ctx, pairs, infos, fresh_each=True)
         scores.append(_score(name, results, ms, truth))
@@ -297,6 +310,7 @@ def _sweep_study(
     )
 
     first = scene_state_from_columns(sc, frames, 0)
+    arm = _encoders(sc, frames, 0)  # every viewpoint is about frame 0's chaser
     viewpoints = sample_viewpoints(sc, first, SweepConfig(count=count, seed=seed))
     renderer = Renderer(sc)
     undistort = undistorter(sc, calibration)
@@ -320,7 +334,7 @@ def _sweep_study(
             left, right = undistort.pair(left, right)
             # The operator's click on this viewpoint's truth, and its lighting.
             ctx = vision_context(sc_vp, calibration, state)
-            info = frame_info(sc_vp, state)
+            info = frame_info(sc_vp, state, arm)
             for name, factory in factories.items():
                 results[name].append(factory(ctx).measure(left, right, info))
     finally:

@@ -193,6 +193,7 @@ def _measure_frames(
 ) -> tuple[list[list[object]], list[tuple[int, SupportMeasurement]]]:
     """The algorithm over every stereo pair of the images bag: the table's rows and the
     measurements by frame."""
+    from capturekit.sim.sensors import encoder_angles
     from capturekit.vision.context import frame_info
 
     sc = config.scenario
@@ -209,7 +210,13 @@ def _measure_frames(
                     "does not match frames.parquet"
                 )
             left, right = undistort.pair(frame.left, frame.right)
-            info = frame_info(sc, scene_state_from_columns(sc, frames, frame.index))
+            # The scene the chaser knows, and its arm as the encoders read it at the image.
+            joints = [frames[f"joint_angle_{j}"][frame.index] for j in range(1, 7)]
+            info = frame_info(
+                sc,
+                scene_state_from_columns(sc, frames, frame.index),
+                encoder_angles(sc.chaser.encoders, joints),
+            )
             t_frame = time.perf_counter()
             m = algorithm.measure(left, right, info)
             total_ms = (time.perf_counter() - t_frame) * 1e3

@@ -24,6 +24,7 @@ from capturekit.core.spatial.geometry import (
     target_corner_points,
     target_support_frames,
 )
+from capturekit.vision.arm_mask import ArmSilhouette
 from capturekit.vision.interface import FrameInfo, VisionContext
 from capturekit.vision.undistort import Undistorter
 from capturekit.vision.walls import Illumination
@@ -109,12 +110,18 @@ def vision_context(
         scenario.target.panel.gap,
         np.asarray(scenario.target.body_size, float),
         invert_transform(T_r2_from_target),  # the bus is the box about the body frame
+        ArmSilhouette.of(scenario.chaser),
     )
 
 
-def frame_info(scenario: Scenario, scene: SceneState) -> FrameInfo:
-    """The per-frame knowledge passed to the algorithms, at the scene of the image time."""
-    return FrameInfo(sun_direction_r1(scenario, scene))
+def frame_info(
+    scenario: Scenario, scene: SceneState, arm_joint_angles_rad: FloatArray | None = None
+) -> FrameInfo:
+    """The per-frame knowledge passed to the algorithms, at the scene of the image time;
+    ``arm_joint_angles_rad``: the arm's encoders at the image time, where the caller has
+    them (the closed loop: ``sim.sensors.VisionSample.encoder_angles_rad``)."""
+    angles = None if arm_joint_angles_rad is None else np.asarray(arm_joint_angles_rad, float)
+    return FrameInfo(sun_direction_r1(scenario, scene), angles)
 
 
 def undistorter(scenario: Scenario, calibration: StereoCalibration) -> Undistorter:

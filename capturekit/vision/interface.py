@@ -12,6 +12,7 @@ from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.measurement import SupportMeasurement
 from capturekit.core.config.sensing import Acquisition, VerifyConfig
 from capturekit.core.spatial.frames import FloatArray
+from capturekit.vision.arm_mask import ArmSilhouette
 from capturekit.vision.walls import Illumination
 
 
@@ -46,14 +47,19 @@ class VisionContext:
     # unknown) and the frame its box is centred in, from Σ_R2.
     bus_size_m: FloatArray = field(default_factory=lambda: np.zeros(3))
     T_bus_from_r2: FloatArray = field(default_factory=lambda: np.eye(4))
+    # The chaser's own arm (its links and fingers, from its design), which may hide part of
+    # the support during the capture; None: not masked.
+    arm: ArmSilhouette | None = None
 
 
 @dataclass(frozen=True)
 class FrameInfo:
     """What the chaser knows at an image's time besides the images: the Sun's direction in
-    Σ_R1 (from its attitude determination and the ephemeris)."""
+    Σ_R1 (from its attitude determination and the ephemeris) and its arm's joint angles as
+    its encoders read them (None: not known, the arm is not masked)."""
 
     sun_direction_r1: FloatArray | None = None
+    arm_joint_angles_rad: FloatArray | None = None  # (6,)
 
 
 class Algorithm(Protocol):

@@ -103,6 +103,8 @@ class SubpixelAlgorithm(Tracked):
         self._hidden: FloatArray | None = None
         self._refs_from: ModelLines | None = None  # the lines Pr1/Pr2 are to be taken from
         self._light_now: Illumination | None = ctx.illumination  # this frame's lighting
+        self._arm_now: FloatArray | None = None  # this frame's arm capsules in Σ_R1
+        self._focal_px = float(ctx.calibration.K_left[0, 0])
         self._rig = self.model.centres_r1.mean(axis=0)  # the stereo pair's midpoint, Σ_R1
 
     def measure(
@@ -110,6 +112,7 @@ class SubpixelAlgorithm(Tracked):
     ) -> SupportMeasurement:
         timer = Timer()
         light = self._light_now = self._light(info)
+        self._arm_now = self._arm(info)
         images = (left, right)
         if self.T is not None and self.lines is not None:
             tracked = self._track(images, self.T, self.lines, light, timer)
@@ -129,6 +132,28 @@ class SubpixelAlgorithm(Tracked):
         if light is not None and info is not None and info.sun_direction_r1 is not None:
             light = replace(light, sun_direction_r1=np.asarray(info.sun_direction_r1, float))
         return light
+
+    def _arm(self, info: FrameInfo | None) -> FloatArray | None:
+        """The arm's capsules in Σ_R1 at this frame's encoder angles (None: not masked)."""
+        arm = self.ctx.arm
+        if arm is None or info is None or info.arm_joint_angles_rad is None:
+            return None
+        return arm.capsules_r1(info.arm_joint_angles_rad)
+
+    def _hidden_stations(
+        self, T: FloatArray, lines: ModelLines, bus: np.ndarray | None
+    ) -> np.ndarray | None:
+        """The stations no edge is measured at: those the bus spoils (``bus``, worked out
+        for the view) and those the arm spoils in this frame (``arm_mask``)."""
+        if self._arm_now is None or self.ctx.arm is None:
+            return bus
+        fractions = np.linspace(TRIM, 1.0 - TRIM, STATIONS)
+        arm = self.ctx.arm.hidden_stations(
+            self._arm_now, self.model.centres_r1, self._focal_px, T, lines, fractions, GROUP
+        )
+        if arm is None or bus is None:
+            return arm if bus is None else bus
+        return bus | arm
 
     def _track(
         self,
@@ -161,6 +186,7 @@ class SubpixelAlgorithm(Tracked):
             hidden = self._hidden  # tracking: what the bus hid at the last view
         else:
             hidden = clear_stations(self.model, T, lines, _FRACTIONS, self._light_now)
+        hidden = self._hidden_stations(T, lines, hidden)
         samples = sample_lines(
             images,
             lines.normals,

@@ -79,3 +79,23 @@ def test_recorded_source_keeps_statuses_and_unrecorded_frames():
     got = src.arrivals(1.0)
     assert [a.status for a in got] == ["ok", "degenerate", "not_recorded"]
     np.testing.assert_allclose(got[0].T_r1_from_r2[:3, 3], [4.01, 0, 0], atol=1e-12)
+
+
+def test_each_vision_sample_carries_the_encoders_reading():
+    """What the vision gets of the arm (its silhouette's mask): the joint angles as the
+    encoders read them at the image time, to the count, not the simulator's."""
+    from capturekit.sim.chaser_sensors import JointEncoders, sensor_rng
+
+    sc = load_scenario(None, ["chaser.encoders.counts_per_revolution=4096"])
+    src = TruthSource(sc, *_ARGS)
+    q = _q([0, 0, 0], [0, 0, 0])
+    q[6:] = [0.1, -2.5, 1.2, 0.4, -1.7, 2.3]
+    src.sample(0.0, q, _q([0, 0, 0], [4.0, 0, 0], 6))
+    ((s, _),) = src._pending
+    assert s.encoder_angles_rad is not None
+    step = 2.0 * np.pi / 4096
+    np.testing.assert_allclose(s.encoder_angles_rad / step, np.round(q[6:] / step), atol=1e-9)
+    assert np.all(np.abs(s.encoder_angles_rad - q[6:]) <= 0.5 * step + 1e-12)
+    assert not np.allclose(s.encoder_angles_rad, q[6:], atol=1e-6)
+    angles, _ = JointEncoders(sc.chaser.encoders, sensor_rng(1, "encoders")).read(q[6:], q[6:])
+    np.testing.assert_array_equal(s.encoder_angles_rad, angles)  # the arm's own encoders

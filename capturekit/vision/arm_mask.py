@@ -1,0 +1,158 @@
+"""Where the chaser's own arm spoils a line's edge: the stations its projected silhouette
+covers in either image, or runs near (``ArmSilhouette.hidden_stations``).
+
+During the capture the arm reaches in front of the support and hides part of it; its edges
+and its bright links are no edges of the support. The chaser knows where its arm is: its
+joint encoders' angles at the image time (``FrameInfo.arm_joint_angles_rad``) and its own
+geometry (``core.arm.kinematics.ArmGeometry``, the links' solids of
+``core.spatial.geometry.chaser_solids``), never the simulator's state. Each solid is a
+capsule about its axis here (a link's cylinder of its radius, a finger's box of the
+half-diagonal of its section: a little larger than the solid, never smaller), placed in
+Σ_R1 by the chain.
+
+A station (a point of a model line, where ``refine`` measures the edge) is no measurement
+where the ray from a camera's centre through it, on to well behind it, passes within a
+capsule's radius plus ``MARGIN_PX`` pixels (at the capsule's distance along the ray) of the
+capsule's axis: the arm hides it, or the arm's outline runs through the ± 4 px searched
+across the line, or the arm is the bright background just beyond the edge. A group of
+stations (``refine``'s averaged profiles) is no measurement if any of its stations is not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from capturekit.core.arm.kinematics import ArmGeometry
+from capturekit.core.config.scenario import ChaserConfig
+from capturekit.core.spatial.frames import FloatArray, invert_transform
+from capturekit.core.spatial.geometry import SolidKind, chaser_solids
+from capturekit.vision.model_fit import SEARCH_PX, ModelLines
+
+# Beyond the silhouette: refine's search across the line (± SEARCH_PX), the edge's blur
+# (anti-aliasing, the gradient's smoothing) and the arm's motion since the encoders' reading.
+MARGIN_PX = SEARCH_PX + 2.0
+BEHIND = 3.0  # the ray goes on to this many times the station's distance (the arm behind)
+
+
+@dataclass(frozen=True)
+class ArmSilhouette:
+    """The arm's solids as capsules in their links' frames (the module doc)."""
+
+    geometry: ArmGeometry
+    link: np.ndarray  # (N,) link index 0–5 of each capsule
+    ends_in_link: FloatArray  # (N, 2, 3) the capsule's axis
+    radius_m: FloatArray  # (N,)
+
+    @classmethod
+    def of(cls, chaser: ChaserConfig) -> ArmSilhouette:
+        """From the chaser's design: the arm's links and its gripper's fingers."""
+        link, ends, radius = [], [], []
+        for i, solids in enumerate(chaser_solids(chaser)[1:]):
+            for s in solids:
+                size = np.asarray(s.size, float)
+                if s.kind is SolidKind.CYLINDER:
+                    half, r = 0.5 * size[2], size[0]
+                    axis = 2
+                else:  # a box: about its longest axis, the half-diagonal of its section
+                    axis = int(np.argmax(size))
+                    half = 0.5 * size[axis]
+                    r = 0.5 * float(np.linalg.norm(np.delete(size, axis)))
+                a = np.zeros(3)
+                a[axis] = half
+                T = s.T_body_from_solid
+                ends.append(np.stack([T[:3, :3] @ -a + T[:3, 3], T[:3, :3] @ a + T[:3, 3]]))
+                link.append(i)
+                radius.append(r)
+        return cls(
+            ArmGeometry.from_config(chaser),
+            np.asarray(link, int),
+            np.asarray(ends, float),
+            np.asarray(radius, float),
+        )
+
+    def capsules_r1(self, joint_angles_rad: ArrayLike) -> FloatArray:
+        """(N, 2, 3) the capsules' axes in Σ_R1 at the encoders' joint angles."""
+        T_base = self.geometry.link_transforms_batch(np.asarray(joint_angles_rad, float)[None])[0]
+        T = invert_transform(self.geometry.T_base_from_r1) @ T_base[self.link]  # (N, 4, 4)
+        out: FloatArray = np.einsum("nij,nkj->nki", T[:, :3, :3], self.ends_in_link)
+        return out + T[:, None, :3, 3]
+
+    def hidden_stations(
+        self,
+        capsules_r1: FloatArray,
+        centres_r1: FloatArray,
+        focal_px: float,
+        T_r1_from_r2: FloatArray,
+        lines: ModelLines,
+        fractions: FloatArray,
+        group: int,
+    ) -> np.ndarray | None:
+        """(2, 6, S / group) the groups of stations (at ``fractions`` of each line, S of
+        them, ``group`` consecutive ones a group) the arm spoils at the support's pose
+        ``T_r1_from_r2``; None where it spoils none."""
+        a, b = lines.ends_r2[:, :, 0], lines.ends_r2[:, :, 1]  # (2, 6, 3)
+        X = a[:, :, None, :] + fractions[None, None, :, None] * (b - a)[:, :, None, :]
+        X = X @ T_r1_from_r2[:3, :3].T + T_r1_from_r2[:3, 3]  # (2, 6, S, 3), Σ_R1
+        near = self._near_support(capsules_r1, centres_r1, X, MARGIN_PX / focal_px)
+        if not near.any():
+            return None
+        spoilt = np.zeros(X.shape[:3], bool)
+        for c in np.flatnonzero(near.any(axis=1)):
+            caps = capsules_r1[near[c]]
+            O = centres_r1[c]
+            ray = BEHIND * (X[c] - O)  # (6, S, 3)
+            length = np.linalg.norm(ray, axis=-1)
+            dist, along = _segment_distances(O, ray[..., None, :], caps[:, 0], caps[:, 1])
+            reach = self.radius_m[near[c]] + (MARGIN_PX / focal_px) * along * length[..., None]
+            spoilt[c] = (dist < reach).any(axis=-1)
+        if not spoilt.any():
+            return None
+        return np.asarray(spoilt.reshape(*spoilt.shape[:2], -1, group).any(axis=-1))
+
+    def _near_support(
+        self, capsules_r1: FloatArray, centres_r1: FloatArray, X: FloatArray, margin_rad: float
+    ) -> np.ndarray:
+        """(2, N) whether each capsule's bounding sphere comes within ``margin_rad`` of the
+        support's (about its stations ``X``) as each camera sees them: the others hide
+        nothing (at Θ0 the arm is out of view, and during the capture its links near the
+        base are)."""
+        S = X.reshape(2, -1, 3).mean(axis=1)  # (2, 3): each image's stations' centre
+        r_s = np.linalg.norm(X.reshape(2, -1, 3) - S[:, None], axis=-1).max(axis=1)
+        C = capsules_r1.mean(axis=1)  # (N, 3)
+        r_c = 0.5 * np.linalg.norm(capsules_r1[:, 1] - capsules_r1[:, 0], axis=-1)
+        r_c = r_c + self.radius_m
+        to_s = S - centres_r1  # (2, 3)
+        to_c = C[None] - centres_r1[:, None]  # (2, N, 3)
+        d_s, d_c = np.linalg.norm(to_s, axis=-1), np.linalg.norm(to_c, axis=-1)
+        cos = np.einsum("ci,cni->cn", to_s, to_c) / (d_s[:, None] * d_c)
+        apart = np.arccos(np.clip(cos, -1.0, 1.0))
+        half_s = np.arcsin(np.minimum(1.0, r_s / d_s))[:, None]
+        half_c = np.arcsin(np.minimum(1.0, r_c / np.maximum(d_c, 1e-9)))
+        return np.asarray((apart < half_s + half_c + margin_rad) | (d_c <= r_c))
+
+
+def _segment_distances(
+    O: FloatArray, d: FloatArray, P0: FloatArray, P1: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The shortest distance between segments O + s d (s in [0, 1]) and P0 → P1 (the
+    arrays broadcast over their leading axes), and the s of its point on the first."""
+    e = P1 - P0
+    w = O - P0
+    aa = np.einsum("...i,...i", d, d)
+    bb = np.einsum("...i,...i", d, e)
+    cc = np.einsum("...i,...i", e, e)
+    dd = np.einsum("...i,...i", d, w)
+    ee = np.einsum("...i,...i", e, w)
+    den = aa * cc - bb * bb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(den > 1e-12 * aa * cc, (bb * ee - cc * dd) / den, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(cc > 0.0, (bb * s + ee) / cc, 0.0), 0.0, 1.0)
+        # The point of the first segment nearest the clamped one of the second.
+        s = np.clip(np.where(aa > 0.0, (bb * t - dd) / aa, 0.0), 0.0, 1.0)
+    gap = w + s[..., None] * d - t[..., None] * e
+    return np.linalg.norm(gap, axis=-1), s
