@@ -20,6 +20,7 @@ stations (``refine``'s averaged profiles) is no measurement if any of its statio
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,16 +90,21 @@ class ArmSilhouette:
         lines: ModelLines,
         fractions: FloatArray,
         group: int,
-    ) -> np.ndarray | None:
+    ) -> tuple[np.ndarray | None, float]:
         """(2, 6, S / group) the groups of stations (at ``fractions`` of each line, S of
         them, ``group`` consecutive ones a group) the arm spoils at the support's pose
-        ``T_r1_from_r2``; None where it spoils none."""
-        a, b = lines.ends_r2[:, :, 0], lines.ends_r2[:, :, 1]  # (2, 6, 3)
-        X = a[:, :, None, :] + fractions[None, None, :, None] * (b - a)[:, :, None, :]
-        X = X @ T_r1_from_r2[:3, :3].T + T_r1_from_r2[:3, 3]  # (2, 6, S, 3), Σ_R1
-        near = self._near_support(capsules_r1, centres_r1, X, MARGIN_PX / focal_px)
+        ``T_r1_from_r2`` (None where it spoils none), and the angle (rad) by which the
+        nearest capsule's bounding cone misses the support's in either camera (≤ 0: one
+        does not, and its stations were looked at): while the support moves by less than
+        that (``motion_bound_rad``) and the arm not at all, it spoils none."""
+        R, t = T_r1_from_r2[:3, :3], T_r1_from_r2[:3, 3]
+        ends = lines.ends_r2 @ R.T + t  # (2, 6, 2, 3), Σ_R1
+        gap = self._gaps(capsules_r1, centres_r1, ends, MARGIN_PX / focal_px)
+        near = gap <= 0.0
         if not near.any():
-            return None
+            return None, float(gap.min())
+        a, b = ends[:, :, 0], ends[:, :, 1]  # (2, 6, 3)
+        X = a[:, :, None, :] + fractions[None, None, :, None] * (b - a)[:, :, None, :]
         spoilt = np.zeros(X.shape[:3], bool)
         for c in np.flatnonzero(near.any(axis=1)):
             caps = capsules_r1[near[c]]
@@ -109,17 +115,17 @@ class ArmSilhouette:
             reach = self.radius_m[near[c]] + (MARGIN_PX / focal_px) * along * length[..., None]
             spoilt[c] = (dist < reach).any(axis=-1)
         if not spoilt.any():
-            return None
-        return np.asarray(spoilt.reshape(*spoilt.shape[:2], -1, group).any(axis=-1))
+            return None, 0.0
+        return np.asarray(spoilt.reshape(*spoilt.shape[:2], -1, group).any(axis=-1)), 0.0
 
-    def _near_support(
+    def _gaps(
         self, capsules_r1: FloatArray, centres_r1: FloatArray, X: FloatArray, margin_rad: float
-    ) -> np.ndarray:
-        """(2, N) whether each capsule's bounding sphere comes within ``margin_rad`` of the
-        support's (about its stations ``X``) as each camera sees them: the others hide
-        nothing (at Θ0 the arm is out of view, and during the capture its links near the
-        base are)."""
-        S = X.reshape(2, -1, 3).mean(axis=1)  # (2, 3): each image's stations' centre
+    ) -> FloatArray:
+        """(2, N) the angle (rad) by which each capsule's bounding sphere misses the
+        support's (about its lines' ends ``X``, (2, ..., 3)) and ``margin_rad`` as each
+        camera sees them; those that miss hide nothing (at Θ0 the arm is out of view, and
+        during the capture its links near the base are). A camera inside a sphere: −1."""
+        S = X.reshape(2, -1, 3).mean(axis=1)  # (2, 3): each image's lines' centre
         r_s = np.linalg.norm(X.reshape(2, -1, 3) - S[:, None], axis=-1).max(axis=1)
         C = capsules_r1.mean(axis=1)  # (N, 3)
         r_c = 0.5 * np.linalg.norm(capsules_r1[:, 1] - capsules_r1[:, 0], axis=-1)
@@ -131,7 +137,21 @@ class ArmSilhouette:
         apart = np.arccos(np.clip(cos, -1.0, 1.0))
         half_s = np.arcsin(np.minimum(1.0, r_s / d_s))[:, None]
         half_c = np.arcsin(np.minimum(1.0, r_c / np.maximum(d_c, 1e-9)))
-        return np.asarray((apart < half_s + half_c + margin_rad) | (d_c <= r_c))
+        gap = apart - (half_s + half_c + margin_rad)
+        return np.asarray(np.where(d_c <= r_c, -1.0, gap))
+
+
+def motion_bound_rad(T0_r1_from_r2: FloatArray, T_r1_from_r2: FloatArray, reach_m: float) -> float:
+    """A bound on the angle by which any point within ``reach_m`` of Σ_R2's origin (the
+    support's lines) turns between the poses ``T0`` and ``T``, as seen from any point within
+    0.5 m of Σ_R1's origin (the cameras). Plain floats: it runs every tracked frame."""
+    R0, R = T0_r1_from_r2[:3, :3], T_r1_from_r2[:3, :3]
+    cos_turn = 0.5 * (float(np.einsum("ij,ij", R0, R)) - 1.0)  # trace(R0ᵀ R)
+    turn = math.acos(min(1.0, max(-1.0, cos_turn)))
+    t0, t = T0_r1_from_r2[:3, 3].tolist(), T_r1_from_r2[:3, 3].tolist()
+    moved = math.dist(t0, t) + turn * reach_m
+    distance = math.hypot(*t0) - reach_m - moved - 0.5
+    return moved / distance if distance > 0.0 else math.inf
 
 
 def _segment_distances(

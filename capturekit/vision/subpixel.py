@@ -31,6 +31,7 @@ from capturekit.core.config.sensing import Acquisition
 from capturekit.core.spatial.frames import FloatArray, invert_transform
 from capturekit.core.target.support import frames_from_corner_points
 from capturekit.vision import acquire, steps
+from capturekit.vision.arm_mask import motion_bound_rad
 from capturekit.vision.interface import FrameInfo, VisionContext
 from capturekit.vision.model_fit import (
     ModelLines,
@@ -56,8 +57,9 @@ ROUNDS = 3  # model fits from a start found in the images
 # The side walls and the bus's shadow are worked out again once the view has changed by
 # this much (``SubpixelAlgorithm._view``).
 VIEW_TURN_DEG, VIEW_RANGE = 1.0, 0.03
-# Where the (grouped) stations lie along each line, as fractions of it.
-_FRACTIONS = np.linspace(TRIM, 1.0 - TRIM, STATIONS).reshape(-1, GROUP).mean(axis=1)
+# Where the stations, and the groups of them, lie along each line, as fractions of it.
+_STATIONS = np.linspace(TRIM, 1.0 - TRIM, STATIONS)
+_FRACTIONS = _STATIONS.reshape(-1, GROUP).mean(axis=1)
 # Verified fits from different starts that differ by more than this are different poses.
 SAME_POSE_M, SAME_POSE_DEG = 0.02, 2.0
 # A start whose corners lie farther than this from its own planar pose (in the image it was
@@ -104,7 +106,14 @@ class SubpixelAlgorithm(Tracked):
         self._refs_from: ModelLines | None = None  # the lines Pr1/Pr2 are to be taken from
         self._light_now: Illumination | None = ctx.illumination  # this frame's lighting
         self._arm_now: FloatArray | None = None  # this frame's arm capsules in Σ_R1
+        self._arm_key: bytes | None = None  # the encoder angles they were placed at
+        self._arm_capsules: FloatArray | None = None
+        # The angles, the pose and the angle by which the arm missed the support there.
+        self._arm_clear: tuple[bytes | None, FloatArray, float] | None = None
         self._focal_px = float(ctx.calibration.K_left[0, 0])
+        # How far the model's lines (their side walls included) reach from Σ_R2's origin.
+        reach = np.linalg.norm(self.model.ends_r2, axis=-1).max() + 2.0 * self.model.thickness_m
+        self._reach_m = float(reach)
         self._rig = self.model.centres_r1.mean(axis=0)  # the stereo pair's midpoint, Σ_R1
 
     def measure(
@@ -134,11 +143,15 @@ class SubpixelAlgorithm(Tracked):
         return light
 
     def _arm(self, info: FrameInfo | None) -> FloatArray | None:
-        """The arm's capsules in Σ_R1 at this frame's encoder angles (None: not masked)."""
+        """The arm's capsules in Σ_R1 at this frame's encoder angles (None: not masked);
+        the last frame's while the angles are the same (the arm held)."""
         arm = self.ctx.arm
         if arm is None or info is None or info.arm_joint_angles_rad is None:
             return None
-        return arm.capsules_r1(info.arm_joint_angles_rad)
+        key = np.asarray(info.arm_joint_angles_rad, float).tobytes()
+        if self._arm_key != key:
+            self._arm_key, self._arm_capsules = key, arm.capsules_r1(info.arm_joint_angles_rad)
+        return self._arm_capsules
 
     def _hidden_stations(
         self, T: FloatArray, lines: ModelLines, bus: np.ndarray | None
@@ -147,10 +160,17 @@ class SubpixelAlgorithm(Tracked):
         for the view) and those the arm spoils in this frame (``arm_mask``)."""
         if self._arm_now is None or self.ctx.arm is None:
             return bus
-        fractions = np.linspace(TRIM, 1.0 - TRIM, STATIONS)
-        arm = self.ctx.arm.hidden_stations(
-            self._arm_now, self.model.centres_r1, self._focal_px, T, lines, fractions, GROUP
+        clear = self._arm_clear  # the arm held, and far from the support at the last look
+        if (
+            clear is not None
+            and clear[0] == self._arm_key
+            and motion_bound_rad(clear[1], T, self._reach_m) < 0.5 * clear[2]
+        ):
+            return bus
+        arm, gap = self.ctx.arm.hidden_stations(
+            self._arm_now, self.model.centres_r1, self._focal_px, T, lines, _STATIONS, GROUP
         )
+        self._arm_clear = (self._arm_key, T, gap) if gap > 0.0 else None
         if arm is None or bus is None:
             return arm if bus is None else bus
         return bus | arm

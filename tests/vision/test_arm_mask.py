@@ -121,7 +121,9 @@ def test_the_mask_covers_the_arm_and_only_near_it(capture_views):
     def hidden(T, q):
         lines = model_lines(model, T, None)
         caps = ctx.arm.capsules_r1(q)
-        return ctx.arm.hidden_stations(caps, model.centres_r1, f, T, lines, fractions, GROUP)
+        h, gap = ctx.arm.hidden_stations(caps, model.centres_r1, f, T, lines, fractions, GROUP)
+        assert (h is None) == (gap > 0.0)
+        return h
 
     h = hidden(T_true, angles)
     assert h is not None and h.shape == (2, 6, STATIONS // GROUP)
@@ -135,3 +137,28 @@ def test_the_mask_covers_the_arm_and_only_near_it(capture_views):
     first = initial_state(sc)
     q0 = np.radians(np.asarray(sc.chaser.arm.initial_joint_angles_deg, float))
     assert hidden(_T_r1_from_r2(sc, first), encoder_angles(sc.chaser.encoders, q0)) is None
+
+
+def test_the_motion_bound_holds():
+    """``motion_bound_rad``: no point within the reach of Σ_R2 turns by more, seen from
+    any point within 0.5 m of Σ_R1's origin (what lets a held arm's clear view be kept)."""
+    from scipy.spatial.transform import Rotation
+
+    from capturekit.vision.arm_mask import motion_bound_rad
+
+    rng = np.random.default_rng(13)
+    reach = 0.6
+    for _ in range(200):
+        T0 = transform(Rotation.random(random_state=rng).as_matrix(), rng.uniform(-1, 1, 3))
+        T0[:3, 3] *= rng.uniform(1.5, 8.0) / np.linalg.norm(T0[:3, 3])
+        dR = Rotation.from_rotvec(rng.normal(0.0, 0.02, 3)).as_matrix()
+        T = transform(T0[:3, :3] @ dR, T0[:3, 3] + rng.normal(0.0, 0.02, 3))
+        bound = motion_bound_rad(T0, T, reach)
+        p = rng.normal(size=(50, 3))
+        p *= reach * rng.uniform(0, 1, (50, 1)) ** (1 / 3) / np.linalg.norm(p, axis=1)[:, None]
+        eye = rng.normal(size=(50, 3))
+        eye *= 0.5 * rng.uniform(0, 1, (50, 1)) / np.linalg.norm(eye, axis=1)[:, None]
+        a = p @ T0[:3, :3].T + T0[:3, 3] - eye
+        b = p @ T[:3, :3].T + T[:3, 3] - eye
+        cos = np.sum(a * b, axis=1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+        assert np.arccos(np.clip(cos, -1.0, 1.0)).max() <= bound + 1e-12
