@@ -88,6 +88,16 @@ class BenchVisionResult:
     sweep: list[BinScore] = field(default_factory=list)
 
 
+def _encoders(sc: Scenario, frames: dict[str, np.ndarray], row: int) -> FloatArray:
+    """The arm's joint angles at a row of frames.parquet as its encoders read them (what
+    the vision masks the arm's silhouette with)."""
+    from capturekit.sim.sensors import encoder_angles
+
+    return encoder_angles(
+        sc.chaser.encoders, [frames[f"joint_angle_{j}"][row] for j in range(1, 7)]
+    )
+
+
 def _true_transforms(frames: dict[str, np.ndarray], prefix: str, rows: np.ndarray) -> FloatArray:
     out = np.empty((rows.size, 4, 4))
     for k, r in enumerate(rows):
@@ -179,7 +189,10 @@ def bench_vision(config: BenchVisionConfig) -> BenchVisionResult:
     ]
     rows = np.arange(len(pairs))
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
-    infos = [frame_info(sc, scene_state_from_columns(sc, frames, k)) for k in range(len(pairs))]
+    infos = [
+        frame_info(sc, scene_state_from_columns(sc, frames, k), _encoders(sc, frames, k))
+        for k in range(len(pairs))
+    ]
     recorded = []
     for name in names:
         results, ms = _run(name, ctx, pairs, infos, fresh_each=False)
@@ -268,7 +281,7 @@ def _initial_study(
     rows = np.zeros(seeds, int)
     truth = {key: _true_transforms(frames, prefix, rows) for key, prefix, _ in TARGETS}
     scores = []
-    infos = [frame_info(sc, state)] * seeds
+    infos = [frame_info(sc, state, _encoders(sc, frames, 0))] * seeds
     for name in names:
         results, ms = _run(name, ctx, pairs, infos, fresh_each=True)
         scores.append(_score(name, results, ms, truth))
@@ -297,6 +310,7 @@ def _sweep_study(
     )
 
     first = scene_state_from_columns(sc, frames, 0)
+    arm = _encoders(sc, frames, 0)  # every viewpoint is about frame 0's chaser
     viewpoints = sample_viewpoints(sc, first, SweepConfig(count=count, seed=seed))
     renderer = Renderer(sc)
     undistort = undistorter(sc, calibration)
@@ -320,7 +334,7 @@ def _sweep_study(
             left, right = undistort.pair(left, right)
             # The operator's click on this viewpoint's truth, and its lighting.
             ctx = vision_context(sc_vp, calibration, state)
-            info = frame_info(sc_vp, state)
+            info = frame_info(sc_vp, state, arm)
             for name, factory in factories.items():
                 results[name].append(factory(ctx).measure(left, right, info))
     finally:
@@ -341,20 +355,26 @@ def _sweep_markdown(bins: list[BinScore], count: int, seed: int) -> str:
         "others). Depth along the line of sight, lateral across it (RMS, mm); attitude RMS",
         "per axis of Σ_R2 (°); 99th percentiles of |e_p| (mm) and of the rotation angle (°);",
         "NEES of the 6-dof pose error (expected 6) with the measurement's covariance.",
+        "Issue 13's yardsticks, each viewpoint's error by its own range R: depth / R² (mm/m²)",
+        "and attitude per axis / R (°/m), RMS (goals ≤ 0.1), and p99 / RMS of |e_p| and of",
+        "the angle (goal ≤ 3).",
         "",
         "| algorithm | range (m) | in view | recognised | wrong | wrong (out of view) "
-        "| depth RMS | lateral RMS | attitude RMS (°) | p99 pos | p99 att | NEES |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|",
+        "| depth RMS | lateral RMS | attitude RMS (°) | p99 pos | p99 att | NEES "
+        "| depth / R² | attitude / R | p99 / RMS pos, att |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---|",
     ]
     for b in bins:
         att = " / ".join(_fmt(v, 2) for v in b.attitude_rms_deg)
+        att_r = " / ".join(_fmt(v, 3) for v in b.attitude_rms_per_r)
         lines.append(
             f"| {b.algorithm} | {b.range_lo_m:.1f}–{b.range_hi_m:.1f} | "
             f"{b.in_view}/{b.viewpoints} | {b.ok} ({_pct(b.recognition)}) | "
             f"{b.wrong} ({_pct(b.wrong_rate)}) | {b.wrong_out_of_view} | "
             f"{_fmt(b.depth_rms_mm, 1)} | {_fmt(b.lateral_rms_mm, 1)} | {att} | "
             f"{_fmt(b.position_p99_mm, 1)} | {_fmt(b.attitude_p99_deg, 2)} | "
-            f"{_fmt(b.nees_mean, 1)} |"
+            f"{_fmt(b.nees_mean, 1)} | {_fmt(b.depth_rms_per_r2, 3)} | {att_r} | "
+            f"{_fmt(b.position_p99_over_rms, 1)}, {_fmt(b.attitude_p99_over_rms, 1)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -372,6 +392,8 @@ def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> 
             "wrong_out_of_view", "recognition", "wrong_rate", "depth_rms_mm", "lateral_rms_mm",
             "att1_rms_deg", "att2_rms_deg", "att3_rms_deg", "position_rms_mm",
             "attitude_rms_deg", "position_p99_mm", "attitude_p99_deg", "nees_mean",
+            "depth_rms_per_r2", "att1_rms_per_r", "att2_rms_per_r", "att3_rms_per_r",
+            "position_p99_over_rms", "attitude_p99_over_rms",
         ]
     )  # fmt: skip
     for b in bins:
@@ -381,6 +403,8 @@ def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> 
                 b.wrong_out_of_view, b.recognition, b.wrong_rate, b.depth_rms_mm,
                 b.lateral_rms_mm, *b.attitude_rms_deg, b.position_rms_mm,
                 b.attitude_angle_rms_deg, b.position_p99_mm, b.attitude_p99_deg, b.nees_mean,
+                b.depth_rms_per_r2, *b.attitude_rms_per_r, b.position_p99_over_rms,
+                b.attitude_p99_over_rms,
             ]
         )  # fmt: skip
     md = out_dir / catalog.BENCH_SWEEP_MD.path.rsplit("/", 1)[-1]

@@ -38,6 +38,13 @@ def in_image(uv: np.ndarray, w: int, h: int, margin: float = 2.0) -> bool:
 
 
 NEXT_VERTEX = [1, 2, 0]  # np.roll(Q, -1, axis=0) as an index
+TOO_UNCERTAIN = "too uncertain"  # the detail of a pose refused by the precision test
+
+
+def recognised(m: SupportMeasurement) -> bool:
+    """Whether the support was found and its lines fit the model: an ``ok`` pose, or one
+    refused only as too uncertain (its lines may still be tracked)."""
+    return m.ok or m.detail.startswith(TOO_UNCERTAIN)
 
 
 def pose_from_corners(
@@ -85,9 +92,12 @@ def pose_from_corners(
     residual = model_residual(ctx, frames.T_points_from_r2, front, uv_left, uv_right, inner_only)
     bar_px = _bar_width_px(uv_left, uv_right)
     timer.lap("frames")
+    covariance = (
+        noise.covariance(frames.T_points_from_r2) if noise is not None else np.full((6, 6), np.nan)
+    )
     failed = _failed_check(
         worst, worst_pair, residual, residual > max_residual * bar_px, check_bar_widths
-    )
+    ) or _too_uncertain(ctx, covariance, residual)
     if failed is not None:
         detail, residual_px = failed
         return SupportMeasurement(
@@ -107,12 +117,25 @@ def pose_from_corners(
         P,
         timer.ms,
         residual_px=residual,
-        covariance=(
-            noise.covariance(frames.T_points_from_r2)
-            if noise is not None
-            else np.full((6, 6), np.nan)
-        ),
+        covariance=covariance,
     )
+
+
+def _too_uncertain(
+    ctx: VisionContext, covariance: np.ndarray, residual: float
+) -> tuple[str, float] | None:
+    """The verification's precision test (``vision.verify``) on a pose's covariance: a pose
+    whose 1σ exceeds ``vision.verify.max_position_std_m`` or ``max_attitude_std_deg`` on
+    some axis is no pose (it would be more than 2 cm or 2° off too often); the detail and
+    the residual to report with it."""
+    if not np.all(np.isfinite(covariance)):
+        return None
+    sd = np.sqrt(np.diag(covariance))
+    cfg = ctx.verify
+    if sd[:3].max() > cfg.max_position_std_m or np.degrees(sd[3:].max()) > cfg.max_attitude_std_deg:
+        mm, deg = 1e3 * sd[:3].max(), np.degrees(sd[3:].max())
+        return f"{TOO_UNCERTAIN}: {mm:.1f} mm, {deg:.2f}°", residual
+    return None
 
 
 def _support_frames(

@@ -6,7 +6,7 @@ import pytest
 from capturekit.core.camera.measurement import MeasurementStatus
 from capturekit.errors import ScenarioError
 from capturekit.vision.algorithms import REGISTRY, get_algorithm, register
-from tests.vision.conftest import clean_pair, noisy_pair, pose_error, truth_r1_r2
+from tests.vision.conftest import clean_pair, context_for, noisy_pair, pose_error, truth_r1_r2
 
 
 class ConstantGuess:
@@ -48,12 +48,24 @@ ACCURACY = [("paper", 0.06, 10.0), ("subpixel", 0.012, 1.5)]
 def test_pose_at_the_initial_state(scene, name, pos_tol, att_tol):
     T_true = truth_r1_r2(scene)
     for seed in range(3):
-        m = get_algorithm(name)(scene["ctx"]).measure(*noisy_pair(scene, seed))
+        m = get_algorithm(name)(context_for(scene, "ctx", name)).measure(*noisy_pair(scene, seed))
         assert m.ok, m.detail
         dp, da = pose_error(m.T_r1_from_r2, T_true)
         assert np.abs(dp).max() < pos_tol, (seed, dp)
         assert np.abs(da).max() < att_tol, (seed, da)
         assert np.isfinite(m.corners_xyz).all() and m.timings_ms["triangulate"] >= 0
+
+
+def test_the_papers_poses_are_too_uncertain_for_the_precision_gate(scene):
+    """The paper's Hough corners lie pixels from the model: its pose at the initial state
+    has a 1σ of about 2 cm in depth and several degrees (its fitted ``POSE_NOISE``), more
+    than the 2 cm and 2° of a wrong pose allow, so the default verification refuses it;
+    ``subpixel``'s passes."""
+    pair = noisy_pair(scene, 0)
+    m = get_algorithm("paper")(scene["ctx"]).measure(*pair)
+    assert not m.ok and m.detail.startswith("too uncertain"), m.detail
+    assert np.isnan(m.T_r1_from_r2).all()
+    assert get_algorithm("subpixel")(scene["ctx"]).measure(*pair).ok
 
 
 def test_subpixel_tracks_from_frame_to_frame(scene):
@@ -107,7 +119,8 @@ def test_at_the_edge_of_the_noise_a_pose_is_right_or_refused(scene, name, pos_to
     recognised = 0
     seeds = range(10)
     for seed in seeds:
-        m = get_algorithm(name)(scene["ctx"]).measure(*_pair_with_noise(scene, 28.0, seed))
+        ctx = context_for(scene, "ctx", name)
+        m = get_algorithm(name)(ctx).measure(*_pair_with_noise(scene, 28.0, seed))
         if not m.ok:
             continue
         recognised += 1
@@ -118,18 +131,29 @@ def test_at_the_edge_of_the_noise_a_pose_is_right_or_refused(scene, name, pos_to
 
 
 def test_side_wall_correction_removes_the_thickness_bias(scene):
-    """On the clean image of the initial state, the visible side walls bias depth and yaw
-    unless they are modelled (vision/walls.py)."""
+    """On the clean image of the initial state the side walls the cameras see move the
+    bars' edges (vision/walls.py): with the wall model the subpixel pose is within 1 mm and
+    0.1° in x and ψ1; the same lines fitted to the front faces' edges alone are 5 mm and 1°
+    off, and the model check refuses them."""
     from dataclasses import replace
+
+    from capturekit.vision.model_fit import model_lines
+    from capturekit.vision.pose import Timer
+    from capturekit.vision.subpixel import SubpixelAlgorithm
 
     pair = clean_pair(scene)
     T_true = truth_r1_r2(scene)
     with_walls = get_algorithm("subpixel")(scene["ctx"]).measure(*pair)
-    without = get_algorithm("subpixel")(replace(scene["ctx"], illumination=None)).measure(*pair)
+    assert with_walls.ok, with_walls.detail
     dp, da = pose_error(with_walls.T_r1_from_r2, T_true)
-    dp0, da0 = pose_error(without.T_r1_from_r2, T_true)
-    assert abs(dp[0]) < 2.5e-3 and abs(da[0]) < 0.3
-    assert abs(dp0[0]) > 3e-3 and abs(da0[0]) > 0.5
+    assert abs(dp[0]) < 1e-3 and abs(da[0]) < 0.1
+    alg = SubpixelAlgorithm(replace(scene["ctx"], illumination=None))
+    lines = model_lines(alg.model, T_true, None)
+    fitted = alg._fit_round(tuple(pair), T_true, lines, Timer(), iterations=3)
+    assert fitted is not None
+    dp0, da0 = pose_error(fitted.fit.T_r1_from_r2, T_true)
+    assert abs(dp0[0]) > 5e-3 and abs(da0[0]) > 1.0
+    assert not fitted.verdict.ok and "from the model's" in fitted.verdict.detail
 
 
 def test_outer_corners_rebuilt_from_the_inner_triangle(scene):
