@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike
 from capturekit.core.config.scenario import EncodersConfig, GyroConfig, WristSensorConfig
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC
 from capturekit.core.gnc.control import NavState, RigidState
-from capturekit.core.gnc.readings import GyroReading, WristWrench
+from capturekit.core.gnc.readings import GyroReading, WristWrench, frozen
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.sim.models import Models
 
@@ -64,7 +64,7 @@ class Gyro:
     def sample(self, omega_body_true: ArrayLike) -> FloatArray:
         out = np.asarray(omega_body_true, float) + self.bias + self._rng.normal(0, self._sigma_n, 3)
         self.bias = self.bias + self._rng.normal(0.0, self._sigma_walk, 3)
-        return np.asarray(out)
+        return frozen(out)  # a new array: the reading keeps it without a copy
 
 
 class SensedNavigator:
@@ -97,14 +97,21 @@ class JointEncoders:
         return self._step
 
     def read(self, angles_rad: ArrayLike, rates_rad_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """(angles, rates) as the encoders give them, from the true ones (6,)."""
-        q = np.array(angles_rad, dtype=float)
-        qd = np.array(rates_rad_s, dtype=float)
-        if self._step:
-            q = np.round(q / self._step) * self._step
+        """(angles, rates) as the encoders give them, from the true ones (6,): new arrays,
+        read-only, that an ``ArmReadings`` keeps without a copy.
+
+        ``np.rint`` is ``np.round``'s rounding (half to even) without its dispatch, and the
+        rates' noise the same draws of the same stream: the readings of before bit for bit.
+        """
+        q = np.asarray(angles_rad, dtype=float)
+        qd = np.asarray(rates_rad_s, dtype=float)
+        step = self._step
+        q = np.rint(q / step) * step if step else q.copy()
         if self._rate_sigma:
             qd = qd + self._rng.normal(0.0, self._rate_sigma, qd.shape)
-        return q, qd
+        else:
+            qd = qd.copy()
+        return frozen(q), frozen(qd)
 
 
 @dataclass
@@ -162,7 +169,7 @@ class WristForceTorqueSensor:
             noise[3:] += R_6w @ mean[3:]
             self._sum, self._touched = np.zeros(6), False
         self._steps = 0
-        force, torque = noise[:3], noise[3:]
+        force, torque = frozen(noise[:3].copy()), frozen(noise[3:].copy())
         self.readings.append((time_s, force, torque))
         return WristWrench(force, torque)
 

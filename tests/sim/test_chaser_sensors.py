@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from capturekit.core.arm.capture import T_cap_from_grasp
+from capturekit.core.gnc.readings import ArmReadings, GyroReading
 from capturekit.core.spatial.frames import invert_transform, transform
 from capturekit.core.spatial.geometry import target_support_frames
 
@@ -41,6 +42,35 @@ def test_encoders_quantise_the_angles_and_add_rate_noise(paper):
     a, b = ideal.read(q_true[0], q_true[1])
     np.testing.assert_array_equal(a, q_true[0])
     np.testing.assert_array_equal(b, q_true[1])
+
+
+def test_encoder_readings_are_the_previous_formula_bit_for_bit_and_kept_uncopied(paper):
+    """``read`` (np.rint, fresh read-only arrays) gives what the previous form gave
+    (np.round on a copy, the same noise draws), halves of a count included, and
+    ``ArmReadings`` keeps its arrays without copying them; the wrist's and the gyro's
+    readings likewise."""
+    cfg = paper.chaser.encoders
+    enc = JointEncoders(cfg, np.random.default_rng(5))
+    ref_rng = np.random.default_rng(5)
+    step = 2 * np.pi / cfg.counts_per_revolution
+    rng = np.random.default_rng(6)
+    for k in range(500):
+        q_true = rng.uniform(-np.pi, np.pi, 6)
+        if k % 5 == 0:
+            q_true = (np.round(q_true / step) + 0.5) * step  # ties: half to even
+        qd_true = rng.normal(0.0, 0.1, 6)
+        q, qd = enc.read(q_true, qd_true)
+        q_ref = np.round(np.array(q_true) / step) * step
+        qd_ref = np.array(qd_true) + ref_rng.normal(0.0, np.radians(cfg.rate_noise_deg_s), 6)
+        np.testing.assert_array_equal(q, q_ref)
+        np.testing.assert_array_equal(qd, qd_ref)
+    assert not q.flags.writeable and not qd.flags.writeable
+    r = ArmReadings(0.0, q, qd)
+    assert r.joint_angles_rad is q and r.joint_rates_rad_s is qd
+    with pytest.raises(ValueError):
+        r.joint_angles_rad[0] = 1.0
+    g = Gyro(paper.navigation.gyro, 0.1, np.random.default_rng(7)).sample(np.zeros(3))
+    assert GyroReading(0.0, g).rate_rad_s is g
 
 
 def test_the_gyros_stream_is_the_closed_loops(paper):

@@ -8,19 +8,41 @@ closed-loop GNC (``core.gnc.closed_loop.ClosedLoopGNC.update``) takes a ``GyroRe
 and the vision results; the arm's servo (``core.arm.servo.ArmServo.torques``) an
 ``ArmReadings`` and the navigation's ``NavState``. Their arrays are read-only copies, so a
 record cannot be changed after it was read out (``tests/core/gnc/test_readings.py``).
+
+A record is validated where it is made (its ``__post_init__``), once: an array that is
+already what the record keeps — a float64 array of the record's shape, read-only and owning
+its memory, as the simulator's sensors hand out the arrays they have just computed — is
+kept as it is instead of copied (nobody holds a writable view of it), so the 200 Hz
+readings cost no copies (issue 14).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from capturekit.core.spatial.frames import FloatArray
 
+_FLOAT = np.dtype(np.float64)
+
+
+def frozen(value: FloatArray) -> FloatArray:
+    """``value`` made read-only, for a record: a sensor's own freshly computed array."""
+    value.setflags(write=False)
+    return value
+
 
 def _frozen_array(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
+    if (
+        type(value) is np.ndarray
+        and value.flags.owndata
+        and not value.flags.writeable
+        and value.dtype == _FLOAT
+        and value.shape == shape
+    ):
+        return value  # already read-only and its own: nothing can change it through a view
     out = np.array(value, dtype=float)  # a copy
     if out.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {out.shape}")
@@ -71,7 +93,5 @@ class ArmReadings:
     wrist: WristWrench | None = None
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            if f.name.startswith("joint_"):
-                value = _frozen_array(getattr(self, f.name), (6,), f.name)
-                object.__setattr__(self, f.name, value)
+        for name in ("joint_angles_rad", "joint_rates_rad_s"):
+            object.__setattr__(self, name, _frozen_array(getattr(self, name), (6,), name))

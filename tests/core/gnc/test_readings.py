@@ -34,6 +34,35 @@ def test_reading_records_cannot_change_after_they_were_read():
         ArmReadings(0.0, np.zeros(5), np.zeros(6))
 
 
+def test_a_record_copies_what_could_still_change_and_keeps_what_cannot():
+    """Validated once, where made: an array still writable, a view of another array, the
+    wrong dtype or a list is copied into a read-only array of its own; a float64 array of
+    the right shape that is read-only and owns its memory (a sensor's fresh reading) is
+    kept as it is."""
+    own = np.arange(6.0)
+    own.setflags(write=False)
+    writable = np.arange(6.0)
+    base = np.arange(12.0)
+    view = base[6:]
+    view.setflags(write=False)  # read-only, but base can still change it
+    ints = np.arange(6)
+    ints.setflags(write=False)
+    r = ArmReadings(0.0, own, view)
+    assert r.joint_angles_rad is own
+    assert r.joint_rates_rad_s is not view
+    base[6] = 99.0
+    assert r.joint_rates_rad_s[0] == 6.0
+    for value in (writable, ints, list(range(6))):
+        kept = ArmReadings(0.0, value, own).joint_angles_rad
+        assert kept is not value and kept.dtype == np.float64 and not kept.flags.writeable
+    kept = ArmReadings(0.0, writable, own).joint_angles_rad
+    writable[0] = 5.0
+    assert kept[0] == 0.0
+    f = np.ones(3)
+    f.setflags(write=False)
+    assert WristWrench(f, np.zeros(3)).force_n is f
+
+
 def test_the_gnc_and_the_arm_servo_are_handed_readings_only():
     """The entry points the simulator calls take reading records and the navigation's
     state; the servo is built from the scenario without the simulator's models."""
