@@ -4,7 +4,8 @@ Each source is a simulator ``Sampler`` (it sees the truth at the vision instants
 GNC's ``MeasurementSource`` (it hands out results once ``vision.latency_s`` has passed):
 
 - ``DelayedSource`` samples at the vision rate and delivers each result ``latency_s`` after
-  its image time; subclasses say what the result is (``_resolve``).
+  its image time; subclasses say what the result is (``_resolve``). Once the GNC says no
+  image is needed any more (``stop_imaging``, at the grasp) it takes none.
 - ``TruthSource`` gives the exact poses (ideal measurements), outages respected.
 - ``RecordedSource`` replays a recorded run's measurement errors: the error of recorded
   frame k (measured ⊖ true, position in Σ_R1, attitude in Σ_R2, from ``recorded_errors``)
@@ -66,6 +67,7 @@ class DelayedSource:
         self.T_target_from_cap = T_target_from_cap
         self._pending: deque[tuple[VisionSample, Any]] = deque()
         self._frame = 0
+        self.stopped_s: float | None = None  # ``stop_imaging``'s time: no sample after it
         self.truth: list[tuple[int, float, FloatArray, FloatArray]] = []  # frame, t, T_r2, T_cap
 
     def truth_poses(
@@ -83,7 +85,15 @@ class DelayedSource:
     def in_outage(self, time_s: float) -> bool:
         return any(o.start_s <= time_s < o.end_s for o in self.scenario.vision.outages)
 
+    def stop_imaging(self, time_s: float) -> None:
+        """Take no more samples (the GNC needs no image after ``time_s``: the target is
+        held); those taken before are still resolved and handed out."""
+        if self.stopped_s is None:
+            self.stopped_s = time_s
+
     def sample(self, time_s: float, chaser_q: FloatArray, target_q: FloatArray) -> None:
+        if self.stopped_s is not None:
+            return  # nothing rendered, measured or recorded for images nobody reads
         s = VisionSample(self._frame, time_s, np.array(chaser_q, float), np.array(target_q, float))
         self._frame += 1
         T2, Tc = self.truth_poses(s.chaser_q, s.target_q)

@@ -48,6 +48,24 @@ def test_truth_arrives_after_the_latency_and_not_in_an_outage():
     np.testing.assert_allclose(Rotation.from_matrix(R).as_rotvec(), [0, 0, -0.3], atol=1e-12)
 
 
+def test_no_image_is_taken_once_the_gnc_stops_imaging_and_those_taken_still_arrive():
+    """At the grasp the GNC needs no more images (``stop_imaging``): later samples take
+    nothing (no frame, no truth, no job), the frames taken before arrive after their
+    latency as before."""
+    sc = load_scenario(None, ["vision.latency_s=0.5"])
+    src = TruthSource(sc, *_ARGS)
+    for k in range(3):
+        src.sample(0.25 * k, _q([0, 0, 0], [0, 0, 0]), _q([0, 0, 0], [4.0, 0, 0], 6))
+    src.stop_imaging(0.5)
+    src.stop_imaging(0.75)  # the first stop counts
+    for k in range(3, 8):
+        src.sample(0.25 * k, _q([0, 0, 0], [0, 0, 0]), _q([0, 0, 0], [4.0, 0, 0], 6))
+    assert src.stopped_s == 0.5
+    assert [f for f, *_ in src.truth] == [0, 1, 2]
+    assert [(a.frame, a.status) for a in src.arrivals(10.0)] == [(0, "ok"), (1, "ok"), (2, "ok")]
+    assert src.arrivals(20.0) == []
+
+
 def test_recorded_error_on_its_own_truth_gives_the_measurement_back():
     rng = np.random.default_rng(1)
     rand = [

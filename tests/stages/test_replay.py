@@ -366,3 +366,8 @@ def test_the_paper_mission_is_captured_on_ideal_measurements(tmp_path):
     assert (after[[f"thruster_on_ms_{i:02d}" for i in range(1, 13)]].to_numpy() == 0).all()
     ee = np.linalg.norm(after[[f"ee_cap_position_{c}" for c in "xyz"]].to_numpy(), axis=1)
     assert ee.max() < 0.01  # Σ_E stays on Σ_Cap (the grasp pose's position) once welded
+    # Held, the estimate needs no image: none is taken after the grasp (the GNC's first
+    # instant that sees it), those taken before still arrive after their latency.
+    assert df["meas_time"].max() < ev["captured_s"] + 0.25
+    late = df[df["time"] > ev["captured_s"] + load_scenario().vision.latency_s + 0.25]
+    assert len(late) > 0 and (late["meas_status"] == "none").all()

@@ -60,6 +60,11 @@ class MeasurementSource(Protocol):
         """Results available at ``time_s`` not handed out before, in image order."""
         ...
 
+    def stop_imaging(self, time_s: float) -> None:
+        """No image after ``time_s`` is needed (the target is held): the cameras take
+        none; the results of those taken before still arrive."""
+        ...
+
 
 CAPTURE_RETRY_S = 1.0
 """Wait before planning the capture again when no reach could be planned."""
@@ -255,6 +260,8 @@ class ClosedLoopGNC:
         if self.phase is Phase.CAPTURE and self.arm is not None and self.arm.captured:
             self.phase = Phase.CAPTURED
             self._T_grasped = T.copy()
+            # Joined, the estimate is held: the images from now on would be for nobody.
+            self.source.stop_imaging(time_s)
         self._pending = self._record(time_s, nav, last, accepted)
         return nav
 
