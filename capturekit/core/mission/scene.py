@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from capturekit.core.arm.kinematics import ArmGeometry
 from capturekit.core.camera.pinhole import T_parent_from_camera
-from capturekit.core.config.scenario import MountFrame, Scenario
+from capturekit.core.config.scenario import CameraMount, ChaserConfig, MountFrame, Scenario
 from capturekit.core.spatial.frames import (
     FloatArray,
     quat_wxyz_from_rotation,
@@ -30,6 +31,21 @@ class SceneState:
     cameras: dict[str, FloatArray]
 
 
+@lru_cache(maxsize=16)
+def _arm_geometry(chaser: ChaserConfig) -> ArmGeometry:
+    """The arm's geometry of a (frozen, hashable) chaser configuration, built once: a
+    scene is made per image (~0.2 ms to build it, against ~5 µs to hash the key)."""
+    return ArmGeometry.from_config(chaser)
+
+
+@lru_cache(maxsize=64)
+def _mount_transform(mount: CameraMount) -> FloatArray:
+    """``T_parent_from_camera`` of a mount, once per mount (read-only: shared)."""
+    T = T_parent_from_camera(mount)
+    T.setflags(write=False)
+    return T
+
+
 def scene_state(
     scenario: Scenario,
     base_position_xyz: ArrayLike,
@@ -39,7 +55,7 @@ def scene_state(
     target_quat_wxyz: ArrayLike,
 ) -> SceneState:
     """Body and camera poses at one instant."""
-    arm = ArmGeometry.from_config(scenario.chaser)
+    arm = _arm_geometry(scenario.chaser)
     T_o2_from_base = transform(
         rotation_from_quat_wxyz(base_quat_wxyz).as_matrix(), base_position_xyz
     )
@@ -57,7 +73,7 @@ def scene_state(
     for name in CAMERA_NAMES:
         mount = getattr(cams, name)
         parent = T_o2_from_r1 if mount.parent is MountFrame.R1 else T_o2_from_ee
-        cameras[name] = parent @ T_parent_from_camera(mount)
+        cameras[name] = parent @ _mount_transform(mount)
     return SceneState(bodies, cameras)
 
 
