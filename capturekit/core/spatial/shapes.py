@@ -69,17 +69,19 @@ def frustum_shell_mesh(
 ) -> Mesh:
     """A conical shell from inner radius ``radius0`` at z = 0 to ``radius1`` at z = length,
     its wall ``thickness`` thick (measured along r), and a disc closing it at z = 0."""
+    # Counter-clockwise in the (r, z) half-plane, as the tube's and the rod's profiles: the
+    # triangles wound outwards (the renderer culls the faces of closed solids wound away).
     shell = revolved_mesh(
         [
             (radius0, 0.0),
-            (radius1, length),
-            (radius1 + thickness, length),
             (radius0 + thickness, 0.0),
+            (radius1 + thickness, length),
+            (radius1, length),
         ],
         material,
         segments,
     )
-    disc = revolved_mesh([(0.0, 0.0), (radius0, 0.0)], material, segments, closed=False)
+    disc = revolved_mesh([(radius0, 0.0), (0.0, 0.0)], material, segments, closed=False)
     return Mesh.concat([shell, disc])
 
 

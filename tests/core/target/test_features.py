@@ -1,5 +1,7 @@
 """The built-in feature kinds' geometry: meshes, collision solids, capture frames, placement."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -133,3 +135,32 @@ def test_body_contour_vertices():
     assert v.shape == (8, 3)
     np.testing.assert_array_equal(np.abs(v), 0.8)
     assert len({tuple(x) for x in v}) == 8
+
+
+def test_revolved_solids_are_wound_outwards():
+    """The renderer culls the faces of closed solids wound away from the eye: each feature
+    solid's triangles wind outwards (their face normals with it), so its enclosed volume
+    by the divergence theorem is positive and the solid's own."""
+    from capturekit.core.spatial.shapes import frustum_shell_mesh, rod_mesh, tube_mesh
+
+    def volume(mesh):
+        t = mesh.positions_xyz.reshape(-1, 3, 3).astype(float)
+        wound = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        normals = mesh.normals_xyz.reshape(-1, 3, 3)[:, 0]
+        assert np.all(np.einsum("ij,ij->i", wound, normals) > 0.0)
+        return float(np.sum(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2]))) / 6.0)
+
+    r0, r1, length, wall = 0.05, 0.3, 0.5, 0.008
+
+    # The conical shell's volume: the outer frustum's less the inner's (walls along r).
+    def frustum(a, b):
+        return math.pi * length * (a * a + a * b + b * b) / 3.0
+
+    shell = frustum(r0 + wall, r1 + wall) - frustum(r0, r1)
+    assert volume(frustum_shell_mesh(r0, r1, length, wall, 0, 1024)) == pytest.approx(
+        shell, rel=1e-3
+    )
+    tube = math.pi * (0.597**2 - 0.557**2) * 0.06
+    assert volume(tube_mesh(0.597, 0.557, 0.0, 0.06, 0, 1024)) == pytest.approx(tube, rel=1e-3)
+    rod = math.pi * 0.015**2 * 1.5
+    assert volume(rod_mesh(0.015, 1.5, 0, 1024)) == pytest.approx(rod, rel=1e-3)
