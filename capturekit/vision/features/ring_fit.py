@@ -198,6 +198,15 @@ def edge_points(
     polarity most of its ``group``'s stations have; the points and their groups."""
     if len(uv) == 0:
         return np.zeros((0, 2)), np.zeros(0, int)
+    offset, ok = edge_offsets(image, uv, nrm, half, group)
+    return np.asarray((uv + offset[:, None] * nrm)[ok]), group[ok]
+
+
+def edge_offsets(
+    image: np.ndarray, uv: FloatArray, nrm: FloatArray, half: FloatArray, group: np.ndarray
+) -> tuple[FloatArray, np.ndarray]:
+    """``edge_points``' search: each station's offset (px) along its normal, and whether it
+    found an edge there (stations at least one)."""
     m = len(uv)
     # The samples station + offset · normal + t · tangent (tangent = normal turned +90°),
     # (m, offsets, tangent) per coordinate, built as float32 maps for remap.
@@ -226,8 +235,7 @@ def edge_points(
     ok &= np.isfinite(g0) & np.isfinite(g2)
     denom = np.where(ok, g0 - 2.0 * g1 + g2, -1.0)
     frac = np.clip(0.5 * (g0 - g2) / np.where(np.abs(denom) > 1e-9, denom, -1.0), -0.5, 0.5)
-    offset = s[k] + np.where(ok, frac, 0.0) * step
-    return np.asarray((uv + offset[:, None] * nrm)[ok]), group[ok]
+    return np.asarray(s[k] + np.where(ok, frac, 0.0) * step), ok
 
 
 def circle_conics(
