@@ -193,8 +193,14 @@ def bench_vision(
     show_default=True,
     help="Frames of each tracked sequence (two per range bin).",
 )
+@click.option(
+    "--all-features",
+    is_flag=True,
+    help="The shipped feature scenarios too (PAF ring, nozzle, boom), in the same run.",
+)
 @bench_out_option(
-    catalog.BENCH_FEATURES_JSON, "JSON result file (the Markdown and CSV tables beside it)."
+    catalog.BENCH_FEATURES_JSON,
+    "JSON result file (the Markdown and CSV tables and the figures' folder beside it).",
 )
 def bench_features(
     scenario: Scenario,
@@ -203,6 +209,7 @@ def bench_features(
     per_bin: int,
     seed: int,
     track_frames: int,
+    all_features: bool,
     out: Path,
 ) -> None:
     """The feature algorithms (a PAF ring's ``ring`` …) on rendered viewpoints of the
@@ -212,6 +219,13 @@ def bench_features(
     from capturekit.stages.bench_features import bench_features as run_bench
 
     config = BenchFeaturesConfig(
-        scenario, out, algorithms, per_bin, seed, track_frames=track_frames, quiet=quiet
+        scenario,
+        out,
+        algorithms,
+        per_bin,
+        seed,
+        track_frames=track_frames,
+        quiet=quiet,
+        all_features=all_features,
     )
     click.echo(run_bench(config).markdown())

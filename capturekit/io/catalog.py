@@ -453,6 +453,14 @@ BENCH_FEATURES_CSV = Artifact(
     "csv:DictReader",
     root=Root.BENCH,
 )
+BENCH_FEATURES_FIGURES = Artifact(
+    "bench_features_figures",
+    "features-figures",
+    _K.PNG_FOLDER,
+    "bench features",
+    _BYTES_W,
+    root=Root.BENCH,
+)
 
 CATALOG: tuple[Artifact, ...] = tuple(
     value for value in tuple(globals().values()) if isinstance(value, Artifact)

@@ -52,7 +52,7 @@ def _study(s: FeatureScores, baseline_ms: float) -> list[str]:
         ("tracked: time / baseline's", [_f(x.ratio) for x in t]),
     ]
     lines = [
-        f"## {s.feature} ({s.kind}), `{s.algorithm}`",
+        f"## {s.scenario}: {s.feature} ({s.kind}), `{s.algorithm}`",
         "",
         f"| range (m) | {head} |",
         "|---|" + "---:|" * len(b),
@@ -74,6 +74,33 @@ def markdown(r: BenchFeaturesResult) -> str:
         f"{r.baseline_ms:.2f} ms per pair over the run ({1000.0 / r.baseline_ms:.0f} pairs/s).",
         "",
     ]
+    lines += _summary(r)
     for s in r.scores:
         lines += _study(s, r.baseline_ms)
     return "\n".join(lines)
+
+
+def _summary(r: BenchFeaturesResult) -> list[str]:
+    """One row per study at its kind's typical range (``TYPICAL_RANGE_M``)."""
+    from capturekit.stages.bench_features import TYPICAL_RANGE_M
+
+    lines = [
+        "## At the typical range",
+        "",
+        "| scenario: feature, algorithm | range (m) | recognised | wrong | position RMS (mm) "
+        "| axis RMS (°) | position / axis p99 (mm, °) | tracked pairs/s, one core "
+        "| tracked / baseline |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for s in r.scores:
+        at = TYPICAL_RANGE_M.get(s.kind, s.bins[0].range_lo_m)
+        k = next((i for i, b in enumerate(s.bins) if b.range_lo_m <= at < b.range_hi_m), 0)
+        b, t = s.bins[k], s.tracked[k]
+        pos = math.hypot(b.depth_rms_mm, b.lateral_rms_mm)
+        lines.append(
+            f"| {s.scenario}: {s.feature}, `{s.algorithm}` | {b.range_lo_m:g}–{b.range_hi_m:g} "
+            f"| {_pct(b.recognition)} | {b.wrong} ({_pct(b.wrong_rate)}) | {_f(pos)} "
+            f"| {_f(b.axis_rms_deg, 3)} | {_f(b.position_p99_mm)} / {_f(b.axis_p99_deg, 3)} "
+            f"| {_f(t.pairs_per_s, 0)} | {_f(t.ratio)} |"
+        )
+    return [*lines, ""]

@@ -53,16 +53,23 @@ log = logging.getLogger(__name__)
 STEREO = ("base_left", "base_right")
 
 
+FEATURE_SCENARIOS = ("paf-ring.toml", "nozzle.toml", "boom.toml")
+"""The shipped scenarios of the feature kinds (``pipelines/``): ``--all-features``."""
+TYPICAL_RANGE_M = {"paf_ring": 3.0, "nozzle": 2.5, "boom": 2.0}
+"""The range the summary quotes each kind at (other kinds: the first bin's)."""
+
+
 @dataclass(frozen=True)
 class BenchFeaturesConfig:
     scenario: Scenario
-    out: Path  # the JSON result; the Markdown and CSV tables beside it
+    out: Path  # the JSON result; the Markdown and CSV tables and the figure beside it
     algorithms: tuple[str, ...] = ()  # default: every one that measures a feature here
     per_bin: int = 20
     seed: int = 2010
     track_sequences: int = 2  # per range bin
     track_frames: int = 12
     quiet: bool = False
+    all_features: bool = False  # the shipped feature scenarios too (FEATURE_SCENARIOS)
 
 
 @dataclass(frozen=True)
@@ -88,6 +95,7 @@ class TrackScore:
 
 @dataclass(frozen=True)
 class FeatureScores:
+    scenario: str
     feature: str
     kind: str
     algorithm: str
@@ -113,7 +121,9 @@ class BenchFeaturesResult:
     def csv(self) -> str:
         buf = io.StringIO()
         rows = [
-            {"feature": s.feature, "kind": s.kind, **asdict(b)} for s in self.scores for b in s.bins
+            {"scenario": s.scenario, "feature": s.feature, "kind": s.kind, **asdict(b)}
+            for s in self.scores
+            for b in s.bins
         ]
         if rows:
             writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
@@ -122,21 +132,39 @@ class BenchFeaturesResult:
         return buf.getvalue()
 
 
-def _pairs(config: BenchFeaturesConfig) -> list[tuple[FeatureConfig, str]]:
+def _scenarios(config: BenchFeaturesConfig) -> list[Scenario]:
+    """The scenario, and with ``all_features`` the shipped feature scenarios not yet in."""
+    out = [config.scenario]
+    if config.all_features:
+        from capturekit.io.resources import PackagedFolder, packaged_file
+        from capturekit.io.scenario_file import load_scenario
+
+        for name in FEATURE_SCENARIOS:
+            sc = load_scenario(packaged_file(PackagedFolder.PIPELINES, name))
+            if all(sc.scenario.name != o.scenario.name for o in out):
+                out.append(sc)
+    return out
+
+
+def _pairs(
+    config: BenchFeaturesConfig, scenarios: list[Scenario]
+) -> list[tuple[Scenario, FeatureConfig, str]]:
     from capturekit.vision.features.interface import algorithms_for, get_feature_algorithm
 
     for name in config.algorithms:
         get_feature_algorithm(name)  # an unknown name is one line naming the known ones
     pairs = [
-        (f, name)
-        for f in config.scenario.target.features
+        (sc, f, name)
+        for sc in scenarios
+        for f in sc.target.features
         for name in algorithms_for(f.kind)
         if not config.algorithms or name in config.algorithms
     ]
     if not pairs:
-        kinds = sorted({f.kind for f in config.scenario.target.features})
+        kinds = sorted({f.kind for sc in scenarios for f in sc.target.features})
+        names = ", ".join(sc.scenario.name for sc in scenarios)
         raise ScenarioError(
-            f"scenario {config.scenario.scenario.name}: no feature algorithm measures its "
+            f"scenario {names}: no feature algorithm measures its "
             f"features ({', '.join(kinds)}); e.g. --scenario pipelines/paf-ring.toml"
         )
     return pairs
@@ -194,13 +222,13 @@ def _study(
     feature: FeatureConfig,
     name: str,
     baseline: _Baseline,
-) -> FeatureScores:
+) -> FeatureScores:  # images.sc: the scenario
     """One (feature, algorithm): every viewpoint from scratch, then the tracked sequences.
     Each set of images is rendered before it is measured: the timings are the algorithm's
     alone, not those of a machine still busy with the rendering."""
     from capturekit.vision.features.interface import feature_context, get_feature_algorithm
 
-    sc = config.scenario
+    sc = images.sc
     factory = get_feature_algorithm(name)
     ctx = feature_context(sc, true_calibration(sc), feature.name)
     view_cfg = FeatureViewConfig(per_bin=config.per_bin, seed=config.seed)
@@ -223,7 +251,7 @@ def _study(
             for vp in in_bin[: config.track_sequences]
         ]
         tracked.append(_tracked(b, feature.name, seqs, lambda: factory(ctx), baseline))
-    return FeatureScores(feature.name, feature.kind, name, bins, tracked)
+    return FeatureScores(sc.scenario.name, feature.name, feature.kind, name, bins, tracked)
 
 
 def _sequence(
@@ -321,26 +349,48 @@ class _Baseline:
 
 
 def bench_features(config: BenchFeaturesConfig) -> BenchFeaturesResult:
-    """Every (feature, algorithm) of the scenario on its viewpoints; results written."""
+    """Every (scenario, feature, algorithm) on its viewpoints; results written."""
     import cv2
 
-    pairs = _pairs(config)
+    scenarios = _scenarios(config)
+    pairs = _pairs(config, scenarios)
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # speed is quoted for one core
     t0 = time.perf_counter()
-    baseline = _Baseline()  # its renderer released before the features' one is made
-    images = _Images(config.scenario)
+    baseline = _Baseline()  # its renderer released before the features' ones are made
+    scores: list[FeatureScores] = []
     try:
-        scores = [_study(config, images, f, name, baseline) for f, name in pairs]
+        for sc in scenarios:
+            todo = [(f, name) for s, f, name in pairs if s is sc]
+            if not todo:
+                continue
+            images = _Images(sc)
+            try:
+                scores += [_study(config, images, f, name, baseline) for f, name in todo]
+            finally:
+                images.release()
     finally:
-        images.release()
         cv2.setNumThreads(threads)
     log.info("bench features: %d studies in %.1f s", len(scores), time.perf_counter() - t0)
+    return _write(config, scenarios, scores, baseline)
+
+
+def _write(
+    config: BenchFeaturesConfig,
+    scenarios: list[Scenario],
+    scores: list[FeatureScores],
+    baseline: _Baseline,
+) -> BenchFeaturesResult:
+    """The JSON, the Markdown and CSV tables and the figure, beside ``config.out``."""
+    from capturekit.io import catalog
+    from capturekit.report.feature_figures import range_figure
+
     out = config.out
-    paths = [out, out.with_suffix(".md"), out.with_suffix(".csv")]
+    figure = out.parent / catalog.BENCH_FEATURES_FIGURES.path / "range.png"
+    paths = [out, out.with_suffix(".md"), out.with_suffix(".csv"), figure]
     result = BenchFeaturesResult(
         machine(),
-        config.scenario.scenario.name,
+        ", ".join(sc.scenario.name for sc in scenarios),
         config.per_bin,
         config.seed,
         float(np.median(baseline.ms)),
@@ -353,4 +403,25 @@ def bench_features(config: BenchFeaturesConfig) -> BenchFeaturesResult:
     atomic_write_bytes(out, (json.dumps(payload, indent=2, default=float) + "\n").encode())
     atomic_write_bytes(paths[1], (result.markdown() + "\n").encode())
     atomic_write_bytes(paths[2], result.csv().encode())
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    range_figure(
+        [
+            (
+                f"{s.scenario}: {s.feature}, {s.algorithm}",
+                [
+                    (
+                        0.5 * (b.range_lo_m + b.range_hi_m),
+                        b.recognition,
+                        b.wrong_rate,
+                        float(np.hypot(b.depth_rms_mm, b.lateral_rms_mm)),
+                        t.pairs_per_s,
+                    )
+                    for b, t in zip(s.bins, s.tracked, strict=True)
+                ],
+            )
+            for s in scores
+        ],
+        figure,
+        f"{result.machine}; {config.per_bin} viewpoints per bin, seed {config.seed}",
+    )
     return result

@@ -30,9 +30,30 @@ def test_a_small_bench_writes_json_markdown_and_csv(tmp_path):
     payload = json.loads(out.read_text())
     assert payload["benchmark"] == "features" and payload["scores"][0]["algorithm"] == "ring"
     md = (tmp_path / catalog.BENCH_FEATURES_MD.path).read_text()
-    assert "## paf (paf_ring), `ring`" in md and "| range (m) | 1.5–2 | 2–3 |" in md
+    # The scenario names each study (several scenarios share one table: --all-features).
+    assert "## paf-ring: paf (paf_ring), `ring`" in md and "| range (m) | 1.5–2 | 2–3 |" in md
+    assert "## At the typical range" in md and "| paf-ring: paf, `ring` | 3–4 |" in md
     rows = list(csv.DictReader((tmp_path / catalog.BENCH_FEATURES_CSV.path).open()))
     assert len(rows) == 5 and rows[0]["feature"] == "paf" and rows[0]["algorithm"] == "ring"
+    assert rows[0]["scenario"] == "paf-ring"
+    figure = tmp_path / catalog.BENCH_FEATURES_FIGURES.path / "range.png"
+    assert figure in result.paths and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_all_features_benchmarks_every_feature_scenario(tmp_path):
+    """--all-features: the paper's scenario has no measured feature, the shipped feature
+    scenarios do; one table for them all, each study named by its scenario."""
+    paper = load_scenario()
+    out = tmp_path / catalog.BENCH_FEATURES_JSON.path
+    result = bench_features(
+        BenchFeaturesConfig(
+            paper, out, per_bin=1, track_sequences=1, track_frames=2, all_features=True
+        )
+    )
+    studies = {(s.scenario, s.feature, s.algorithm) for s in result.scores}
+    assert ("paf-ring", "paf", "ring") in studies
+    assert ("nozzle", "apogee_nozzle", "nozzle") in studies
+    assert result.scenario.startswith("paper2010, paf-ring, nozzle")
 
 
 def test_a_scenario_without_a_measured_feature_is_refused(tmp_path, paper):
