@@ -25,6 +25,7 @@ ENTRY_POINT_GROUP = "capturekit.algorithms"
 BUILTIN_FEATURE_MODULES = (
     "capturekit.vision.features.ring",
     "capturekit.vision.features.nozzle",
+    "capturekit.vision.features.boom",
 )
 
 _loaded = {"builtins": False, "plugins": False}

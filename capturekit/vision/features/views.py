@@ -6,7 +6,10 @@ A viewpoint puts the feature's frame Σ_F at a range from Σ_R1 along a line of 
 ``field_fraction`` of the stereo rig's half field of view, its axis z_F turned from the line
 of sight back to the cameras by up to ``tilt_deg`` (any azimuth), any roll about it; the
 target follows the feature (the chaser stays at the scenario's initial pose), the Sun lights
-the feature's face (within ~70° of z_F), the image noise σ is 1–2 × the scenario's.
+the feature's face (within ~70° of z_F), the image noise σ is 1–2 × the scenario's. A
+boom is seen broadside: z_F across the line of sight, turned towards the rig by up to
+``tilt_deg``, the line of sight through it between 55 % and 90 % of its length from the
+root (its free end mostly in view, the bus it stands on beside).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from capturekit.core.spatial.frames import FloatArray, invert_transform, transfo
 STEREO = ("base_left", "base_right")
 WRONG_POSITION_M = 0.02
 WRONG_AXIS_DEG = 2.0
+BOOM_AIM_FRACTION = (0.55, 0.9)  # of a boom's length from its root, on the line of sight
 
 
 @dataclass(frozen=True)
@@ -113,12 +117,17 @@ def sample_views(
             d = R_rig @ np.array([a * tan_u, b * tan_v, 1.0])
             d /= np.linalg.norm(d)
             p = rig + r * d
-            # z_F back towards the rig, tilted by up to tilt_deg, any roll.
+            # z_F back towards the rig, tilted by up to tilt_deg, any roll (a boom: across
+            # the line of sight, tilted towards the rig by up to tilt_deg).
             tilt = math.radians(config.tilt_deg) * math.sqrt(rng.uniform())
             az, roll = rng.uniform(0.0, 2.0 * np.pi, 2)
+            if feature.kind == "boom":
+                tilt = 0.5 * math.pi - tilt
             R0 = Rotation.align_vectors([-d], [[0.0, 0.0, 1.0]])[0]
             turn = Rotation.from_rotvec(tilt * np.array([math.cos(az), math.sin(az), 0.0]))
             R = (R0 * turn * Rotation.from_rotvec([0.0, 0.0, roll])).as_matrix()
+            if feature.kind == "boom":  # the line of sight meets it towards its free end
+                p = p - rng.uniform(*BOOM_AIM_FRACTION) * feature.dimensions.length * R[:, 2]
             T_r1_from_feature = transform(R, p)
             z_o2 = T_o2_from_r1[:3, :3] @ R[:, 2]
             while True:

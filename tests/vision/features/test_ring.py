@@ -80,7 +80,7 @@ def algorithm(scene):
 
 def test_ring_is_registered_for_the_paf_ring():
     assert "ring" in algorithms_for("paf_ring")
-    assert algorithms_for("boom") == []
+    assert algorithms_for("body_contour") == []
 
 
 @pytest.mark.parametrize(("range_m", "tilt_deg"), [(3.0, 20.0), (5.0, 35.0), (2.0, 10.0)])
