@@ -53,6 +53,7 @@ from capturekit.vision.features.boom_fit import (
     with_ends,
 )
 from capturekit.vision.features.interface import FeatureContext, register_feature_algorithm
+from capturekit.vision.features.nozzle import noise_scale
 from capturekit.vision.features.ring import _Rig
 from capturekit.vision.features.ring_fit import RingPose, _project
 from capturekit.vision.interface import FrameInfo
@@ -69,7 +70,8 @@ BOOM_CANNY = ((1.5, 40, 100), (2.0, 30, 80))  # (Gaussian σ, thresholds), in tu
 MAX_SEGMENTS = 80  # the longest Hough segments paired
 REFIT_PX = 1.5
 MIN_BAR_CONTRAST = 8.0  # grey levels
-MAX_RMS_PX = 0.8  # the shaded rod's limb points scatter more than a flat face's edges
+MAX_RMS_PX = 0.8  # in the paper's noise (× the image's over it): the shaded rod's limb
+# points scatter more than a flat face's edges
 MAX_INSET_PX, MAX_INSET_M = 0.3, 0.003  # the limbs' inset: px plus m at the range
 MIN_INLIER_FRACTION = 0.5
 MIN_LIMB_STATIONS = 10
@@ -104,7 +106,9 @@ def strips(image: np.ndarray, max_width_px: float) -> list[Strip]:
     a rod's width apart, kept where the strip is a bar — its middle brighter, or darker,
     than both its sides by ``MIN_BAR_CONTRAST`` — the strongest bars first."""
     smooth = cv2.GaussianBlur(image, (0, 0), 1.0).astype(np.float32)
-    for sigma, low, high in BOOM_CANNY:  # a smoother pass only where the first finds none
+    scale = noise_scale(image)  # blur and thresholds raised with the noise
+    for sigma0, low0, high0 in BOOM_CANNY:  # a smoother pass only where the first finds none
+        sigma, low, high = sigma0 * np.sqrt(scale), low0 * scale, high0 * scale
         edges = cv2.Canny(cv2.GaussianBlur(image, (0, 0), sigma), low, high, L2gradient=True)
         found = cv2.HoughLinesP(
             edges, 1, np.pi / 360, threshold=30, minLineLength=MIN_SEGMENT_PX, maxLineGap=4
@@ -237,6 +241,7 @@ class BoomAlgorithm:
         self.track: RingPose | None = None
         self.previous: RingPose | None = None
         self.T_feature_from_cap = capture_in_feature(ctx.feature)
+        self.max_rms_px = MAX_RMS_PX
         h = 0.5 * np.asarray(ctx.body_size_xyz, float)
         corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
         T_feature_from_body = np.linalg.inv(ctx.T_body_from_feature)
@@ -249,6 +254,7 @@ class BoomAlgorithm:
     ) -> FeatureMeasurement:
         timer = Timer()
         images = (left, right)
+        self.max_rms_px = MAX_RMS_PX * noise_scale(left)
         fit = self._track(images, timer) if self.track is not None else None
         if fit is None:
             self.previous = self.track = None
@@ -439,7 +445,7 @@ class BoomAlgorithm:
             )
         )
         max_inset = MAX_INSET_PX + MAX_INSET_M * self.focal / max(range_m, 0.1)
-        if not (fit.rms_px <= MAX_RMS_PX and abs(fit.inset_px) <= max_inset):
+        if not (fit.rms_px <= self.max_rms_px and abs(fit.inset_px) <= max_inset):
             return False
         tips = roots = 0
         for k in range(len(self.rig.cams)):

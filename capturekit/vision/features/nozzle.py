@@ -10,12 +10,13 @@
    is seen through the mouth and the cone's two limbs where the cameras are outside the
    cone, sampled to sub-pixel across the edges each hypothesis predicts in both images and
    fitted (five degrees of freedom, Gauss–Newton, robust), twice. A hypothesis is accepted
-   when its RMS is under ``MAX_RMS_PX``, half the rim's stations inlie in each image, and
-   the edges that fix the axis — the limbs where predicted, else the throat — inlie in
-   each image: a mirror's limbs and throat fall where the images have none. Of the
+   when its RMS is under ``MAX_RMS_PX`` (× the noise over the paper's), half the rim's
+   stations inlie in each image, and the edges that fix the axis — the limbs where
+   predicted, else the throat — inlie in each image: a mirror's limbs and throat fall
+   where the images have none. Of the
    accepted, the smallest RMS is the measurement; none accepted, no pose.
 4. The next frame starts from the last pose extrapolated at constant velocity (one round of
-   sampling and fitting, no detection).
+   sampling and one Gauss–Newton step, no detection).
 
 **The roll about the cone's axis is not observable:** flagged (``unobserved``, variance
 ``UNOBSERVED_VARIANCE_RAD2``), Σ_F reported with x_F along Σ_R1's +z projected on the plane
@@ -67,13 +68,15 @@ from capturekit.vision.interface import FrameInfo
 from capturekit.vision.pose import Timer
 
 MAX_RANGE_M = 10.0  # the smallest rim ellipse looked for
-MAX_RMS_PX = 0.45  # the model's fit
+MAX_RMS_PX = 0.45  # the model's fit, in the paper's noise (× the image's noise over it)
 MIN_INLIER_FRACTION = 0.5  # of an edge's usable stations, in each image
 MIN_AXIS_STATIONS = 16  # limbs' or throat's inliers, both images: fewer, the axis is not verified
 MIN_RIM_INLIERS = 16  # per image
 TRACK_WINDOW_PX = 2.5
+TRACK_ITERATIONS = 1  # Gauss–Newton steps from the last pose (its Jacobian: the first)
 COVARIANCE_INFLATION = 4.0  # the edge points' errors are correlated along the edges
 UP_R1 = np.array([0.0, 0.0, 1.0])  # the roll's reference: the images' down direction
+NOISE_REFERENCE = 10.0  # grey levels (half resolution): the paper's noise
 MIN_ARC_PX = 40  # half-resolution contour points of an elliptic arc
 ARC_WINDOW = 48  # contour points of each window an ellipse is tried on
 ARC_STEP = 16
@@ -93,7 +96,7 @@ def rim_ellipses(image: np.ndarray, min_semi_major_px: float) -> tuple[list[Elli
     small = cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
     out: list[Ellipse] = []
     points = np.zeros((0, 2))
-    for sigma, low, high in CANNY:
+    for sigma, low, high in _canny_passes(small):
         edges = cv2.Canny(cv2.GaussianBlur(small, (0, 0), sigma), low, high, L2gradient=True)
         contours, _ = cv2.findContours(edges, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
         for c in contours:
@@ -104,6 +107,27 @@ def rim_ellipses(image: np.ndarray, min_semi_major_px: float) -> tuple[list[Elli
             points = np.argwhere(edges)[:, ::-1].astype(float) * 2.0 + 0.5
             break
     return out, points
+
+
+def noise_sigma(image: np.ndarray) -> float:
+    """The image noise's σ (grey levels): the robust spread of horizontal neighbours'
+    differences (edges are too few to move their median)."""
+    d = np.diff(image.astype(np.float32), axis=1)
+    return float(1.4826 * np.median(np.abs(d)) / np.sqrt(2.0))
+
+
+def noise_scale(image: np.ndarray) -> float:
+    """The image's noise over the paper's (at least 1), from every 4th row and column at
+    full resolution: what the edge points' scatter, and so the fits' RMS, scale with."""
+    return max(1.0, noise_sigma(image[::4, ::4]) / (2.0 * NOISE_REFERENCE))
+
+
+def _canny_passes(small: np.ndarray) -> list[tuple[float, float, float]]:
+    """The ring's Canny passes, their blur and thresholds raised with the noise beyond
+    1.25 × ``NOISE_REFERENCE`` (σ of the half-resolution image; the paper's noise gives
+    ~10): in twice the noise the cone's shading and the noise join the rim's contours."""
+    scale = max(1.0, noise_sigma(small) / (1.25 * NOISE_REFERENCE))
+    return [(sigma * np.sqrt(scale), low * scale, high * scale) for sigma, low, high in CANNY]
 
 
 def _arc_ellipse(
@@ -248,12 +272,14 @@ class NozzleAlgorithm:
         focal = float(min(ctx.calibration.K_left[0, 0], ctx.calibration.K_right[0, 0]))
         self.min_semi_major_px = focal * d.exit_radius / MAX_RANGE_M
         self.T_feature_from_cap = capture_in_feature(ctx.feature)
+        self.max_rms_px = MAX_RMS_PX
 
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> FeatureMeasurement:
         timer = Timer()
         images = (left, right)
+        self.max_rms_px = MAX_RMS_PX * noise_scale(left)
         fit = self._track(images, timer) if self.track is not None else None
         if fit is None:
             self.previous = self.track = None
@@ -311,7 +337,7 @@ class NozzleAlgorithm:
         """The verified hypothesis of the smallest RMS after the rounds of sampling and
         fitting (one, of two Gauss–Newton steps, from the last frame's pose)."""
         best: NozzleFit | None = None
-        rounds = ((TRACK_WINDOW_PX, 2),) if tracking else ((3.0, 3), (2.0, 3))
+        rounds = ((TRACK_WINDOW_PX, TRACK_ITERATIONS),) if tracking else ((3.0, 3), (2.0, 3))
         for pose in hyps:
             fit: NozzleFit | None = None
             for window, iterations in rounds:
@@ -332,7 +358,7 @@ class NozzleAlgorithm:
         and the edges that fix the axis (the limbs where sampled, else the throat): in
         each image where they have stations, half of those inlying, and at least
         ``MIN_AXIS_STATIONS`` of them over both images."""
-        if not fit.rms_px <= MAX_RMS_PX:
+        if not fit.rms_px <= self.max_rms_px:
             return False
         rim_centre = fit.pose.origin + self.model.length * fit.pose.axis
         axis_inliers = 0
