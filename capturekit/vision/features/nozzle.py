@@ -89,24 +89,28 @@ GROW_BANDS_PX = (8.0, 4.0, 2.5)
 
 def rim_ellipses(image: np.ndarray, min_semi_major_px: float) -> tuple[list[Ellipse], FloatArray]:
     """The image's elliptic arcs: Canny at half resolution (a weaker one where the first
-    finds none), and in each long contour the ellipse of the window of it that most of the
-    contour's points lie on, refitted to them — the rim's arcs are joined to the edges of
-    the cone's shading inside it, which a whole contour's fit would not survive."""
+    finds none; and in noise above the paper's, the same with blur and thresholds raised,
+    ``_canny_sets``), and in each long contour the ellipse of the window of it that most of
+    the contour's points lie on, refitted to them — the rim's arcs are joined to the edges
+    of the cone's shading inside it, which a whole contour's fit would not survive."""
     h, w = image.shape[:2]
     small = cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
     out: list[Ellipse] = []
-    points = np.zeros((0, 2))
-    for sigma, low, high in _canny_passes(small):
-        edges = cv2.Canny(cv2.GaussianBlur(small, (0, 0), sigma), low, high, L2gradient=True)
-        contours, _ = cv2.findContours(edges, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-        for c in contours:
-            e = _arc_ellipse(c[:, 0, :].astype(float) * 2.0 + 0.5, min_semi_major_px, (w, h))
-            if e is not None and not any(_same_ellipse(e.Q, o.Q) for o in out):
-                out.append(e)
-        if out:
-            points = np.argwhere(edges)[:, ::-1].astype(float) * 2.0 + 0.5
-            break
-    return out, points
+    points = [np.zeros((0, 2))]
+    for passes in _canny_sets(small):
+        for sigma, low, high in passes:
+            edges = cv2.Canny(cv2.GaussianBlur(small, (0, 0), sigma), low, high, L2gradient=True)
+            contours, _ = cv2.findContours(edges, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+            found = 0
+            for c in contours:
+                e = _arc_ellipse(c[:, 0, :].astype(float) * 2.0 + 0.5, min_semi_major_px, (w, h))
+                if e is not None and not any(_same_ellipse(e.Q, o.Q) for o in out):
+                    out.append(e)
+                    found += 1
+            if found:
+                points.append(np.argwhere(edges)[:, ::-1].astype(float) * 2.0 + 0.5)
+                break
+    return out, np.concatenate(points)
 
 
 def noise_sigma(image: np.ndarray) -> float:
@@ -122,12 +126,16 @@ def noise_scale(image: np.ndarray) -> float:
     return max(1.0, noise_sigma(image[::4, ::4]) / (2.0 * NOISE_REFERENCE))
 
 
-def _canny_passes(small: np.ndarray) -> list[tuple[float, float, float]]:
-    """The ring's Canny passes, their blur and thresholds raised with the noise beyond
-    1.25 × ``NOISE_REFERENCE`` (σ of the half-resolution image; the paper's noise gives
-    ~10): in twice the noise the cone's shading and the noise join the rim's contours."""
-    scale = max(1.0, noise_sigma(small) / (1.25 * NOISE_REFERENCE))
-    return [(sigma * np.sqrt(scale), low * scale, high * scale) for sigma, low, high in CANNY]
+def _canny_sets(small: np.ndarray) -> list[list[tuple[float, float, float]]]:
+    """The ring's Canny passes, and where the noise (σ of the half-resolution image) is
+    above ``NOISE_REFERENCE`` (the paper's noise gives ~10), the same with the blur and the
+    thresholds raised with it: in twice the noise the cone's shading and the noise join the
+    rim's contours, which the paper's passes then miss."""
+    scale = noise_sigma(small) / NOISE_REFERENCE
+    sets = [list(CANNY)]
+    if scale > 1.1:
+        sets.append([(s * np.sqrt(scale), lo * scale, hi * scale) for s, lo, hi in CANNY])
+    return sets
 
 
 def _arc_ellipse(
