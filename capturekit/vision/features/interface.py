@@ -6,7 +6,7 @@ a kind it declares in ``KINDS``) from a stereo pair: ``measure(left, right, info
 observe). It is built once per image sequence from a ``FeatureContext`` and may track from
 frame to frame, like the support's algorithms (``vision.interface``).
 
-The registry holds the built-in ones (``ring``); users add theirs with
+The registry holds the built-in ones (``ring``, ``nozzle``, ``boom``); users add theirs with
 ``register_feature_algorithm`` in their code or an entry point of the group
 ``capturekit.algorithms`` in their package (``vision.plugins``; docs/features.md).
 """

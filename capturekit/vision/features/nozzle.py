@@ -16,7 +16,8 @@
    where the images have none. Of the
    accepted, the smallest RMS is the measurement; none accepted, no pose.
 4. The next frame starts from the last pose extrapolated at constant velocity (one round of
-   sampling and one Gauss–Newton step, no detection).
+   sampling and one Gauss–Newton step, no detection); where that fails, the rim is first
+   refitted to the images' Canny edges near the prediction (``_regrow``), then detected.
 
 **The roll about the cone's axis is not observable:** flagged (``unobserved``, variance
 ``UNOBSERVED_VARIANCE_RAD2``), Σ_F reported with x_F along Σ_R1's +z projected on the plane
@@ -70,7 +71,7 @@ from capturekit.vision.pose import Timer
 MAX_RANGE_M = 10.0  # the smallest rim ellipse looked for
 MAX_RMS_PX = 0.45  # the model's fit, in the paper's noise (× the image's noise over it)
 MIN_INLIER_FRACTION = 0.5  # of an edge's usable stations, in each image
-MIN_AXIS_STATIONS = 16  # limbs' or throat's inliers, both images: fewer, the axis is not verified
+MIN_AXIS_STATIONS = 24  # limbs' or throat's inliers, both images: fewer, the axis is not verified
 MIN_RIM_INLIERS = 16  # per image
 TRACK_WINDOW_PX = 2.5
 TRACK_ITERATIONS = 1  # Gauss–Newton steps from the last pose (its Jacobian: the first)
@@ -111,6 +112,16 @@ def rim_ellipses(image: np.ndarray, min_semi_major_px: float) -> tuple[list[Elli
                 points.append(np.argwhere(edges)[:, ::-1].astype(float) * 2.0 + 0.5)
                 break
     return out, np.concatenate(points)
+
+
+def canny_points(image: np.ndarray) -> FloatArray:
+    """The image's Canny edge pixels (full-resolution coordinates) of the first pass of
+    ``_canny_sets``' last set (the noise's)."""
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    sigma, low, high = _canny_sets(small)[-1][0]
+    edges = cv2.Canny(cv2.GaussianBlur(small, (0, 0), sigma), low, high, L2gradient=True)
+    return np.argwhere(edges)[:, ::-1].astype(float) * 2.0 + 0.5
 
 
 def noise_sigma(image: np.ndarray) -> float:
@@ -208,14 +219,15 @@ def rim_hypotheses(
 
 
 def _grown(
-    rig: _Rig, rim: RingModel, fit: RingFit, edges_uv: tuple[FloatArray, FloatArray]
+    rig: _Rig, rim: RingModel, fit: RingFit | RingPose, edges_uv: tuple[FloatArray, FloatArray]
 ) -> RingFit | None:
     """The rim refitted to the images' edge points within ``GROW_BANDS_PX`` of its
-    predicted image, band after narrower band (a start some pixels off converges)."""
+    predicted image (from a fit or a pose), band after narrower band (a start some pixels
+    off converges)."""
     from capturekit.core.camera.conics import circle_conic
 
     for band in GROW_BANDS_PX:
-        pose = fit.pose
+        pose = fit if isinstance(fit, RingPose) else fit.pose
         centre = pose.front_centre(rim)
         edges = []
         for k, uv in enumerate(edges_uv):
@@ -331,9 +343,22 @@ class NozzleAlgorithm:
         if prev is not None:
             axis = 2.0 * last.axis - prev.axis
             pose = RingPose(2.0 * last.origin - prev.origin, axis / np.linalg.norm(axis))
-        return self._refine(images, [pose], timer, tracking=True) or self._refine(
-            images, [pose], timer
+        return self._refine(images, [pose], timer, tracking=True) or self._regrow(
+            images, pose, timer
         )
+
+    def _regrow(
+        self, images: tuple[np.ndarray, np.ndarray], pose: RingPose, timer: Timer
+    ) -> NozzleFit | None:
+        """A lost track's second chance, before a detection: the rim refitted to the
+        images' Canny edges near its prediction (``_grown``: a start several pixels off, a
+        frame's motion at short range, converges), then the model's fit from there."""
+        edges = tuple(canny_points(img) for img in images)
+        grown = _grown(self.rig, self.rim, pose, (edges[0], edges[1]))
+        timer.lap("regrow")
+        if grown is None:
+            return None
+        return self._refine(images, [grown.pose], timer)
 
     def _refine(
         self,
@@ -364,8 +389,8 @@ class NozzleAlgorithm:
     def _verified(self, fit: NozzleFit) -> bool:
         """The fit's RMS, seen from in front, half the rim's stations inlying in each image,
         and the edges that fix the axis (the limbs where sampled, else the throat): in
-        each image where they have stations, half of those inlying, and at least
-        ``MIN_AXIS_STATIONS`` of them over both images."""
+        each image where they have stations, half of those and ``MIN_AXIS_STATIONS`` / 2
+        inlying, and ``MIN_AXIS_STATIONS`` of them over both images."""
         if not fit.rms_px <= self.max_rms_px:
             return False
         rim_centre = fit.pose.origin + self.model.length * fit.pose.axis
@@ -381,6 +406,8 @@ class NozzleAlgorithm:
             for e in edges:
                 if st[e] and inl[e] < MIN_INLIER_FRACTION * st[e]:
                     return False
+            if st[edges].sum() and inl[edges].sum() < MIN_AXIS_STATIONS // 2:
+                return False
             axis_inliers += int(inl[edges].sum())
         return axis_inliers >= MIN_AXIS_STATIONS
 

@@ -53,9 +53,14 @@ class FeatureViewpoint:
     sun_direction_o2: FloatArray
     noise_scale: float
     visible_fraction: float  # of the feature's outline points inside both images
+    aim_m: float = math.nan  # a boom's: the range of its point on the line of sight
 
     @property
     def range_m(self) -> float:
+        """Σ_F's range, or a boom's point on the line of sight's (its root is 55-90 % of
+        its length away from it): the range bins'."""
+        if math.isfinite(self.aim_m):
+            return self.aim_m
         return float(np.linalg.norm(self.T_r1_from_feature[:3, 3]))
 
 
@@ -126,7 +131,9 @@ def sample_views(
             R0 = Rotation.align_vectors([-d], [[0.0, 0.0, 1.0]])[0]
             turn = Rotation.from_rotvec(tilt * np.array([math.cos(az), math.sin(az), 0.0]))
             R = (R0 * turn * Rotation.from_rotvec([0.0, 0.0, roll])).as_matrix()
+            aim = math.nan
             if feature.kind == "boom":  # the line of sight meets it towards its free end
+                aim = float(np.linalg.norm(p))
                 p = p - rng.uniform(*BOOM_AIM_FRACTION) * feature.dimensions.length * R[:, 2]
             T_r1_from_feature = transform(R, p)
             z_o2 = T_o2_from_r1[:3, :3] @ R[:, 2]
@@ -143,6 +150,7 @@ def sample_views(
                     s,
                     float(rng.uniform(*config.noise_scale)),
                     visible_fraction(scenario, T_r1_from_feature, pts),
+                    aim,
                 )
             )
     return first, out
