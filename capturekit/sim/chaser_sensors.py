@@ -35,7 +35,6 @@ from capturekit.core.gnc.control import NavState, RigidState
 from capturekit.core.gnc.readings import GyroReading, WristWrench, frozen
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.sim.models import Models
-from capturekit.sim.sensors import encoder_angles
 
 SENSOR_STREAMS = {"gyro": 0x6779, "encoders": 0x656E, "wrist": 0x7772}
 """Each sensor's random stream, spawned from the scenario seed with this key ("gy", "en",
