@@ -143,10 +143,11 @@ def _canny_sets(small: np.ndarray) -> list[list[tuple[float, float, float]]]:
     thresholds raised with it: in twice the noise the cone's shading and the noise join the
     rim's contours, which the paper's passes then miss."""
     scale = noise_sigma(small) / NOISE_REFERENCE
-    sets = [list(CANNY)]
-    if scale > 1.1:
-        sets.append([(s * np.sqrt(scale), lo * scale, hi * scale) for s, lo, hi in CANNY])
-    return sets
+    factors = [1.0, scale] if scale > 1.1 else [1.0]
+    return [
+        [(float(s * np.sqrt(f)), float(lo * f), float(hi * f)) for s, lo, hi in CANNY]
+        for f in factors
+    ]
 
 
 def _arc_ellipse(
@@ -226,19 +227,20 @@ def _grown(
     off converges)."""
     from capturekit.core.camera.conics import circle_conic
 
+    pose = fit if isinstance(fit, RingPose) else fit.pose
+    result: RingFit | None = None
     for band in GROW_BANDS_PX:
-        pose = fit if isinstance(fit, RingPose) else fit.pose
         centre = pose.front_centre(rim)
         edges = []
         for k, uv in enumerate(edges_uv):
             Q = circle_conic(rig.cams[k].C, centre, pose.axis, rim.inner_radius)
             near = uv[np.abs(sampson_distance(Q, uv)) < band]
             edges.append(EdgePoints(k, rim.inner_radius, _thinned(near, 160), len(near)))
-        new = fit_ring(rig.cams, rim, edges, pose, iterations=3)
-        if new is None:
+        result = fit_ring(rig.cams, rim, edges, pose, iterations=3)
+        if result is None:
             return None
-        fit = new
-    return fit
+        pose = result.pose
+    return result
 
 
 def _rim_starts(rig: _Rig, rim: RingModel, el: Ellipse, er: Ellipse) -> list[RingPose]:
