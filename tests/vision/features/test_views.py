@@ -101,3 +101,31 @@ def test_scores_count_recognition_and_wrong_poses(ring_views):
         assert b.recognition == pytest.approx(0.75) and b.wrong_rate == pytest.approx(1 / 3)
         assert b.nees_dof == 5 and b.ms_median == 2.0
         assert b.position_p99_mm == pytest.approx(30.0, rel=1e-6)
+
+
+def test_a_booms_views_are_broadside_and_binned_by_their_aim():
+    """A boom is seen across the line of sight (turned towards the rig by up to tilt_deg),
+    the line of sight through it 55-90 % of its length from the root, the bin that point's
+    range; the other kinds' views are those of before (the same draws)."""
+    from capturekit.vision.features.views import BOOM_AIM_FRACTION
+
+    sc = load_scenario(REPO / "pipelines" / "boom.toml")
+    f = feature_named(sc.target, "antenna_boom")
+    _first, views = sample_views(sc, f, CONFIG)
+    length = f.dimensions.length
+    for v in views:
+        T = v.T_r1_from_feature
+        z = T[:3, 2]
+        # The aim point on the axis: its range is the bin's; Σ_F (the root) behind it.
+        s = np.linspace(0.0, length, 2001)
+        pts = T[:3, 3][None] + s[:, None] * z[None]
+        k = int(np.argmin(np.abs(np.linalg.norm(pts, axis=1) - v.range_m)))
+        assert BOOM_AIM_FRACTION[0] - 0.05 <= s[k] / length <= BOOM_AIM_FRACTION[1] + 0.05
+        los = pts[k] / np.linalg.norm(pts[k])
+        across = math.degrees(math.asin(min(1.0, abs(float(los @ z)))))
+        assert across <= CONFIG.tilt_deg + 5.0
+    ranges = np.array([v.range_m for v in views]).reshape(-1, 8)
+    for k, (lo, hi) in enumerate(
+        zip(CONFIG.range_bins_m[:-1], CONFIG.range_bins_m[1:], strict=True)
+    ):
+        assert np.all((ranges[k] >= lo) & (ranges[k] <= hi))
