@@ -6,6 +6,7 @@ campaign`` is in ``capturekit.cli.campaign``.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -183,7 +184,13 @@ def bench_vision(
     type=click.IntRange(min=1),
     default=20,
     show_default=True,
-    help="Viewpoints per range bin (1.5–2–3–4–5–6 m).",
+    help="Viewpoints per range bin (1.5–2–3–4–5–6 m, or --ranges).",
+)
+@click.option(
+    "--ranges",
+    default="",
+    metavar="R0,R1,...",
+    help="Range bins' edges in m (default 1.5,2,3,4,5,6; body_contour: e.g. 3,5,7.5,10,12.5,15).",
 )
 @click.option("--seed", type=int, default=2010, show_default=True, help="Viewpoints' seed.")
 @click.option(
@@ -203,6 +210,7 @@ def bench_features(
     per_bin: int,
     seed: int,
     track_frames: int,
+    ranges: str,
     out: Path,
 ) -> None:
     """The feature algorithms (a PAF ring's ``ring`` …) on rendered viewpoints of the
@@ -211,7 +219,20 @@ def bench_features(
     from capturekit.stages.bench_features import BenchFeaturesConfig
     from capturekit.stages.bench_features import bench_features as run_bench
 
+    try:
+        bins = tuple(float(x) for x in ranges.split(",")) if ranges else ()
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated metres, got {ranges!r}") from None
+    if bins and (len(bins) < 2 or any(b <= a for a, b in itertools.pairwise(bins)) or bins[0] <= 0):
+        raise click.BadParameter(f"expected at least two increasing ranges > 0, got {ranges!r}")
     config = BenchFeaturesConfig(
-        scenario, out, algorithms, per_bin, seed, track_frames=track_frames, quiet=quiet
+        scenario,
+        out,
+        algorithms,
+        per_bin,
+        seed,
+        track_frames=track_frames,
+        quiet=quiet,
+        range_bins_m=bins,
     )
     click.echo(run_bench(config).markdown())

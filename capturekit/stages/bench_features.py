@@ -21,7 +21,7 @@ import json
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,9 +44,11 @@ from capturekit.vision.features.views import (
     feature_error,
     sample_views,
     score_views,
+    view_info,
     view_scenario,
     view_scene,
 )
+from capturekit.vision.interface import FrameInfo
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +65,7 @@ class BenchFeaturesConfig:
     track_sequences: int = 2  # per range bin
     track_frames: int = 12
     quiet: bool = False
+    range_bins_m: tuple[float, ...] = ()  # default: the views' (1.5–6 m)
 
 
 @dataclass(frozen=True)
@@ -165,9 +168,11 @@ class _Images:
         self.renderer.release()
 
 
-def _timed(alg: object, left: np.ndarray, right: np.ndarray) -> tuple[FeatureMeasurement, float]:
+def _timed(
+    alg: object, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
+) -> tuple[FeatureMeasurement, float]:
     t0 = time.perf_counter()
-    m = alg.measure(left, right)  # type: ignore[attr-defined]
+    m = alg.measure(left, right, info)  # type: ignore[attr-defined]
     return m, (time.perf_counter() - t0) * 1e3
 
 
@@ -204,17 +209,19 @@ def _study(
     factory = get_feature_algorithm(name)
     ctx = feature_context(sc, true_calibration(sc), feature.name)
     view_cfg = FeatureViewConfig(per_bin=config.per_bin, seed=config.seed)
+    if config.range_bins_m:
+        view_cfg = replace(view_cfg, range_bins_m=config.range_bins_m)
     first, views = sample_views(sc, feature, view_cfg)
     pairs = [
         images.pair(view_scene(first, vp), vp, config.seed + 3_000_017, vp.index) for vp in views
     ]
     results, ms = [], []
-    for left, right in pairs:
-        m, t = _timed(factory(ctx), left, right)
+    for (left, right), vp in zip(pairs, views, strict=True):
+        m, t = _timed(factory(ctx), left, right, view_info(sc, first, vp))
         results.append(m)
         ms.append(t)
     del pairs
-    bins = score_views(name, views, results, ms, view_cfg.range_bins_m)
+    bins = score_views(name, views, results, ms, view_cfg.range_bins_m, feature.kind)
     tracked = []
     for b in bins:
         in_bin = [v for v in views if b.range_lo_m <= v.range_m < b.range_hi_m]
@@ -222,7 +229,9 @@ def _study(
             _sequence(config, images, first, vp, ctx.T_body_from_feature)
             for vp in in_bin[: config.track_sequences]
         ]
-        tracked.append(_tracked(b, feature.name, seqs, lambda: factory(ctx), baseline))
+        infos = [view_info(sc, first, vp) for vp in in_bin[: config.track_sequences]]
+        make = lambda: factory(ctx)  # noqa: E731
+        tracked.append(_tracked(b, feature.name, seqs, make, baseline, infos))
     return FeatureScores(feature.name, feature.kind, name, bins, tracked)
 
 
@@ -251,13 +260,15 @@ def _tracked(
     seqs: list[list[tuple[FloatArray, list[np.ndarray]]]],
     make: Callable[[], object],
     baseline: _Baseline,
+    infos: list[FrameInfo] | None = None,
 ) -> TrackScore:
     """One algorithm instance per sequence; a baseline call after each tracked frame."""
     errs, times, base, n, ok = [], [], [], 0, 0
-    for seq in seqs:
+    for j, seq in enumerate(seqs):
         alg = make()
+        info = infos[j] if infos else None
         for k, (T_f, (left, right)) in enumerate(seq):
-            m, t = _timed(alg, left, right)
+            m, t = _timed(alg, left, right, info)
             n += 1
             if k > 0:
                 times.append(t)

@@ -22,7 +22,10 @@ from importlib.metadata import entry_points
 log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "capturekit.algorithms"
-BUILTIN_FEATURE_MODULES = ("capturekit.vision.features.ring",)
+BUILTIN_FEATURE_MODULES = (
+    "capturekit.vision.features.ring",
+    "capturekit.vision.features.contour",
+)
 
 _loaded = {"builtins": False, "plugins": False}
 

@@ -40,6 +40,9 @@ class FeatureContext:
     feature: FeatureConfig
     T_body_from_feature: FloatArray
     body_size_xyz: tuple[float, ...]
+    # The attitude of the target's body in Σ_R1 the mission expects (the approach's desired
+    # relative attitude): what tells a symmetric shape's poses apart (``body_contour``).
+    R_r1_from_body_prior: FloatArray | None = None
 
 
 class FeatureAlgorithm(Protocol):
@@ -112,4 +115,15 @@ def feature_context(
         feature,
         feature.T_body_from_feature(tgt.body_size),
         tuple(tgt.body_size),
+        expected_body_attitude(scenario),
     )
+
+
+def expected_body_attitude(scenario: Scenario) -> FloatArray:
+    """R_r1_from_body at the approach's desired relative attitude (Σ_R2 in Σ_R1, Eq. 49)."""
+    from capturekit.core.spatial.frames import rotation_from_euler_zyx_deg
+    from capturekit.core.spatial.geometry import target_support_frames
+
+    R_r1_from_r2 = rotation_from_euler_zyx_deg(scenario.approach.desired_attitude_deg).as_matrix()
+    R_body_from_r2 = target_support_frames(scenario.target).T_points_from_r2[:3, :3]
+    return np.asarray(R_r1_from_r2 @ R_body_from_r2.T)

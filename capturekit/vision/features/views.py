@@ -24,10 +24,13 @@ from capturekit.core.config.features import FeatureConfig
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, T_r1_from_camera, initial_state
 from capturekit.core.spatial.frames import FloatArray, invert_transform, transform
+from capturekit.vision.interface import FrameInfo
 
 STEREO = ("base_left", "base_right")
 WRONG_POSITION_M = 0.02
 WRONG_AXIS_DEG = 2.0
+# Far-range kinds: wrong beyond this share of the range (or WRONG_AXIS_DEG), not 2 cm.
+WRONG_RANGE_FRACTION = {"body_contour": 0.02}
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,7 @@ class FeatureViewConfig:
     tilt_deg: float = 40.0
     min_sun_incidence_cos: float = 0.35
     noise_scale: tuple[float, float] = (1.0, 2.0)
+    body_turn_deg: float = 20.0  # body_contour: the body turned from the expected attitude
 
 
 @dataclass(frozen=True)
@@ -104,7 +108,7 @@ def sample_views(
     cams = scenario.cameras
     tan_u = math.tan(math.radians(cams.fov_deg) / 2.0)
     tan_v = tan_u * cams.height_px / cams.width_px
-    pts = outline_points(feature)
+    pts = outline_points(feature) if feature.kind != "body_contour" else _box(scenario)
     out: list[FeatureViewpoint] = []
     for lo, hi in itertools.pairwise(config.range_bins_m):
         for _ in range(config.per_bin):
@@ -119,8 +123,11 @@ def sample_views(
             R0 = Rotation.align_vectors([-d], [[0.0, 0.0, 1.0]])[0]
             turn = Rotation.from_rotvec(tilt * np.array([math.cos(az), math.sin(az), 0.0]))
             R = (R0 * turn * Rotation.from_rotvec([0.0, 0.0, roll])).as_matrix()
-            T_r1_from_feature = transform(R, p)
             z_o2 = T_o2_from_r1[:3, :3] @ R[:, 2]
+            if feature.kind == "body_contour":  # the expected attitude, turned; lit side seen
+                R = _turned(scenario, rng, config.body_turn_deg)
+                z_o2 = -(T_o2_from_r1[:3, :3] @ d)
+            T_r1_from_feature = transform(R, p)
             while True:
                 s = rng.normal(size=3)
                 s /= np.linalg.norm(s)
@@ -139,8 +146,35 @@ def sample_views(
     return first, out
 
 
+def _box(scenario: Scenario) -> FloatArray:
+    from capturekit.core.target.features import contour_vertices
+
+    return contour_vertices(scenario.target)
+
+
+def _turned(scenario: Scenario, rng: np.random.Generator, turn_deg: float) -> FloatArray:
+    """The expected attitude of the body in Σ_R1 turned by up to ±``turn_deg`` per axis."""
+    from capturekit.vision.features.interface import expected_body_attitude
+
+    turn = Rotation.from_euler("zyx", rng.uniform(-turn_deg, turn_deg, 3), degrees=True)
+    return np.asarray(expected_body_attitude(scenario) @ turn.as_matrix())
+
+
+def wrong_position_m(kind: str, range_m: float) -> float:
+    """The position error beyond which a recognised pose is wrong."""
+    frac = WRONG_RANGE_FRACTION.get(kind)
+    return WRONG_POSITION_M if frac is None else max(WRONG_POSITION_M, frac * range_m)
+
+
 def view_scene(first: SceneState, vp: FeatureViewpoint) -> SceneState:
     return SceneState({**first.bodies, "target": vp.T_o2_from_target}, first.cameras)
+
+
+def view_info(scenario: Scenario, first: SceneState, vp: FeatureViewpoint) -> FrameInfo:
+    """What the chaser knows at the viewpoint besides the images: the Sun in Σ_R1."""
+    R_o2_from_r1 = _T_o2_from_r1(scenario, first)[:3, :3]
+    s = np.asarray(vp.sun_direction_o2, float)
+    return FrameInfo(R_o2_from_r1.T @ (s / np.linalg.norm(s)))
 
 
 def view_scenario(scenario: Scenario, vp: FeatureViewpoint) -> Scenario:
@@ -211,6 +245,7 @@ def score_views(
     results: list[FeatureMeasurement],
     ms: list[float],
     bins_m: tuple[float, ...],
+    kind: str = "",
 ) -> list[FeatureBinScore]:
     """Per range bin: recognition, wrong poses, errors, NEES and the time per pair."""
     out = []
@@ -225,7 +260,7 @@ def score_views(
             keep = m.observed_axes
             dof = int(keep.sum())
             bad = bool(
-                np.linalg.norm(e[:3]) > WRONG_POSITION_M
+                np.linalg.norm(e[:3]) > wrong_position_m(kind, views[i].range_m)
                 or math.degrees(float(np.linalg.norm(e[3:]))) > WRONG_AXIS_DEG
             )
             wrong += bad
