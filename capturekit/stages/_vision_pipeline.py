@@ -40,9 +40,11 @@ from capturekit.sim.sensors import VisionSample
 # Where an out-of-view target is put for rendering: far outside every frustum.
 AWAY_XYZ = np.array([1.0e4, 1.0e4, 1.0e4])
 
-# status, T_r1_from_r2, T_r1_from_cap, the pose's 6×6 covariance (NaN: none), ms measuring
-Measured = tuple[str, FloatArray | None, FloatArray | None, FloatArray | None, float]
-"""A measurement: status, T_r1_from_r2 and T_r1_from_cap (None unless ok), its time in ms."""
+# status, T_r1_from_r2, T_r1_from_cap, the pose's 6×6 covariance (NaN: none), ms measuring,
+# and with a far-range backup the source of the pose ("body" or "support"; "" without)
+Measured = tuple[str, FloatArray | None, FloatArray | None, FloatArray | None, float, str]
+"""A measurement: status, T_r1_from_r2 and T_r1_from_cap (None unless ok), its covariance,
+its time in ms and its source."""
 
 
 def in_outage(scenario: Scenario, time_s: float) -> bool:
@@ -160,14 +162,20 @@ def measure_pair(
     if known is None:
         known = scene_at(sc, s, rendered=False)
     if state["algorithm"] is None:
-        state["algorithm"] = state["factory"](vision_context(sc, state["calibration"], known))
+        from capturekit.vision.features.contour_handover import with_backup
+
+        cal = state["calibration"]
+        # With the scenario's far-range backup (vision.backup_algorithm), if any: the bus's
+        # pose until the support is verified, then the support's (docs/closed-loop.md).
+        state["algorithm"] = with_backup(sc, cal, state["factory"](vision_context(sc, cal, known)))
     left, right = state["undistort"].pair(left, right)
     t0 = time.perf_counter()
     m = state["algorithm"].measure(left, right, frame_info(sc, known))
     ms = (time.perf_counter() - t0) * 1e3
+    source = str(getattr(state["algorithm"], "last_source", ""))
     if not m.ok:
-        return m.status.value, None, None, None, ms
-    return "ok", m.T_r1_from_r2, m.T_r1_from_cap, m.covariance, ms
+        return m.status.value, None, None, None, ms, source
+    return "ok", m.T_r1_from_r2, m.T_r1_from_cap, m.covariance, ms, source
 
 
 def measure_from_ring(s: VisionSample, slot: int, known: SceneState) -> Measured:
@@ -259,6 +267,7 @@ _PRELOAD = [
     "capturekit.render.renderer",
     "capturekit.vision.algorithms",
     "capturekit.vision.context",
+    "capturekit.vision.features.contour_handover",
 ]
 
 

@@ -8,6 +8,7 @@ and thrusters (``core.gnc.closed_loop``). Writes ``closed_loop.parquet``, ``clos
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from dataclasses import dataclass, replace
@@ -195,6 +196,9 @@ def replay(config: ReplayConfig) -> ReplayResult:
     sc0, run_dir = config.scenario, ensure_run_folder(config.run_dir)
     if config.sensing is Sensing.VISION:
         get_algorithm(config.algorithm)  # an unknown name fails before any work
+        from capturekit.vision.features.contour_handover import backup_feature
+
+        backup_feature(sc0)  # vision.backup_algorithm: a feature algorithm of the target's
         check_inputs(run_dir, "replay", (catalog.CALIBRATION_JSON.path,))
     duration = sc0.closed_loop.duration_s
     sc = replace(sc0, simulation=replace(sc0.simulation, duration_s=duration))
@@ -394,7 +398,7 @@ def _events(
             acquisition=tracking_error(err, valid & ~approach & ~capture),
             capture=tracking_error(err, capture),
         ),
-        measurement_error=_measurement_error(gnc),
+        measurement_error=_measurement_error(gnc, log_backup=True),
         nees=nees_summary(nees, approach, dof),
         nees_capture=nees_summary(nees, capture, dof),
         measurements=MeasurementCounts(
@@ -458,10 +462,13 @@ def _capture_events(events: MissionEvents, hooks: Any, planner: PlannerKind) -> 
     )
 
 
-def _measurement_error(gnc: ClosedLoopGNC) -> MeasurementError:
+def _measurement_error(gnc: ClosedLoopGNC, log_backup: bool = False) -> MeasurementError:
     """The measured poses against the truth at their image time (``core.mission.metrics``):
-    the sources that know the truth (vision, recorded) pair each frame with it."""
+    the sources that know the truth (vision, recorded) pair each frame with it. With
+    ``log_backup``, the far-range backup's share is logged (``_log_backup``)."""
     truth = {frame: T2 for frame, _, T2, _ in getattr(gnc.source, "truth", [])}
+    if log_backup:
+        _log_backup(gnc, truth)
     pairs = [
         (a.T_r1_from_r2, truth[a.frame])
         for a in gnc.arrivals
@@ -470,6 +477,31 @@ def _measurement_error(gnc: ClosedLoopGNC) -> MeasurementError:
     T_meas = np.array([m for m, _ in pairs]).reshape(-1, 4, 4)
     T_true = np.array([t for _, t in pairs]).reshape(-1, 4, 4)
     return measurement_error(T_meas, T_true, WITHIN_RANGE_M)
+
+
+def _log_backup(gnc: ClosedLoopGNC, truth: dict[int, np.ndarray]) -> None:
+    """With a far-range backup (vision.backup_algorithm): until when the bus's poses were
+    used, where the support took over, and each source's errors against the truth."""
+    used = [a for a in gnc.arrivals if a.T_r1_from_r2 is not None and a.source]
+    if not used:
+        return
+    for source in ("body", "support"):
+        got = [a for a in used if a.source == source and a.frame in truth]
+        if not got:
+            continue
+        e = np.array([np.asarray(a.T_r1_from_r2)[:3, 3] - truth[a.frame][:3, 3] for a in got])
+        r = [float(np.linalg.norm(truth[a.frame][:3, 3])) for a in got]
+        log.info(
+            "vision: %d poses from the %s, images %.2f–%.2f s, %.1f–%.1f m, position error "
+            "RMS %.1f mm, max %.1f mm",
+            len(got), source, got[0].image_time_s, got[-1].image_time_s, max(r), min(r),
+            1e3 * float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
+            1e3 * float(np.max(np.linalg.norm(e, axis=1))),
+        )  # fmt: skip
+    changes = [b for a, b in itertools.pairwise(used) if a.source != b.source]
+    for a in changes:
+        rng = float(np.linalg.norm(np.asarray(a.T_r1_from_r2)[:3, 3]))
+        log.info("vision: the %s from the image of %.2f s (%.2f m)", a.source, a.image_time_s, rng)
 
 
 def parse_sensing(text: str) -> Sensing:

@@ -105,17 +105,17 @@ class VisionSource(DelayedSource):
     def _resolve(self, s: VisionSample, job: Any) -> Arrival:
         t0 = time.perf_counter()
         if self._pipeline is not None:
-            status, T2, Tc, cov, ms = self._pipeline.result(job)
+            status, T2, Tc, cov, ms, source = self._pipeline.result(job)
         else:
             noisy = job[1]
-            status, T2, Tc, cov, ms = measure_pair(self._measuring, s, noisy[0], noisy[1])
+            status, T2, Tc, cov, ms, source = measure_pair(self._measuring, s, noisy[0], noisy[1])
         self.wait_s += time.perf_counter() - t0
         self.measure_ms.append(ms)
         if status != "ok":
-            return Arrival(s.frame, s.time_s, status, None)
+            return Arrival(s.frame, s.time_s, status, None, source=source)
         # With the algorithm's own covariance of the pose (NaN where it has none: the
         # filter then uses its configured model).
-        return Arrival(s.frame, s.time_s, "ok", T2, Tc, cov)
+        return Arrival(s.frame, s.time_s, "ok", T2, Tc, cov, source)
 
     def close(self) -> None:
         super().close()

@@ -85,6 +85,10 @@ class VisionConfig:
     pr2_left: Vec3 | None = param(None, shape=(2,), doc="on the panel, left image")
     pr1_right: Vec3 | None = param(None, shape=(2,), doc="inside the triangle, right image")
     pr2_right: Vec3 | None = param(None, shape=(2,), doc="on the panel, right image")
+    # The closed loop's far-range backup (Section 4.2): a feature algorithm measuring the bus
+    # (e.g. "body_contour") while the support cannot be measured, handed over to the support
+    # once it is verified (stages._vision_pipeline); "": the support's algorithm alone.
+    backup_algorithm: str = param("", doc="feature algorithm of the far-range backup, or empty")
 
 
 class NoiseGenerator(enum.Enum):

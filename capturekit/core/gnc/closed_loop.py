@@ -51,6 +51,7 @@ class Arrival:
     T_r1_from_r2: FloatArray | None
     T_r1_from_cap: FloatArray | None = None
     covariance: FloatArray | None = None  # (6, 6) of T_r1_from_r2, the algorithm's; None: none
+    source: str = ""  # what measured it with a far-range backup: "body" or "support"
 
 
 class MeasurementSource(Protocol):

@@ -120,9 +120,12 @@ class BodyContourAlgorithm:
         if fit is None:
             self.track = self.previous = None
             regions = [bus_regions(img) for img in (left, right)]
+            w, h = self.ctx.width_px, self.ctx.height_px
+            cut = any(r.touches_border(w, h) for rs in regions for r in rs)
             if not regions[0] or not regions[1]:
                 side = "left" if not regions[0] else "right"
-                return self._fail(MeasurementStatus.NOT_RECOGNISED, timer, f"{side}: no bus")
+                status = MeasurementStatus.OUT_OF_VIEW if cut else MeasurementStatus.NOT_RECOGNISED
+                return self._fail(status, timer, f"{side}: no bus")
             pairs = region_pairs(*regions)[:MAX_PAIRS]
             if not pairs:
                 return self._fail(
@@ -137,8 +140,6 @@ class BodyContourAlgorithm:
                     break
             timer.lap("detect")
             if fit is None:
-                w, h = self.ctx.width_px, self.ctx.height_px
-                cut = any(r.touches_border(w, h) for p in pairs for r in p[:2])
                 status = MeasurementStatus.OUT_OF_VIEW if cut else MeasurementStatus.DEGENERATE
                 return self._fail(status, timer, f"none of {tried} starts verified")
         if not self._in_view(fit.pose):
