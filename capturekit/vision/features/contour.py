@@ -2,28 +2,33 @@
 Section 4.2, built on the main body's vertices) from the base stereo pair, the far-range
 backup of the support's measurement.
 
-1. **Detection** (the first frame, and after a loss): in each image the lit faces of the bus
-   are the thick bright region — Otsu's threshold of the blurred image, opened by a disc of
-   0.4 × its largest inscribed radius, which removes the support's bars, the panel's grid
-   and the stars. Its centroids in the left and right images (on one row: the rig is
-   rectified) are triangulated; the box's centre starts half its size behind that point
-   along the line of sight. The attitude starts from the one the mission expects
-   (``FeatureContext.R_r1_from_body_prior``: the desired relative attitude of the approach,
-   which the chaser is flown to hold), turned about the line of sight so that the box's
-   nearest face lines up with the region's minimum-area rectangle, and four tilts of 12° from
-   it.
+1. **Detection** (the first frame, and after a loss; ``vision.features.contour_detect``): the
+   thick bright regions of each image (the bus's lit faces; the support's bars, the panel's
+   grid and the stars opened away), paired left to right by rows, size and the disparity
+   of their column profiles; for each pair, an attitude grid about the one the mission
+   expects (``FeatureContext.R_r1_from_body_prior``: the approach's desired relative
+   attitude), each drawn as the box's lit faces sized and centred on the region and scored
+   by its correlation with the image, coarse to fine; the best three are the fit's starts.
+   The pairs are tried in turn until one gives a verified fit.
 2. **Model fit** (``vision.features.contour_model``): from each start, four rounds of
    sampling the used edges' sub-pixel points (windows 12, 6, 3, 2 px) and fitting the six
    degrees of freedom to both images at once. A fit is **verified** when its RMS distance is
    under ``MAX_RMS_PX``, at least ``MIN_INLIER_FRACTION`` of the stations inlie in each
-   image, and in each image at least three edges in two directions are confirmed (half their
-   stations inlying): the box's dimensions, the stereo disparity and both images' outlines
-   agree. The verified fit with the smallest RMS is the measurement.
-3. **Symmetry**: a box's edges look the same after any of its symmetries (24 rotations for a
-   cube); the reported Σ_B is the one closest to the expected attitude, correct while the
-   true relative attitude is within 45° of it (a cube).
+   image, in each image at least three edges in two directions are confirmed (half their
+   stations inlying), and the drawn lit faces correlate with the image round them
+   (``contour_detect.photometric_score`` ≥ ``MIN_PHOTOMETRIC``: a lit panel of the bus's
+   height is not the bus): the box's dimensions, the stereo disparity, both images'
+   outlines and the shading agree. Of the verified fits the one with the smallest RMS over
+   its inlying share of stations (``_badness``) is kept.
+3. **The mirror check**: a face seen obliquely images almost as its mirror about the line of
+   sight does (the planar pose ambiguity; at 12 m the stereo baseline barely tells them
+   apart). The kept fit's mirror pose is fitted too; the one better by 15 % is the
+   measurement, and where neither is, none (``degenerate``). The box's symmetries (24
+   rotations for a cube) are resolved by the expected attitude: the reported Σ_B is the
+   one closest to it, correct while the true relative attitude is within 45° of it.
 4. **Tracking**: the next frame starts from the last pose extrapolated at constant velocity
-   (two rounds: 4 and 2 px); a detection where that fails.
+   (two rounds: 4 and 2 px, the same verification, the mirror check every
+   ``MIRROR_EVERY`` frames); a detection where that fails.
 
 The bus must be wholly in both images: where a seen vertex falls outside either, the status
 is ``out_of_view`` (no pose). Close in, the bus fills more than the image (the paper's 1 m
@@ -67,11 +72,12 @@ from capturekit.vision.pose import Timer
 DETECT_ROUNDS = ((12.0, 3), (6.0, 3), (3.0, 3), (2.0, 2))  # (window px, Gauss–Newton steps)
 TRACK_ROUNDS = ((4.0, 2), (2.0, 2))
 MAX_PAIRS = 3  # left/right region pairs tried
-MIRROR_ROUNDS = ((6.0, 3), (3.0, 3), (2.0, 2))
-MIRROR_RMS_RATIO = 1.15  # the better of a pose and its mirror by this much, else ambiguous
-MAX_RMS_PX = 0.45
+MIRROR_ROUNDS = ((6.0, 3), (3.0, 3), (2.0, 3), (2.0, 3))
+MIRROR_EVERY = 8  # tracked frames between mirror checks
+MIRROR_RATIO = 1.15  # the better of a pose and its mirror by this much (_badness), else ambiguous
+MAX_RMS_PX = 0.4
 MIN_PHOTOMETRIC = 0.8  # the drawn lit faces' correlation with the image round them
-MIN_INLIER_FRACTION = 0.6  # of the stations, each image (0.4 without the Sun's direction)
+MIN_INLIER_FRACTION = 0.75  # of the strong edges' stations, each image (0.4 without the Sun)
 MIN_INLIERS = 16
 MIN_EDGES = 3
 COVARIANCE_INFLATION = 4.0  # the edge points' errors are correlated along an edge
@@ -81,6 +87,13 @@ RANGE_M = (0.5, 80.0)
 def _rotation(axis: FloatArray, angle: float) -> FloatArray:
     a = np.asarray(axis, float)
     return np.asarray(Rotation.from_rotvec(angle * a / np.linalg.norm(a)).as_matrix())
+
+
+def _badness(fit: BoxFit) -> float:
+    """RMS over the smaller inlying share of the stations: a pose whose predicted edges are
+    partly not in the images (a mirror pose's other faces) is worse than its RMS says."""
+    share = min(fit.inliers[k] / max(fit.stations[k], 1) for k in (0, 1))
+    return fit.rms_px / max(share, 1e-3)
 
 
 def _angle_deg(A: FloatArray, B: FloatArray) -> float:
@@ -105,6 +118,7 @@ class BodyContourAlgorithm:
         self.finder = StartFinder(self.model, self.cams, self.R_prior)
         self.track: BoxPose | None = None
         self.previous: BoxPose | None = None
+        self.tracked = 0  # frames tracked since the last detection
 
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
@@ -115,10 +129,13 @@ class BodyContourAlgorithm:
         timer.lap("smooth")
         fit = None
         if self.track is not None:
-            fit = self._refine(images, [self._predicted()], sun, TRACK_ROUNDS, mirror=False)
+            self.tracked += 1  # the mirror check now and then: a wrong track is dropped
+            check = self.tracked % MIRROR_EVERY == 0
+            fit = self._refine(images, [self._predicted()], sun, TRACK_ROUNDS, mirror=check)
             timer.lap("track")
         if fit is None:
             self.track = self.previous = None
+            self.tracked = 0
             regions = [bus_regions(img) for img in (left, right)]
             w, h = self.ctx.width_px, self.ctx.height_px
             cut = any(r.touches_border(w, h) for rs in regions for r in rs)
@@ -134,6 +151,8 @@ class BodyContourAlgorithm:
             tried = 0
             for pair in pairs:  # the most alike first; the first verified fit is kept
                 starts = [p for _, p in self.finder.starts(images[0], pair, sun)]
+                mirrored = self._mirror(starts[0]) if starts else None
+                starts += [mirrored] if mirrored is not None else []  # the ambiguity's other
                 tried += len(starts)
                 fit = self._refine(images, starts, sun, DETECT_ROUNDS)
                 if fit is not None:
@@ -166,12 +185,12 @@ class BodyContourAlgorithm:
         rounds: tuple[tuple[float, int], ...],
         mirror: bool = True,
     ) -> BoxFit | None:
-        """The verified fit with the smallest RMS; with ``mirror``, None where the mirror
-        pose of its nearest face fits about as well (see ``_mirror``)."""
+        """The verified fit with the smallest ``_badness``; with ``mirror``, None where the
+        mirror pose of its nearest face fits about as well (see ``_mirror``)."""
         best: BoxFit | None = None
         for pose in starts:
             fit = self._checked(images, pose, sun, rounds)
-            if fit is not None and (best is None or fit.rms_px < best.rms_px):
+            if fit is not None and (best is None or _badness(fit) < _badness(best)):
                 best = fit
         if best is None or not mirror:
             return best
@@ -179,9 +198,9 @@ class BodyContourAlgorithm:
         alt = None if other is None else self._checked(images, other, sun, MIRROR_ROUNDS)
         if alt is None or _angle_deg(alt.pose.R, best.pose.R) < 2.0:
             return best
-        if alt.rms_px * MIRROR_RMS_RATIO < best.rms_px:
+        if _badness(alt) * MIRROR_RATIO < _badness(best):
             return alt
-        if best.rms_px * MIRROR_RMS_RATIO < alt.rms_px:
+        if _badness(best) * MIRROR_RATIO < _badness(alt):
             return best
         return None  # two poses explain the images: not measured
 
@@ -293,7 +312,8 @@ class BodyContourAlgorithm:
             (False, False, False),
             fit.rms_px,
             timer.ms,
-            f"{sum(fit.inliers)} edge points, {sum(fit.edges_found)} edges",
+            f"{sum(fit.inliers)} edge points of {sum(fit.stations)} stations, "
+            f"{sum(fit.edges_found)} edges",
         )
 
     def _fail(self, status: MeasurementStatus, timer: Timer, detail: str) -> FeatureMeasurement:

@@ -43,6 +43,7 @@ MAX_REGIONS = 3  # per image and threshold
 GRID_DEG = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)  # tilts about the image axes
 REFINE_DEG = (5.0, 2.5)  # the finer searches' steps about the best ones
 KEEP = 3  # the best-scoring starts fitted
+DISTINCT_DEG = 6.0  # apart from each other
 SCORE_PX = 64  # the scoring canvas's larger side
 PAD = 0.4  # the canvas's margin round the region, of its size
 RANGE_M = (0.5, 80.0)
@@ -136,6 +137,11 @@ def _rotation(axis: FloatArray, angle: float) -> FloatArray:
     return np.asarray(Rotation.from_rotvec(angle * a / np.linalg.norm(a)).as_matrix())
 
 
+def _angle_deg(A: FloatArray, B: FloatArray) -> float:
+    c = (np.trace(A.T @ B) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
 def _rect_angle(contour: np.ndarray) -> float:
     """The direction (rad, image axes) of one side of the region's minimum-area rectangle."""
     box = cv2.boxPoints(cv2.minAreaRect(contour))
@@ -186,7 +192,13 @@ class StartFinder:
                         seen.add(abc)
                         found.append(scored(abc))
         found.sort(key=lambda x: -x[0])
-        return [(score, pose) for score, _, pose in found[:KEEP]]
+        kept: list[tuple[float, BoxPose]] = []
+        for score, _, pose in found:  # the best, at least DISTINCT_DEG apart
+            if all(_angle_deg(pose.R, q.R) >= DISTINCT_DEG for _, q in kept):
+                kept.append((score, pose))
+            if len(kept) == KEEP:
+                break
+        return kept
 
     def _centred(
         self, pose: BoxPose, target_uv: FloatArray, sun: FloatArray | None = None

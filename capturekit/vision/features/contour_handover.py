@@ -137,6 +137,7 @@ class HandOver:
         cameras: tuple[FloatArray, FloatArray],
         image_size: tuple[int, int],
         bar_width_m: float,
+        focal_px: float,
         config: HandOverConfig | None = None,
     ):
         self.support, self.backup = support, backup
@@ -144,7 +145,7 @@ class HandOver:
         self.points_r2 = np.asarray(support_points_r2, float)
         self.cameras = cameras
         self.size = image_size
-        self.bar_width_m = bar_width_m
+        self.bar_width_m, self.focal_px = bar_width_m, focal_px
         self.policy = HandOverPolicy(config or HandOverConfig())
         self.frame = 0
         self.sources: list[str] = []  # the source of each frame's result (or "")
@@ -166,9 +167,7 @@ class HandOver:
             m = cfg.margin_px
             if not np.all((uv > m) & (uv < [w - 1 - m, h - 1 - m])):
                 return False
-        fx = float(np.linalg.norm(np.asarray(self.cameras[0])[0, :3]))
-        fz = float(np.linalg.norm(np.asarray(self.cameras[0])[2, :3]))
-        bar_px = (fx / fz) * self.bar_width_m / float(np.linalg.norm(T_r1_from_r2[:3, 3]))
+        bar_px = self.focal_px * self.bar_width_m / float(np.linalg.norm(T_r1_from_r2[:3, 3]))
         return bar_px >= cfg.min_bar_px
 
     def measure(
@@ -267,4 +266,5 @@ def with_backup(scenario: Scenario, calibration: StereoCalibration, support: obj
         (np.asarray(calibration.C_left, float), np.asarray(calibration.C_right, float)),
         (cams.width_px, cams.height_px),
         scenario.target.support.bar_width,
+        float(calibration.K_left[0, 0]),
     )

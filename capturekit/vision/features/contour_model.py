@@ -29,6 +29,7 @@ STEP_PX = 0.5  # along a profile
 TANGENT_PX = (-1.0, 0.0, 1.0)  # three profiles averaged
 MIN_CONTRAST = 5.0  # grey levels per px of the averaged profile's derivative
 MIN_SHADE = 0.12  # a face's shading difference worth an edge (max(0, n·s) units)
+STRONG_SHADE = 0.25  # ... and one whose points must be found (the verification's share)
 STATION_SPACING_PX = 5.0
 MIN_STATIONS, MAX_STATIONS = 4, 24  # per edge and image
 EDGE_SPAN = (0.08, 0.92)  # the stations' share of an edge (the corners left out)
@@ -118,6 +119,7 @@ class EdgeStations:
     normal: FloatArray  # (n, 2)
     sign: FloatArray  # (n,)
     edge: np.ndarray  # (n,) int
+    strong: np.ndarray  # (n,) bool: of an edge of clear contrast (counted by the checks)
 
 
 def face_shading(model: BoxModel, pose: BoxPose, sun_r1: FloatArray | None) -> FloatArray:
@@ -157,7 +159,7 @@ def stations(
         [project(cam.C, (pose.t + sgn * model.half[kk] * pose.R[:, kk])[None])[0]
          for kk, sgn in model.faces]
     )  # fmt: skip
-    pts, uvs, nrm, sgns, eid = [], [], [], [], []
+    pts, uvs, nrm, sgns, eid, strong = [], [], [], [], [], []
     for e, (a, b, fa, fb) in enumerate(model.edges):
         if not (front[fa] or front[fb]):
             continue
@@ -184,12 +186,13 @@ def stations(
         nrm.append(np.repeat(n[None], m, 0))
         sgns.append(np.full(m, sign))
         eid.append(np.full(m, e))
+        strong.append(np.full(m, sun_r1 is None or abs(diff) >= STRONG_SHADE))
     if not pts:
         z2, z3 = np.zeros((0, 2)), np.zeros((0, 3))
-        return EdgeStations(k, z3, z2, z2, np.zeros(0), np.zeros(0, int))
+        return EdgeStations(k, z3, z2, z2, np.zeros(0), np.zeros(0, int), np.zeros(0, bool))
     return EdgeStations(
         k, np.vstack(pts), np.vstack(uvs), np.vstack(nrm), np.concatenate(sgns),
-        np.concatenate(eid),
+        np.concatenate(eid), np.concatenate(strong),
     )  # fmt: skip
 
 
@@ -202,8 +205,9 @@ class EdgePoints:
     uv: FloatArray  # the edge points found
     normal: FloatArray
     edge: np.ndarray
-    stations: int  # stations searched (in the image)
+    stations: int  # stations of strong edges searched (in the image)
     stations_per_edge: dict[int, int]
+    strong: np.ndarray  # of the points found
 
 
 def smoothed(image: np.ndarray) -> np.ndarray:
@@ -219,8 +223,9 @@ def edge_points(image: np.ndarray, st: EdgeStations, window_px: float) -> EdgePo
     inside = np.all((st.uv > margin) & (st.uv < [w - 1 - margin, h - 1 - margin]), axis=1)
     per_edge = {int(e): int(np.sum(inside & (st.edge == e))) for e in np.unique(st.edge)}
     uv, n, sign = st.uv[inside], st.normal[inside], st.sign[inside]
+    n_strong = int(np.sum(inside & st.strong))
     empty = EdgePoints(st.camera, np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)),
-                       np.zeros(0, int), int(inside.sum()), per_edge)  # fmt: skip
+                       np.zeros(0, int), n_strong, per_edge, np.zeros(0, bool))  # fmt: skip
     if not len(uv):
         return empty
     t = np.stack([n[:, 1], -n[:, 0]], axis=1).astype(np.float32)
@@ -248,8 +253,9 @@ def edge_points(image: np.ndarray, st: EdgeStations, window_px: float) -> EdgePo
         uv[keep] + d[keep, None] * n[keep],
         n[keep],
         st.edge[inside][keep],
-        int(inside.sum()),
+        n_strong,
         per_edge,
+        st.strong[inside][keep],
     )
 
 
@@ -331,7 +337,7 @@ def summarise(
         mask = inl[pos : pos + n]
         pos += n
         k = ep.camera
-        inliers[k] += int(mask.sum())
+        inliers[k] += int(np.sum(mask & ep.strong))
         stations[k] += ep.stations
         angles: list[float] = []
         for e, count in ep.stations_per_edge.items():
