@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -56,18 +57,26 @@ class BoxModel:
     def of_size(cls, size_xyz: tuple[float, ...] | FloatArray) -> BoxModel:
         return cls(0.5 * np.asarray(size_xyz, float))
 
-    @property
+    @cached_property
     def vertices(self) -> FloatArray:
         """(8, 3), index 4·ix + 2·iy + iz (0: the − side), as ``contour_vertices``."""
         signs = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
         return signs * self.half
 
-    @property
+    @cached_property
     def faces(self) -> list[tuple[int, float]]:
         """(axis, sign) of the six faces; face j is ``faces[j]``."""
         return [(k, s) for k in range(3) for s in (-1.0, 1.0)]
 
-    @property
+    @cached_property
+    def face_axes(self) -> np.ndarray:
+        return np.array([k for k, _ in self.faces])
+
+    @cached_property
+    def face_signs(self) -> FloatArray:
+        return np.array([sgn for _, sgn in self.faces])
+
+    @cached_property
     def edges(self) -> list[tuple[int, int, int, int]]:
         """(vertex a, vertex b, face, face) of the 12 edges."""
         out = []
@@ -133,12 +142,9 @@ def face_shading(model: BoxModel, pose: BoxPose, sun_r1: FloatArray | None) -> F
 
 def front_faces(model: BoxModel, pose: BoxPose, cam: Camera) -> np.ndarray:
     """(6,) bool: the faces that face the camera."""
-    out = np.zeros(6, bool)
-    for j, (k, sgn) in enumerate(model.faces):
-        n = sgn * pose.R[:, k]
-        centre = pose.t + sgn * model.half[k] * pose.R[:, k]
-        out[j] = float(n @ (cam.centre - centre)) > 0.0
-    return out
+    n = pose.R[:, model.face_axes].T * model.face_signs[:, None]  # (6, 3) outward normals
+    centres = pose.t + n * model.half[model.face_axes][:, None]
+    return np.asarray(np.sum(n * (cam.centre - centres), axis=1) > 0.0)
 
 
 def project(C: FloatArray, X: FloatArray) -> FloatArray:
@@ -155,10 +161,8 @@ def stations(
     V = model.vertices
     Vr = V @ pose.R.T + pose.t
     uvV = project(cam.C, Vr)
-    face_uv = np.array(
-        [project(cam.C, (pose.t + sgn * model.half[kk] * pose.R[:, kk])[None])[0]
-         for kk, sgn in model.faces]
-    )  # fmt: skip
+    n_faces = pose.R[:, model.face_axes].T * model.face_signs[:, None]
+    face_uv = project(cam.C, pose.t + n_faces * model.half[model.face_axes][:, None])
     pts, uvs, nrm, sgns, eid, strong = [], [], [], [], [], []
     for e, (a, b, fa, fb) in enumerate(model.edges):
         if not (front[fa] or front[fb]):
@@ -289,8 +293,13 @@ def _residuals(
         dX = (C[None, :2, :3] - uv[:, :, None] * C[None, 2:3, :3]) / x[:, 2, None, None]
         nd = np.einsum("ni,nij->nj", ep.normal, dX)  # (n, 3)
         # dX/dθ = −R [p]× : nd · (−R [p]×) = (R^T nd) × p ... as a row: −(nd R) [p]×
-        ndR = nd @ pose.R
-        jac.append(np.hstack([nd, np.cross(ep.points_body, ndR)]))
+        a, b = ep.points_body, nd @ pose.R  # the rotation's part: p × (Rᵀ nd)
+        rot = np.column_stack([
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ])  # fmt: skip
+        jac.append(np.hstack([nd, rot]))
     if not res:
         return np.zeros(0), np.zeros((0, 6))
     return np.concatenate(res), np.vstack(jac)
