@@ -143,11 +143,22 @@ class BodyContourAlgorithm:
                 side = "left" if not regions[0] else "right"
                 status = MeasurementStatus.OUT_OF_VIEW if cut else MeasurementStatus.NOT_RECOGNISED
                 return self._fail(status, timer, f"{side}: no bus")
-            pairs = region_pairs(*regions)[:MAX_PAIRS]
-            if not pairs:
-                return self._fail(
-                    MeasurementStatus.NOT_RECOGNISED, timer, "left/right regions disagree"
+            pairs = region_pairs(*regions)
+            # A region cut by an image's border is no bus wholly in view: not fitted.
+            whole = [p for p in pairs if not any(r.touches_border(w, h) for r in p[:2])]
+            if not whole:
+                status = (
+                    MeasurementStatus.OUT_OF_VIEW
+                    if pairs and cut
+                    else MeasurementStatus.NOT_RECOGNISED
                 )
+                detail = (
+                    "the bus cut by an image's border"
+                    if pairs and cut
+                    else "left/right regions disagree"
+                )
+                return self._fail(status, timer, detail)
+            pairs = whole[:MAX_PAIRS]
             tried = 0
             for pair in pairs:  # the most alike first; the first verified fit is kept
                 starts = [p for _, p in self.finder.starts(images[0], pair, sun)]
@@ -159,7 +170,7 @@ class BodyContourAlgorithm:
                     break
             timer.lap("detect")
             if fit is None:
-                status = MeasurementStatus.OUT_OF_VIEW if cut else MeasurementStatus.DEGENERATE
+                status = MeasurementStatus.DEGENERATE
                 return self._fail(status, timer, f"none of {tried} starts verified")
         if not self._in_view(fit.pose):
             self.track = self.previous = None
