@@ -18,8 +18,11 @@ pytest.importorskip("moderngl")
 def test_a_small_bench_writes_json_markdown_and_csv(tmp_path):
     sc = load_scenario(REPO / "pipelines" / "paf-ring.toml")
     out = tmp_path / catalog.BENCH_FEATURES_JSON.path
+    # The scenario's bus has its body_contour too (a study of its own): the ring's alone here.
     result = bench_features(
-        BenchFeaturesConfig(sc, out, per_bin=1, track_sequences=1, track_frames=2)
+        BenchFeaturesConfig(
+            sc, out, algorithms=("ring",), per_bin=1, track_sequences=1, track_frames=2
+        )
     )
     (study,) = result.scores
     assert (study.feature, study.kind, study.algorithm) == ("paf", "paf_ring", "ring")
@@ -33,6 +36,14 @@ def test_a_small_bench_writes_json_markdown_and_csv(tmp_path):
     assert "## paf (paf_ring), `ring`" in md and "| range (m) | 1.5–2 | 2–3 |" in md
     rows = list(csv.DictReader((tmp_path / catalog.BENCH_FEATURES_CSV.path).open()))
     assert len(rows) == 5 and rows[0]["feature"] == "paf" and rows[0]["algorithm"] == "ring"
+
+
+def test_every_measured_feature_is_paired_with_its_algorithms(tmp_path):
+    from capturekit.stages.bench_features import _pairs
+
+    sc = load_scenario(REPO / "pipelines" / "paf-ring.toml")
+    pairs = [(f.name, name) for f, name in _pairs(BenchFeaturesConfig(sc, tmp_path / "f.json"))]
+    assert ("paf", "ring") in pairs and ("body_contour", "body_contour") in pairs
 
 
 def test_a_scenario_without_a_measured_feature_is_refused(tmp_path, paper):
