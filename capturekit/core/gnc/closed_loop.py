@@ -157,6 +157,7 @@ class ClosedLoopGNC:
         self.records: list[GncRecord] = []
         self.fusions: list[tuple[Arrival, FusionResult]] = []
         self.arrivals: list[Arrival] = []  # every vision result, ok or not
+        self._meas_source = ""  # the source of the last pose (a far-range backup's or "")
         self.propellant_kg = 0.0
         self._accel_body = np.zeros(3)
         self._gyro = np.zeros(3)
@@ -217,6 +218,8 @@ class ClosedLoopGNC:
             self.arrivals.append(arrival)
             if arrival.T_r1_from_r2 is None:
                 continue
+            if arrival.source:
+                self._switch_source(arrival.source)
             m = PoseMeasurement(arrival.image_time_s, arrival.T_r1_from_r2, arrival.covariance)
             res = f.fuse(m, time_s, self._gyro, self._accel_body)
             self.fusions.append((arrival, res))
@@ -258,6 +261,18 @@ class ClosedLoopGNC:
             self._T_grasped = T.copy()
         self._pending = self._record(time_s, nav, last, accepted)
         return nav
+
+    def _switch_source(self, source: str) -> None:
+        """With a far-range backup: the bus's poses are fused with their own R (their
+        covariance already holds the errors that do not average out, which a scale matched
+        to the innovations would take away again); at a change of source the scale matched
+        on the other one's innovations is forgotten."""
+        f = self.filter
+        if source != self._meas_source:
+            f.noise_scale.reset()
+            self._meas_source = source
+        if self.phase not in (Phase.CAPTURE, Phase.CAPTURED):
+            f.match_noise_scale = source != "body"
 
     def _converged(self) -> bool:
         """Whether the filter's attitude and velocity uncertainties allow the approach."""

@@ -37,6 +37,12 @@ class MeasurementNoiseScale:
         self._terms: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=max(self.window, 1))
         self.scale = 1.0
 
+    def reset(self) -> None:
+        """Forget the innovations: the scale is 1 until the window is full again (a new
+        source of measurements, whose R is not the last one's)."""
+        self._terms.clear()
+        self.scale = 1.0
+
     def add(self, residual: ArrayLike, HPHt: ArrayLike, R: ArrayLike) -> None:
         """An accepted innovation ``residual`` (6,) with its prior ``HPHt`` and the
         measurement's own ``R`` (unscaled); the scale is solved again."""

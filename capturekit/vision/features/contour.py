@@ -81,6 +81,7 @@ MIN_INLIER_FRACTION = 0.75  # of the strong edges' stations, each image (0.4 wit
 MIN_INLIERS = 16
 MIN_EDGES = 3
 COVARIANCE_INFLATION = 4.0  # the edge points' errors are correlated along an edge
+BIAS_FLOOR = (0.003, 0.0005, 0.4)  # depth, across (of the range), attitude (deg): _floor
 RANGE_M = (0.5, 80.0)
 
 
@@ -307,12 +308,28 @@ class BodyContourAlgorithm:
         S = min(self.symmetries, key=angle)
         return BoxPose(pose.R @ S, pose.t), S
 
+    def _floor(self, pose: BoxPose) -> FloatArray:
+        """The covariance of the errors that do not average out from frame to frame (the
+        edges' and the model's biases at a view): depth and across the line of sight in
+        proportion to the range, attitude a constant (``BIAS_FLOOR``; the bench's RMS)."""
+        O = 0.5 * (self.cams[0].centre + self.cams[1].centre)
+        d = pose.t - O
+        r = float(np.linalg.norm(d))
+        u = d / r
+        depth, lateral, attitude_deg = BIAS_FLOOR
+        F = np.zeros((6, 6))
+        F[:3, :3] = (depth * r) ** 2 * np.outer(u, u) + (lateral * r) ** 2 * (
+            np.eye(3) - np.outer(u, u)
+        )
+        F[3:, 3:] = np.radians(attitude_deg) ** 2 * np.eye(3)
+        return F
+
     def _measurement(
         self, fit: BoxFit, pose: BoxPose, S: FloatArray, timer: Timer
     ) -> FeatureMeasurement:
         G = np.eye(6)
         G[3:, 3:] = S.T  # the rotation error in the reported Σ_B
-        cov = COVARIANCE_INFLATION * (G @ fit.covariance @ G.T)
+        cov = COVARIANCE_INFLATION * (G @ fit.covariance @ G.T) + self._floor(pose)
         timer.lap("pose")
         return FeatureMeasurement(
             MeasurementStatus.OK,

@@ -10,7 +10,8 @@ run and which result the navigation gets.
   is predicted, from that pose, wholly inside both images with its bars at least
   ``min_bar_px`` wide (or whenever the backup has no pose). The first support pose that is
   ``ok`` and agrees with the backup's (within ``agree_sigma`` of their covariances) hands
-  over.
+  over; on a frame without the backup's pose, one that itself puts the support as well in
+  view.
 - **support**: the support's algorithm alone. After ``lost_frames`` frames in a row without
   a support pose while the last one was farther than ``fallback_range_m`` (where the bus
   still fits the images), the backup takes over again.
@@ -187,7 +188,9 @@ class HandOver:
         visible = body is not None and self.support_visible(body[0])
         if policy.try_support(body is not None, visible):
             m = self.support.measure(left, right, info)  # type: ignore[attr-defined]
-            agrees = body is None or (m.ok and policy.agrees(m, body[0], body[1]))
+            # Without the bus's pose, the support's own must put it well in view.
+            check = body is None and m.ok and self.support_visible(m.T_r1_from_r2)
+            agrees = check or (body is not None and m.ok and policy.agrees(m, body[0], body[1]))
             rng = float(np.linalg.norm(m.T_r1_from_r2[:3, 3])) if m.ok else float("nan")
             if policy.support_result(frame, m.ok, rng, agrees):
                 self.sources.append("support")

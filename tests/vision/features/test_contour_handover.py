@@ -169,3 +169,20 @@ def test_without_backup_the_support_algorithm_is_unchanged():
     paper = load_scenario(REPO / "pipelines" / "paper2010.toml")
     alg = object()
     assert with_backup(paper, true_calibration(paper), alg) is alg
+
+
+def test_without_the_bus_a_far_support_pose_does_not_hand_over(far):
+    """A support pose with no bus pose to check it against hands over only where it puts
+    the support well in view itself (bars of 5 px): not at 12 m, at 5 m."""
+    cal = true_calibration(far)
+    T_b2 = target_support_frames(far.target).T_points_from_r2
+    T12 = transform(np.eye(3), [12.0, -0.75, 0.0]) @ T_b2
+    T5 = transform(np.eye(3), [5.0, -0.75, 0.0]) @ T_b2
+    lost = FeatureMeasurement(LOST, "body_contour")
+    handover = with_backup(far, cal, _Scripted([_support(T12), _support(T5)]))
+    handover.backup = _Scripted([lost, lost])
+    img = np.zeros((512, 512), np.uint8)
+    m = handover.measure(img, img)
+    assert not m.ok and handover.policy.source is Source.BODY
+    m = handover.measure(img, img)
+    assert m.ok and handover.policy.source is Source.SUPPORT
