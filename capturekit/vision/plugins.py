@@ -26,6 +26,7 @@ BUILTIN_FEATURE_MODULES = (
     "capturekit.vision.features.ring",
     "capturekit.vision.features.nozzle",
     "capturekit.vision.features.boom",
+    "capturekit.vision.features.contour",
 )
 
 _loaded = {"builtins": False, "plugins": False}
