@@ -63,7 +63,8 @@ def test_every_measured_feature_is_paired_with_its_algorithms(tmp_path):
     from capturekit.stages.bench_features import _pairs
 
     sc = load_scenario(REPO / "pipelines" / "paf-ring.toml")
-    pairs = [(f.name, name) for f, name in _pairs(BenchFeaturesConfig(sc, tmp_path / "f.json"))]
+    config = BenchFeaturesConfig(sc, tmp_path / "f.json")
+    pairs = [(f.name, name) for _, f, name in _pairs(config, [sc])]
     assert ("paf", "ring") in pairs and ("body_contour", "body_contour") in pairs
 
 

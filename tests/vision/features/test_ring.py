@@ -80,7 +80,10 @@ def algorithm(scene):
 
 def test_ring_is_registered_for_the_paf_ring():
     assert "ring" in algorithms_for("paf_ring")
-    assert algorithms_for("body_contour") == []
+    for kind in ("nozzle", "boom", "body_contour"):  # each shipped kind has its own
+        assert algorithms_for(kind) == [kind]
+    # the support's algorithms have their own registry (vision/algorithms.py)
+    assert algorithms_for("triangular_support") == []
 
 
 @pytest.mark.parametrize(("range_m", "tilt_deg"), [(3.0, 20.0), (5.0, 35.0), (2.0, 10.0)])
