@@ -56,6 +56,7 @@ from capturekit.vision.features.interface import FeatureContext, register_featur
 from capturekit.vision.features.nozzle import noise_scale
 from capturekit.vision.features.ring import _Rig
 from capturekit.vision.features.ring_fit import RingPose, _project
+from capturekit.vision.features.rounds import refine_in_rounds
 from capturekit.vision.interface import FrameInfo
 from capturekit.vision.pose import Timer
 
@@ -398,13 +399,12 @@ class BoomAlgorithm:
                 return None
             pose = start
         rounds = ((TRACK_WINDOW_PX, 2),) if tracking else ((3.0, 3), (3.0, 3))
-        fit: BoomFit | None = None
-        for window, iterations in rounds:
+
+        def step(pose: RingPose, window: float, iterations: int) -> BoomFit | None:
             pts = sample_edges(images, self.rig.cams, self.model, pose, window)
-            fit = fit_boom(self.rig.cams, self.model, pts, pose, iterations, not tracking)
-            if fit is None:
-                return None
-            pose = fit.pose
+            return fit_boom(self.rig.cams, self.model, pts, pose, iterations, not tracking)
+
+        fit = refine_in_rounds(pose, rounds, step)
         if fit is None or not self._verified(fit):
             return None
         if goes_on(images, self.rig.cams, self.model, fit.pose) > MAX_GOES_ON:

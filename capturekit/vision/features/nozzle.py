@@ -65,6 +65,7 @@ from capturekit.vision.features.ring_fit import (
     RingPose,
     fit_ring,
 )
+from capturekit.vision.features.rounds import best_verified
 from capturekit.vision.interface import FrameInfo
 from capturekit.vision.pose import Timer
 
@@ -371,20 +372,13 @@ class NozzleAlgorithm:
     ) -> NozzleFit | None:
         """The verified hypothesis of the smallest RMS after the rounds of sampling and
         fitting (one, of two Gauss–Newton steps, from the last frame's pose)."""
-        best: NozzleFit | None = None
         rounds = ((TRACK_WINDOW_PX, TRACK_ITERATIONS),) if tracking else ((3.0, 3), (2.0, 3))
-        for pose in hyps:
-            fit: NozzleFit | None = None
-            for window, iterations in rounds:
-                pts = sample_edges(images, self.rig.cams, self.model, pose, window)
-                fit = fit_nozzle(self.rig.cams, self.model, pts, pose, iterations, not tracking)
-                if fit is None:
-                    break
-                pose = fit.pose
-            if fit is None or not self._verified(fit):
-                continue
-            if best is None or fit.rms_px < best.rms_px:
-                best = fit
+
+        def step(pose: RingPose, window: float, iterations: int) -> NozzleFit | None:
+            pts = sample_edges(images, self.rig.cams, self.model, pose, window)
+            return fit_nozzle(self.rig.cams, self.model, pts, pose, iterations, not tracking)
+
+        best = best_verified(hyps, rounds, step, self._verified)
         timer.lap("fit")
         return best
 

@@ -61,6 +61,7 @@ from capturekit.vision.features.ring_fit import (
     fit_ring,
     sample_edges,
 )
+from capturekit.vision.features.rounds import best_verified
 from capturekit.vision.interface import FrameInfo
 from capturekit.vision.pose import Timer
 
@@ -334,20 +335,13 @@ class RingAlgorithm:
     ) -> RingFit | None:
         """The best-fitting hypothesis after two rounds of sampling and fitting (one, of
         two Gauss–Newton steps, from the last frame's pose)."""
-        best: RingFit | None = None
         rounds = ((TRACK_WINDOW_PX, 2),) if tracking else ((3.0, 3), (2.0, 3))
-        for pose in hyps:
-            fit: RingFit | None = None
-            for window, iterations in rounds:
-                edges = sample_edges(images, self.rig.cams, self.model, pose, window)
-                fit = fit_ring(self.rig.cams, self.model, edges, pose, iterations, not tracking)
-                if fit is None:
-                    break
-                pose = fit.pose
-            if fit is None or not self._plausible(fit):
-                continue
-            if best is None or fit.rms_px < best.rms_px:
-                best = fit
+
+        def step(pose: RingPose, window: float, iterations: int) -> RingFit | None:
+            edges = sample_edges(images, self.rig.cams, self.model, pose, window)
+            return fit_ring(self.rig.cams, self.model, edges, pose, iterations, not tracking)
+
+        best = best_verified(hyps, rounds, step, self._plausible)
         timer.lap("fit")
         return best
 
