@@ -159,6 +159,14 @@ class ArmController:
                 time_s, chaser.getPositions(), chaser.getVelocities(), wrist=False
             )
 
+    def encoder_readings(self, time_s: float) -> ArmReadings:
+        """The encoders' latest reading (the last control step's; read at ``time_s`` when
+        none was taken yet): what the GNC's navigation is handed of the arm."""
+        self._first_reading(time_s)
+        readings = self.servo.readings
+        assert readings is not None
+        return readings
+
     def torques(self, time_s: float, q: FloatArray, dq: FloatArray) -> FloatArray:
         """Joint torques (6,) for the control step starting at ``time_s``."""
         return self.servo.torques(self.read_sensors(time_s, q, dq))

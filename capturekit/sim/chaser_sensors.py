@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike
 from capturekit.core.config.scenario import EncodersConfig, GyroConfig, WristSensorConfig
 from capturekit.core.gnc.closed_loop import ClosedLoopGNC
 from capturekit.core.gnc.control import NavState, RigidState
-from capturekit.core.gnc.readings import GyroReading, WristWrench
+from capturekit.core.gnc.readings import ArmReadings, GyroReading, WristWrench
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.sim.models import Models
 from capturekit.sim.sensors import encoder_angles
@@ -68,17 +68,27 @@ class Gyro:
         return np.asarray(out)
 
 
+class EncoderSource(Protocol):
+    """Where the arm's encoders are read (``sim.arm_control.ArmController``)."""
+
+    def encoder_readings(self, time_s: float) -> ArmReadings: ...
+
+
 class SensedNavigator:
     """The closed loop's navigation as the simulator calls it (``core.gnc.control.Navigator``):
-    the gyro reads the base's true rate, and the GNC is handed the reading only."""
+    the gyro reads the base's true rate, and the GNC is handed the reading only, with the
+    arm's encoders' latest reading where the chaser has an arm (``arm``)."""
 
-    def __init__(self, gnc: ClosedLoopGNC, gyro: Gyro):
+    def __init__(self, gnc: ClosedLoopGNC, gyro: Gyro, arm: EncoderSource | None = None):
         self.gnc = gnc
         self.gyro = gyro
+        self.arm = arm
 
     def update(self, time_s: float, base: RigidState, target: RigidState) -> NavState:
         omega_body = base.R_o2_from_body.T @ base.omega_xyz
-        return self.gnc.update(GyroReading(time_s, self.gyro.sample(omega_body)))
+        reading = GyroReading(time_s, self.gyro.sample(omega_body))
+        encoders = self.arm.encoder_readings(time_s) if self.arm is not None else None
+        return self.gnc.update(reading, encoders)
 
 
 class JointEncoders:

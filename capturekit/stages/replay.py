@@ -181,9 +181,9 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
         latency_compensation=config.latency_compensation,
     )
     gyro = Gyro(sc.navigation.gyro, gnc.period_s, sensor_rng(sc.seed, "gyro"))
-    sim.navigator = SensedNavigator(gnc, gyro)
-    sim.controller = gnc
     gnc.arm = hooks.arm if hooks is not None else None
+    sim.navigator = SensedNavigator(gnc, gyro, hooks.arm if hooks is not None else None)
+    sim.controller = gnc
     sim.samplers = [source]
     return _Loop(sim, gnc, source, hooks, gyro)
 

@@ -100,6 +100,33 @@ class MomentumModel:
         return ChaserInertia(H_b=H_b, H_bm=H_bm, H_m=H_m)
 
 
+def chaser_cm_offset(
+    model: MomentumModel, joint_angles_rad: ArrayLike, joint_rates_rad_s: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """(c, ċ): the whole chaser's CM relative to the base CM, base axes, and its rate of
+    change relative to the base (from the joints alone), m and m/s.
+
+    c = Σ m_i r_i / M and ċ = Σ m_i J_v,i Θ̇ / M (the link CMs' Jacobian columns of
+    ``MomentumModel.inertia``'s ``H_bm``). With no external force the chaser's CM moves
+    uniformly, so the base CM's inertial velocity is that of the CM less ċ + ω_b × c: the
+    base's translation the arm induces, from the encoders' angles and rates."""
+    q = np.asarray(joint_angles_rad, dtype=float)
+    qd = np.asarray(joint_rates_rad_s, dtype=float)
+    Ts = model.arm.link_transforms_batch(q[None, :])[0]
+    R, p = Ts[:, :3, :3], Ts[:, :3, 3]
+    k = R[:, :, 2]  # joint axes
+    r = np.einsum("nij,nj->ni", R, model.a) + p  # link CMs
+    m = model.m
+    c = (m[:, None] * r).sum(axis=0) / model.total_mass
+    # ċ = Σ_i m_i Σ_{j≤i} k_j × (r_i − p_j) Θ̇_j / M: per joint j, the mass beyond it.
+    c_dot = np.zeros(3)
+    for j in range(6):
+        beyond = m[j:]
+        lever = (beyond[:, None] * (r[j:] - p[j])).sum(axis=0)
+        c_dot += cross3(k[j], lever) * qd[j]
+    return c, c_dot / model.total_mass
+
+
 def predict_base_motion(
     model: MomentumModel,
     q_path: ArrayLike,

@@ -176,6 +176,9 @@ class NavigationConfig:
         (0.1, 10.0), shape=(2,), gt=0.0, le=1e6, doc="smallest and largest scale of R"
     )
     acceleration_noise: float = param(2e-4, ge=0.0, doc="relative acceleration, m/s²/√Hz")
+    arm_motion_model: bool = param(
+        True, doc="predict the base's translation the arm induces, from the encoders"
+    )
     target_rate_noise: float = param(3e-4, ge=0.0, doc="target angular rate, rad/s²/√Hz")
     initial_velocity_std: float = param(0.05, gt=0.0, doc="m/s")
     initial_rate_std_deg_s: float = param(1.0, gt=0.0)

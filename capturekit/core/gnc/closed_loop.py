@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from capturekit.core.arm.momentum import MomentumModel, chaser_cm_offset
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.gnc.control import (
     ApproachController,
@@ -26,7 +27,7 @@ from capturekit.core.gnc.control import (
     StraightLineGuidance,
 )
 from capturekit.core.gnc.navigation import FusionResult, PoseMeasurement, RelativeNavigationFilter
-from capturekit.core.gnc.readings import GyroReading
+from capturekit.core.gnc.readings import ArmReadings, GyroReading
 from capturekit.core.gnc.thrusters import ThrusterCommand, ThrusterSet
 from capturekit.core.spatial.frames import FloatArray, rotation_from_euler_zyx_deg
 
@@ -168,6 +169,10 @@ class ClosedLoopGNC:
         self.capture_attempts = 0
         self._T_grasped: FloatArray | None = None
         self._next_capture_try_s = 0.0
+        # The chaser's own mass properties and kinematics, for the arm's offset of its CM
+        # (navigation.py, "The arm's reaction"): used where the encoders are read.
+        self._momentum = MomentumModel(sc.chaser) if nav_cfg.arm_motion_model else None
+        self._arm_offset_used = False
 
     def _desired_T(self) -> FloatArray:
         a = self.scenario.approach
@@ -191,10 +196,12 @@ class ClosedLoopGNC:
 
     # ---- navigation ------------------------------------------------------------------
 
-    def update(self, gyro: GyroReading) -> NavState:
+    def update(self, gyro: GyroReading, arm: ArmReadings | None = None) -> NavState:
         """The navigation state at the gyro reading's instant (the GNC's rate): the filter
         propagated with the reading, the vision results arrived by then fused, the phase
-        decided. The reading and those results are all it is given."""
+        decided. The reading, the arm's encoders' (``arm``, where the chaser reads them:
+        the arm's reaction on the base in the filter's prediction) and those results are
+        all it is given."""
         time_s = gyro.time_s
         self._gyro = np.array(gyro.rate_rad_s)
         f = self.filter
@@ -210,7 +217,11 @@ class ClosedLoopGNC:
             nav = NavState(time_s, self._T_grasped.copy(), np.zeros(3), np.zeros(3), w_b)
             self._pending = self._record(time_s, nav, last, accepted)
             return nav
-        f.advance(time_s, self._gyro, self._accel_body)
+        offset = None
+        if arm is not None and self._momentum is not None:
+            offset = chaser_cm_offset(self._momentum, arm.joint_angles_rad, arm.joint_rates_rad_s)
+            self._arm_offset_used = True
+        f.advance(time_s, self._gyro, self._accel_body, offset)
         for arrival in self.source.arrivals(time_s):
             last = arrival
             self.arrivals.append(arrival)
@@ -328,7 +339,11 @@ class ClosedLoopGNC:
         th = self.thrusters.command(force, torque)
         self.propellant_kg += th.propellant_kg
         # The feed-forward cancels the arm's reaction on the base: that part of the thrust
-        # does not accelerate the base, and the filter must not integrate it.
+        # does not accelerate the base, and a filter on the base CM must not integrate it.
+        # A filter on the chaser's CM (the arm's offset in use) integrates all the thrust:
+        # the arm's part of the base's motion is in its offset.
+        if self._arm_offset_used:
+            ff_used = np.zeros(3)
         self._accel_body = (th.mean_force_xyz - ff_used) / self.mass_kg
         self.filter.set_input(self._gyro, self._accel_body)
         rec = self._pending

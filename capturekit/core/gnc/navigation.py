@@ -10,9 +10,18 @@ State (docs/closed-loop.md), all in the chaser base's body frame B (Σ_R1 is fix
 
 The filter propagates with the gyro's rate (less the bias) and the thrusters' known mean
 force; it fuses the stereo poses of Σ_R2 in Σ_R1. With CMs as the translational state the
-only modelled acceleration is the base's thrust (differential gravity, ~n²·r, and the
-arm's reaction enter as process noise). Attitude errors are right-multiplicative
-rotation vectors: R = R̂ Exp(δθ). Error state, 15: δp, δu, δθ, δω, δb.
+only modelled acceleration is the thrust (differential gravity, ~n²·r, enters as process
+noise). Attitude errors are right-multiplicative rotation vectors: R = R̂ Exp(δθ). Error
+state, 15: δp, δu, δθ, δω, δb.
+
+The arm's reaction (``advance``'s ``arm_offset``). Where the chaser hands the filter its
+encoders' reading, converted to c, the whole chaser's CM relative to the base CM (base
+axes), and ċ, its rate relative to the base (``core.arm.momentum.chaser_cm_offset``), p and
+u are kept relative to the *chaser's* CM, which the arm cannot move: only the thrust
+accelerates it. The base's own, as the outputs and the measurement use them, are then
+p_base = p + c and u_base = u + ċ + ω_B × c: the base's translation that the arm induces
+(its momentum conserved) is predicted from the chaser's own model and encoders; the base's
+rotation is the gyro's. Without a reading c = ċ = 0: p, u are the base CM's.
 
 Latency. A pose measured at image time t_i arrives at t_i + latency. With compensation
 the filter keeps its states and inputs since then, rolls back to t_i, fuses the
@@ -150,6 +159,10 @@ class RelativeNavigationFilter:
         self._history: list[_Step] = []
         self._inputs: list[tuple[float, FloatArray, FloatArray]] = []
         self._rejections = 0
+        # (time, c, ċ) of the arm's offset of the chaser's CM (module doc), kept as long as
+        # the history; none: zero.
+        self._offsets: list[tuple[float, FloatArray, FloatArray]] = []
+        self._gyro_now = np.zeros(3)
         # One scale on every R, matched to the accepted innovations (core.gnc.noise_scale).
         lo, hi = config.noise_scale_bounds
         self.noise_scale = MeasurementNoiseScale(config.noise_scale_window, (lo, hi))
@@ -169,10 +182,30 @@ class RelativeNavigationFilter:
     def T_r1_from_r2(self, s: FilterState | None = None) -> FloatArray:
         """The estimated pose of Σ_R2 in Σ_R1."""
         s = s or self._require()
+        c, _ = self.arm_offset_at(s.time_s)
         T = np.eye(4)
         T[:3, :3] = self.R_b1.T @ s.R_bt @ self.R_t2
-        T[:3, 3] = self.R_b1.T @ (s.p + s.R_bt @ self.l_t2 - self.l_b1)
+        T[:3, 3] = self.R_b1.T @ (s.p + c + s.R_bt @ self.l_t2 - self.l_b1)
         return T
+
+    def arm_offset_at(self, time_s: float) -> tuple[FloatArray, FloatArray]:
+        """(c, ċ) at ``time_s`` (module doc), linear between the recorded instants, held
+        beyond them; zeros without any."""
+        offs = self._offsets
+        if not offs:
+            return np.zeros(3), np.zeros(3)
+        if time_s <= offs[0][0]:
+            return offs[0][1], offs[0][2]
+        for (t0, c0, d0), (t1, c1, d1) in zip(offs[:-1], offs[1:], strict=True):
+            if time_s <= t1:
+                a = (time_s - t0) / (t1 - t0) if t1 > t0 else 1.0
+                return c0 + a * (c1 - c0), d0 + a * (d1 - d0)
+        return offs[-1][1], offs[-1][2]
+
+    def _base_u(self, s: FilterState, w_b: FloatArray) -> FloatArray:
+        """The base CM's u (module doc) from the state's, with the base rate ``w_b``."""
+        c, c_dot = self.arm_offset_at(s.time_s)
+        return np.asarray(s.u + c_dot + cross3(w_b, c))
 
     def relative_rates(self, gyro_rad_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(velocity_in_r1, omega_in_r1, omega_base_in_base) of the estimate.
@@ -184,7 +217,8 @@ class RelativeNavigationFilter:
         w_b = np.asarray(gyro_rad_s, float) - s.bias
         lever = s.R_bt @ self.l_t2
         w_t_b = s.R_bt @ s.omega_t
-        p_dot = s.u - cross3(w_b, s.p)
+        c, _ = self.arm_offset_at(s.time_s)
+        p_dot = self._base_u(s, w_b) - cross3(w_b, s.p + c)
         lever_dot = cross3(w_t_b - w_b, lever)
         return self.R_b1.T @ (p_dot + lever_dot), self.R_b1.T @ (w_t_b - w_b), w_b
 
@@ -192,7 +226,8 @@ class RelativeNavigationFilter:
         """The base CM's velocity, base axes, relative to the target's CM: −u. The target's
         CM is the origin of its orbital frame (it moves on its orbit; its controller acts
         by torques only), so this is the base's velocity in that frame."""
-        out: FloatArray = -self._require().u
+        s = self._require()
+        out: FloatArray = -self._base_u(s, self._gyro_now - s.bias)
         return out
 
     def pose_covariance(self, s: FilterState | None = None) -> FloatArray:
@@ -259,7 +294,7 @@ class RelativeNavigationFilter:
     def _initial_state(self, m: PoseMeasurement, time_s: float) -> FilterState:
         T = np.asarray(m.T_r1_from_r2, dtype=float)
         R_bt = self.R_b1 @ T[:3, :3] @ self.R_t2.T
-        p = self.R_b1 @ T[:3, 3] + self.l_b1 - R_bt @ self.l_t2
+        p = self.R_b1 @ T[:3, 3] + self.l_b1 - R_bt @ self.l_t2 - self.arm_offset_at(time_s)[0]
         c = self.config
         Rm = self.covariance_of(m)
         H = self._H(FilterState(time_s, p, np.zeros(3), R_bt, np.zeros(3), np.zeros(3), np.eye(15)))
@@ -352,12 +387,25 @@ class RelativeNavigationFilter:
 
     # ---- the GNC-facing interface ----------------------------------------------------
 
-    def advance(self, time_s: float, gyro_rad_s: ArrayLike, accel_body: ArrayLike) -> None:
+    def advance(
+        self,
+        time_s: float,
+        gyro_rad_s: ArrayLike,
+        accel_body: ArrayLike,
+        arm_offset: tuple[ArrayLike, ArrayLike] | None = None,
+    ) -> None:
         """Propagate to ``time_s`` with the inputs held since the last call, then record
-        the new inputs (the gyro at ``time_s``, the thrust acceleration until the next call)."""
+        the new inputs (the gyro at ``time_s``, the thrust acceleration until the next call)
+        and, where given, the arm's offset (c, ċ) at ``time_s`` (module doc)."""
         gyro = np.asarray(gyro_rad_s, dtype=float)
         acc = np.asarray(accel_body, dtype=float)
+        self._gyro_now = gyro
         horizon = self.latency_s + 2.0 * self._gyro_dt + 1e-9
+        if arm_offset is not None:
+            c, c_dot = (np.asarray(v, dtype=float) for v in arm_offset)
+            self._offsets.append((time_s, c, c_dot))
+            while len(self._offsets) > 2 and self._offsets[1][0] < time_s - horizon - 1.0:
+                self._offsets.pop(0)
         # Inputs are kept before the first estimate too: an initialisation from a delayed
         # image propagates through them.
         self._inputs.append((time_s, gyro, acc))
