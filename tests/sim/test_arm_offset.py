@@ -13,9 +13,9 @@ from capturekit.core.spatial.frames import rotation_from_quat_wxyz
 
 pytest.importorskip("dartpy")
 
-from capturekit.sim.arm_control import ArmController  # noqa: E402
-from capturekit.sim.capture_run import capture_scenario  # noqa: E402
-from capturekit.sim.engine import Simulator  # noqa: E402
+from capturekit.sim.arm_control import ArmController
+from capturekit.sim.capture_run import capture_scenario
+from capturekit.sim.engine import Simulator
 
 
 class ZeroThrust:

@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -196,7 +197,7 @@ class RelativeNavigationFilter:
             return np.zeros(3), np.zeros(3)
         if time_s <= offs[0][0]:
             return offs[0][1], offs[0][2]
-        for (t0, c0, d0), (t1, c1, d1) in zip(offs[:-1], offs[1:], strict=True):
+        for (t0, c0, d0), (t1, c1, d1) in pairwise(offs):
             if time_s <= t1:
                 a = (time_s - t0) / (t1 - t0) if t1 > t0 else 1.0
                 return c0 + a * (c1 - c0), d0 + a * (d1 - d0)

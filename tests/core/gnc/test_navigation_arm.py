@@ -108,7 +108,6 @@ def test_the_arm_model_keeps_the_filter_consistent_with_a_free_base(paper, seed)
     assert 0.5 * 6 < nees.mean() < 2.0 * 6, nees.mean()
     assert np.mean(nees < 16.8) > 0.9  # χ²(6) 99 % point
     without, _ = fly(paper, seed, arm_model=False)
-    print(f"\nseed {seed}: shift {shift * 1e3:.1f} mm, NEES {nees.mean():.2f} with, {without.mean():.1f} without")
     assert without.mean() > 3.0 * nees.mean(), (without.mean(), nees.mean())
 
 
