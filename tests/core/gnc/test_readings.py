@@ -38,7 +38,7 @@ def test_the_gnc_and_the_arm_servo_are_handed_readings_only():
     """The entry points the simulator calls take reading records and the navigation's
     state; the servo is built from the scenario without the simulator's models."""
     hints = typing.get_type_hints(ClosedLoopGNC.update)
-    assert hints == {"gyro": GyroReading, "return": NavState}
+    assert hints == {"gyro": GyroReading, "arm": ArmReadings | None, "return": NavState}
     assert typing.get_type_hints(ArmServo.torques)["readings"] is ArmReadings
     assert typing.get_type_hints(ArmServo.on_nav)["nav"] is NavState
     init = set(typing.get_type_hints(ArmServo.__init__)) - {"return"}
