@@ -16,6 +16,7 @@ from capturekit.sim.arm_model import ArmModel
 from capturekit.sim.chaser_sensors import (
     Gyro,
     JointEncoders,
+    SensedNavigator,
     WristForceTorqueSensor,
     sensor_rng,
 )
@@ -51,6 +52,34 @@ def test_the_gyros_stream_is_the_closed_loops(paper):
     w = np.array([0.01, -0.02, 0.005])
     for _ in range(5):
         np.testing.assert_array_equal(g1.sample(w), g2.sample(w))
+
+
+def test_the_sensed_navigator_hands_the_gnc_the_encoders_reading(paper):
+    """With an arm, the GNC gets the gyro's reading and the encoders' latest; without, the
+    gyro's only."""
+    from capturekit.core.gnc.control import RigidState
+    from capturekit.core.gnc.readings import ArmReadings
+
+    calls = []
+
+    class RecordingGnc:
+        def update(self, gyro, arm=None):
+            calls.append((gyro, arm))
+            return None
+
+    reading = ArmReadings(0.2, np.ones(6), np.zeros(6))
+
+    class Encoders:
+        def encoder_readings(self, time_s):
+            assert time_s == 0.2
+            return reading
+
+    base = RigidState(np.eye(3), np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 0.01]))
+    gyro = Gyro(paper.navigation.gyro, 0.1, sensor_rng(paper.seed, "gyro"))
+    SensedNavigator(RecordingGnc(), gyro, Encoders()).update(0.2, base, base)
+    SensedNavigator(RecordingGnc(), gyro).update(0.2, base, base)
+    assert calls[0][1] is reading and calls[1][1] is None
+    assert calls[0][0].time_s == 0.2
 
 
 def _palm_on_the_bar(paper, models, depth_m):

@@ -129,3 +129,35 @@ def test_a_constant_arm_offset_changes_nothing_of_the_estimate(paper):
             f.advance(k * GNC_DT, np.zeros(3), np.zeros(3), offset)
         out.append(f.T_r1_from_r2())
     np.testing.assert_allclose(out[0], out[1], atol=1e-12)
+
+
+def test_the_gnc_hands_the_filter_the_arm_offset_of_its_encoders(paper):
+    """``ClosedLoopGNC.update`` with the encoders' reading: the filter's offset is the
+    chaser's CM from that reading; without a reading (or with the model off) none."""
+    from dataclasses import replace
+
+    from capturekit.core.gnc.closed_loop import ClosedLoopGNC
+    from capturekit.core.gnc.readings import ArmReadings, GyroReading
+
+    class NoImages:
+        def arrivals(self, time_s):
+            return []
+
+    T1 = ArmGeometry.from_config(paper.chaser).T_base_from_r1
+    T2 = target_support_frames(paper.target).T_points_from_r2
+    q = np.radians(paper.chaser.arm.initial_joint_angles_deg) + 0.3
+    qd = np.full(6, 0.05)
+    want = chaser_cm_offset(MomentumModel(paper.chaser), q, qd)
+    for enabled in (True, False):
+        sc = replace(paper, navigation=replace(paper.navigation, arm_motion_model=enabled))
+        gnc = ClosedLoopGNC(sc, NoImages(), T1, T2, 1000.0, np.eye(3))
+        gnc.update(GyroReading(0.0, np.zeros(3)))
+        assert not np.any(gnc.filter.arm_offset_at(0.0)[0])
+        gnc.update(GyroReading(0.1, np.zeros(3)), ArmReadings(0.1, q, qd))
+        got = gnc.filter.arm_offset_at(0.1)
+        if enabled:
+            np.testing.assert_allclose(got[0], want[0], atol=1e-15)
+            np.testing.assert_allclose(got[1], want[1], atol=1e-15)
+            assert np.linalg.norm(want[1]) > 1e-4
+        else:
+            assert not np.any(got[0]) and not np.any(got[1])
