@@ -2,7 +2,8 @@
 
 State (docs/closed-loop.md), all in the chaser base's body frame B (Σ_R1 is fixed to it):
 
-- ``p``: the target's CM relative to the base's CM, B axes;
+- ``p``: the target's CM relative to the base's CM, B axes (to the whole chaser's CM where
+  the arm's offset is given: "The arm's reaction" below);
 - ``u``: the inertial relative velocity of the two CMs, B axes (not ṗ: ṗ = u − ω_B × p);
 - ``R_bt``: the target body's attitude in B;
 - ``omega_t``: the target's inertial angular rate, target axes (a random walk);
