@@ -100,8 +100,16 @@ def _intersection(a: Line, b: Line) -> np.ndarray | None:
 
 
 def _holes(mask: np.ndarray) -> list[tuple[float, np.ndarray]]:
-    """(area, boundary points) of the mask's holes of at least ``MIN_HOLE_AREA_PX``."""
-    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    """(area, boundary points) of the mask's holes of at least ``MIN_HOLE_AREA_PX``.
+
+    The mask is framed by a bright border first: an opening cut by the image's edge (the
+    support partly out of view) is a hole of the frame, its cut side along the edge, which
+    no triangle of the outline uses. The background, a hole of the frame too, is the image's
+    rectangle, whose sides make no triangle."""
+    framed = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=255)
+    contours, hierarchy = cv2.findContours(
+        framed, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE, offset=(-1, -1)
+    )
     if hierarchy is None:
         return []
     out = []
@@ -121,11 +129,10 @@ def find_openings(image: np.ndarray) -> list[Opening]:
     openings: list[Opening] = []
     kept: list[np.ndarray] = []
     for area, c, mask in holes:
-        hull = cv2.convexHull(c)
-        polygon = cv2.approxPolyDP(hull, 0.04 * cv2.arcLength(hull, True), True).reshape(-1, 2)
-        if not 3 <= len(polygon) <= MAX_SIDES:
+        polygon, cut = _outline(c, mask.shape)
+        if not 3 <= len(polygon) - int(cut.sum()) <= MAX_SIDES:
             continue
-        found = _openings_of(mask, c.reshape(-1, 2).astype(float), polygon.astype(float), area)
+        found = _openings_of(mask, c.reshape(-1, 2).astype(float), polygon, area, cut)
         # The thresholds often find the same opening: keep one of each.
         new = [o for o in found if all(_apart(o.vertices_uv, v) for v in kept)]
         if not new:
@@ -137,22 +144,61 @@ def find_openings(image: np.ndarray) -> list[Opening]:
     return openings
 
 
+def _outline(contour: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The hole's convex outline as a polygon (m, 2), and which of its sides (side k from
+    vertex k to k + 1) run along the frame around the image (``_holes``: an opening cut by
+    the image's edge). Those sides are kept as they are and each stretch between them is
+    reduced alone, so that the cut's ends stay vertices (reduced with the rest, a short cut
+    merges with its neighbours into one vertex, and the sides beside it bend)."""
+    hull = cv2.convexHull(contour).reshape(-1, 2)
+    eps = 0.04 * cv2.arcLength(hull.reshape(-1, 1, 2), True)
+    h, w = shape[:2]
+    borders = np.stack(
+        [hull[:, 0] <= -1, hull[:, 0] >= w, hull[:, 1] <= -1, hull[:, 1] >= h], axis=1
+    )
+    # A side is a cut where both its ends lie on the same border line.
+    cut_edge = (borders & np.roll(borders, -1, axis=0)).any(axis=1)
+    if not cut_edge.any():
+        poly = cv2.approxPolyDP(hull.reshape(-1, 1, 2), eps, True).reshape(-1, 2)
+        return poly.astype(float), np.zeros(len(poly), bool)
+    shift = int(np.flatnonzero(cut_edge)[-1]) + 1  # the last side (n-1 → 0) a cut
+    hull, cut_edge = np.roll(hull, -shift, axis=0), np.roll(cut_edge, -shift)
+    vertices: list[np.ndarray] = []
+    cut: list[bool] = []
+    k, n = 0, len(hull)
+    while k < n:
+        if cut_edge[k]:
+            vertices.append(hull[k])
+            cut.append(True)
+            k += 1
+            continue
+        e = k
+        while not cut_edge[e]:
+            e += 1  # stops at n - 1 at the latest
+        chain = cv2.approxPolyDP(hull[k : e + 1].reshape(-1, 1, 2), eps, False).reshape(-1, 2)
+        vertices += list(chain[:-1])
+        cut += [False] * (len(chain) - 1)
+        k = e
+    return np.array(vertices, float), np.array(cut, bool)
+
+
 def _apart(a: np.ndarray, b: np.ndarray, tol_px: float = 3.0) -> bool:
     """Whether two triangles differ by more than ``tol_px`` in some vertex (any order)."""
     return bool(np.linalg.norm(a[:, None] - b[None], axis=2).min(axis=1).max() > tol_px)
 
 
 def _openings_of(
-    mask: np.ndarray, contour: np.ndarray, polygon: np.ndarray, area: float
+    mask: np.ndarray, contour: np.ndarray, polygon: np.ndarray, area: float, cut: np.ndarray
 ) -> list[Opening]:
-    """The triangles of a hole's outline: three of its sides whose triangle holds it."""
+    """The triangles of a hole's outline: three of its sides, none along the image's edge
+    (``cut``), whose triangle holds it."""
     m = len(polygon)
     centroid = polygon.mean(axis=0)
     hull_area = float(cv2.contourArea(polygon.astype(np.float32)))
     chords = [Line.through(polygon[k], polygon[(k + 1) % m] - polygon[k]) for k in range(m)]
     sides: dict[int, tuple[Line, float] | None] = {}
     found = []
-    for tri in itertools.combinations(range(m), 3):
+    for tri in itertools.combinations(np.flatnonzero(~cut).tolist(), 3):
         # First the polygon's own sides (cheap): do they make a triangle that holds it?
         V0 = _triangle([chords[i] for i in tri])
         if V0 is None or not _covers(V0, polygon, hull_area):

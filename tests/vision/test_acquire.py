@@ -90,3 +90,37 @@ def test_the_corner_model_check_rejects_a_corner_off_the_model(scene):
     assert not moved.ok and "from the model" in moved.detail, moved.detail
     assert np.isnan(moved.T_r1_from_r2).all()
     assert again.residual_px < moved.residual_px
+
+
+@pytest.mark.parametrize("z_m", [-0.65, -0.70])
+def test_a_support_cut_by_the_image_edge_is_acquired(scene, z_m):
+    """A dispersed start (the chaser 0.35–0.4 m lower than the paper's; in the paper
+    campaign 0.14 m with the attitudes dispersed too): the support's lower corners are out
+    of both images, the opening open to the image's edge. The opening
+    is still found (the mask framed by a bright border), and the pose verifies."""
+    from dataclasses import replace
+
+    from capturekit.core.camera.calibration import true_calibration
+    from capturekit.core.camera.noise import add_noise, frame_rng
+    from capturekit.core.mission.scene import initial_state
+    from capturekit.vision.context import vision_context
+    from tests.vision.conftest import truth_r1_r2
+
+    sc = scene["scenario"]
+    x, y, _ = sc.chaser.initial.position
+    initial = replace(sc.chaser.initial, position=(x, y, z_m))
+    sc = replace(sc, chaser=replace(sc.chaser, initial=initial))
+    state = initial_state(sc)
+    renderer = scene["renderer"]
+    clean = [renderer.render_state(state, cam) for cam in ("base_left", "base_right")]
+    pair = [add_noise(c, sc.noise, frame_rng(60, 0, i)) for i, c in enumerate(clean)]
+    cut = {"scene": {"scenario": sc, "state": state, "T_target": state.bodies["target"]}}
+    h, w = pair[0].shape
+    for cam in ("base_left", "base_right"):
+        uv = _true_inner_uv(cut["scene"], cam)
+        assert ((uv < 0) | (uv >= [w, h])).any(), cam  # an inner corner is out of view
+    ctx = vision_context(sc, true_calibration(sc), state)
+    m = get_algorithm("subpixel")(ctx).measure(*pair)
+    assert m.ok, m.detail
+    dp, da = pose_error(m.T_r1_from_r2, truth_r1_r2(cut["scene"]))
+    assert np.abs(dp).max() < 0.01 and np.abs(da).max() < 1.5, (dp, da)
