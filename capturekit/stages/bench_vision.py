@@ -26,6 +26,7 @@ from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.measurement import SupportMeasurement
 from capturekit.core.camera.noise import add_noise, frame_rng
 from capturekit.core.config.scenario import Scenario
+from capturekit.core.config.sensing import Acquisition
 from capturekit.core.mission.metrics import AXES, ErrorSummary, pose_errors, speed_score
 from capturekit.core.mission.scene import scene_state_from_columns
 from capturekit.core.mission.truth import transform_from_columns
@@ -234,7 +235,9 @@ def _commit(
         if config.initial_seeds > 0:
             files += _write(out_dir, "initial", _initial_markdown(sc, initial, frames), initial)
         if config.sweep_viewpoints > 0:
-            files += _write_sweep(out_dir, sweep, config.sweep_viewpoints, config.sweep_seed)
+            files += _write_sweep(
+                out_dir, sweep, config.sweep_viewpoints, config.sweep_seed, sc.vision.acquisition
+            )
         artifacts = [f.relative_to(staged.out).as_posix() for f in files]
         record_stage(
             run_dir,
@@ -343,23 +346,25 @@ def _sweep_study(
     return [b for name in names for b in score_bins(name, viewpoints, results[name], sc.navigation)]
 
 
-def _sweep_markdown(bins: list[BinScore], count: int, seed: int) -> str:
+def _sweep_markdown(bins: list[BinScore], count: int, seed: int, acquisition: str) -> str:
     lines = [
         f"# Viewpoint sweep: {count} seeded viewpoints (seed {seed})",
         "",
         f"Machine: {machine()}. R1→R2 at a range of 1.6–8 m from Σ_R1, anywhere in the field",
         "of view, the target turned ±20° per axis, the Sun lighting the support, image noise",
-        "σ × 1–2; each viewpoint measured from scratch (the operator's reference points from",
-        "its truth). Rates and errors over the viewpoints whose P1–P6 are all in both images;",
-        "wrong: ok but more than 2 cm or 2° off (out of view: wrong ok poses among the",
-        "others). Depth along the line of sight, lateral across it (RMS, mm); attitude RMS",
+        "σ × 1–2; each viewpoint measured from scratch, with the scenario's acquisition",
+        f"(vision.acquisition = {acquisition!r}; 'operator': the reference points from its",
+        "truth). Rates and errors over the viewpoints whose P1–P6 are all in both images;",
+        "wrong: ok but more than 2 cm or 2° off (out of view: the ok and the wrong ok poses",
+        "among the others, the support partly out of an image). Depth along the line of",
+        "sight, lateral across it (RMS, mm); attitude RMS",
         "per axis of Σ_R2 (°); 99th percentiles of |e_p| (mm) and of the rotation angle (°);",
         "NEES of the 6-dof pose error (expected 6) with the measurement's covariance.",
         "Issue 13's yardsticks, each viewpoint's error by its own range R: depth / R² (mm/m²)",
         "and attitude per axis / R (°/m), RMS (goals ≤ 0.1), and p99 / RMS of |e_p| and of",
         "the angle (goal ≤ 3).",
         "",
-        "| algorithm | range (m) | in view | recognised | wrong | wrong (out of view) "
+        "| algorithm | range (m) | in view | recognised | wrong | ok / wrong (out of view) "
         "| depth RMS | lateral RMS | attitude RMS (°) | p99 pos | p99 att | NEES "
         "| depth / R² | attitude / R | p99 / RMS pos, att |",
         "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---|",
@@ -370,7 +375,7 @@ def _sweep_markdown(bins: list[BinScore], count: int, seed: int) -> str:
         lines.append(
             f"| {b.algorithm} | {b.range_lo_m:.1f}–{b.range_hi_m:.1f} | "
             f"{b.in_view}/{b.viewpoints} | {b.ok} ({_pct(b.recognition)}) | "
-            f"{b.wrong} ({_pct(b.wrong_rate)}) | {b.wrong_out_of_view} | "
+            f"{b.wrong} ({_pct(b.wrong_rate)}) | {b.ok_out_of_view} / {b.wrong_out_of_view} | "
             f"{_fmt(b.depth_rms_mm, 1)} | {_fmt(b.lateral_rms_mm, 1)} | {att} | "
             f"{_fmt(b.position_p99_mm, 1)} | {_fmt(b.attitude_p99_deg, 2)} | "
             f"{_fmt(b.nees_mean, 1)} | {_fmt(b.depth_rms_per_r2, 3)} | {att_r} | "
@@ -383,7 +388,9 @@ def _pct(x: float) -> str:
     return "—" if not np.isfinite(x) else f"{100 * x:.1f} %"
 
 
-def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> list[Path]:
+def _write_sweep(
+    out_dir: Path, bins: list[BinScore], count: int, seed: int, acquisition: Acquisition
+) -> list[Path]:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(
@@ -393,7 +400,7 @@ def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> 
             "att1_rms_deg", "att2_rms_deg", "att3_rms_deg", "position_rms_mm",
             "attitude_rms_deg", "position_p99_mm", "attitude_p99_deg", "nees_mean",
             "depth_rms_per_r2", "att1_rms_per_r", "att2_rms_per_r", "att3_rms_per_r",
-            "position_p99_over_rms", "attitude_p99_over_rms",
+            "position_p99_over_rms", "attitude_p99_over_rms", "ok_out_of_view",
         ]
     )  # fmt: skip
     for b in bins:
@@ -404,12 +411,12 @@ def _write_sweep(out_dir: Path, bins: list[BinScore], count: int, seed: int) -> 
                 b.lateral_rms_mm, *b.attitude_rms_deg, b.position_rms_mm,
                 b.attitude_angle_rms_deg, b.position_p99_mm, b.attitude_p99_deg, b.nees_mean,
                 b.depth_rms_per_r2, *b.attitude_rms_per_r, b.position_p99_over_rms,
-                b.attitude_p99_over_rms,
+                b.attitude_p99_over_rms, b.ok_out_of_view,
             ]
         )  # fmt: skip
     md = out_dir / catalog.BENCH_SWEEP_MD.path.rsplit("/", 1)[-1]
     cs = out_dir / catalog.BENCH_SWEEP_CSV.path.rsplit("/", 1)[-1]
-    atomic_write_bytes(md, _sweep_markdown(bins, count, seed).encode())
+    atomic_write_bytes(md, _sweep_markdown(bins, count, seed, acquisition.value).encode())
     atomic_write_bytes(cs, buf.getvalue().encode())
     return [md, cs]
 

@@ -11,6 +11,7 @@ this module holds the geometry and the statistics, so that both are tested witho
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass, replace
@@ -198,6 +199,7 @@ class BinScore:
     attitude_rms_per_r: tuple[float, float, float] = (float("nan"),) * 3
     position_p99_over_rms: float = float("nan")
     attitude_p99_over_rms: float = float("nan")
+    ok_out_of_view: int = 0  # ok among the others (the support partly out of an image)
 
     @property
     def recognition(self) -> float:
@@ -221,7 +223,7 @@ def score_bins(
     for lo, hi in itertools.pairwise(bins_m):
         idx = [i for i, r in enumerate(ranges) if lo <= r < hi or (hi == bins_m[-1] and r == hi)]
         in_view = [i for i in idx if viewpoints[i].in_view]
-        errs, nees, wrong_out = [], [], 0
+        errs, nees, wrong_out, ok_out = [], [], 0, 0
         for i in idx:
             m = results[i]
             if not m.ok:
@@ -233,6 +235,7 @@ def score_bins(
             )
             if not viewpoints[i].in_view:
                 wrong_out += wrong
+                ok_out += 1
                 continue
             cov = getattr(m, "covariance", None)
             C = (
@@ -242,7 +245,8 @@ def score_bins(
             )
             errs.append((e, wrong, viewpoints[i].T_r1_from_r2[:3, 3]))
             nees.append(float(e @ np.linalg.solve(C, e)))
-        out.append(_bin(algorithm, lo, hi, len(idx), len(in_view), errs, nees, wrong_out))
+        score = _bin(algorithm, lo, hi, len(idx), len(in_view), errs, nees, wrong_out)
+        out.append(dataclasses.replace(score, ok_out_of_view=ok_out))
     return out
 
 

@@ -316,3 +316,27 @@ def test_the_ideal_measurement_campaign_is_the_paper_campaign_without_cameras():
     ideal = campaign_from_dict(tomllib.loads(ideal_path.read_text()))
     assert ideal.mission.sensing == "truth" and paper.mission.sensing == "vision"
     assert ideal.dispersions == paper.dispersions
+
+
+@pytest.mark.parametrize(
+    ("name", "mode", "changed", "dropped"),
+    [
+        ("spin-campaign", "spin", {"target_spin_rate"}, {"target_mode"}),
+        ("tumbling-campaign", "tumbling", {"target_rate"}, {"target_mode", "target_spin_rate"}),
+    ],
+)
+def test_the_spin_and_tumbling_campaigns_are_the_paper_campaign_with_a_moving_target(
+    name, mode, changed, dropped
+):
+    """pipelines/spin-campaign.toml and tumbling-campaign.toml: the paper campaign's
+    dispersions but the target's mode (fixed) and its rates."""
+    paper = campaign_from_dict(tomllib.loads(CAMPAIGN.read_text()))
+    other = campaign_from_dict(tomllib.loads((REPO / "pipelines" / f"{name}.toml").read_text()))
+    assert f'target.mode="{mode}"' in other.meta.overrides
+    assert other.mission == paper.mission
+    kept = {d.name: d for d in other.dispersions}
+    assert not dropped & kept.keys()
+    for d in paper.dispersions:
+        if d.name not in changed | dropped:
+            assert kept[d.name] == d, d.name
+    assert all(kept[c] != d for d in paper.dispersions for c in changed if d.name == c)
