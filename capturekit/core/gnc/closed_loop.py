@@ -28,7 +28,7 @@ from capturekit.core.gnc.control import (
 )
 from capturekit.core.gnc.navigation import FusionResult, PoseMeasurement, RelativeNavigationFilter
 from capturekit.core.gnc.readings import ArmReadings, GyroReading
-from capturekit.core.gnc.thrusters import ThrusterCommand, ThrusterSet
+from capturekit.core.gnc.thrusters import ThrusterCommand, ThrusterSet, segment_turn
 from capturekit.core.spatial.frames import FloatArray, rotation_from_euler_zyx_deg
 
 
@@ -280,6 +280,24 @@ class ClosedLoopGNC:
         self._pending = self._record(time_s, nav, last, accepted)
         return nav
 
+    def _angular_acceleration(self, th: ThrusterCommand) -> FloatArray | None:
+        """The base's angular acceleration over the coming GNC period as the filter's
+        prediction uses it (``RelativeNavigationFilter.set_input``: the gyro's rate plus half
+        of it times the period is the base's mean rate): from the thrusters' torque segments
+        and the chaser's locked inertia (Euler's equation, the gyro's rate less the filter's
+        bias). All thrusters open at the period's start, so a segment of torque turns the
+        base more than its mean over the period would: each counts with the time left after
+        it. None during the capture, where the arm's reaction, which the feed-forward only
+        partly cancels, turns the base as much."""
+        if self.phase in (Phase.CAPTURE, Phase.CAPTURED) or self.filter.state is None:
+            return None
+        I_base = self.inertia_base
+        w = self._gyro - self.filter.state.bias
+        period = self.thrusters.step_s * self.thrusters.period_steps
+        turn = segment_turn(th.segments, self.thrusters.step_s, period)
+        gyroscopic = 0.5 * period * period * -np.cross(w, I_base @ w)
+        return np.asarray(2.0 * np.linalg.solve(I_base, turn + gyroscopic) / period**2)
+
     def _switch_source(self, source: str) -> None:
         """With a far-range backup: the bus's poses are fused with their own R (their
         covariance already holds the errors that do not average out, which a scale matched
@@ -368,7 +386,7 @@ class ClosedLoopGNC:
         if self._arm_offset_used:
             ff_used = np.zeros(3)
         self._accel_body = (th.mean_force_xyz - ff_used) / self.mass_kg
-        self.filter.set_input(self._gyro, self._accel_body)
+        self.filter.set_input(self._gyro, self._accel_body, self._angular_acceleration(th))
         rec = self._pending
         if rec is not None:
             rec.cmd_force, rec.cmd_torque, rec.thrusters = force, torque, th

@@ -122,6 +122,7 @@ class _Step:
     state: FilterState
     gyro_rad_s: FloatArray = field(default_factory=lambda: np.zeros(3))
     accel_body: FloatArray = field(default_factory=lambda: np.zeros(3))
+    alpha_body: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
 class RelativeNavigationFilter:
@@ -159,7 +160,7 @@ class RelativeNavigationFilter:
         self._gyro_dt = dt
         self.state: FilterState | None = None
         self._history: list[_Step] = []
-        self._inputs: list[tuple[float, FloatArray, FloatArray]] = []
+        self._inputs: list[tuple[float, FloatArray, FloatArray, FloatArray]] = []
         self._rejections = 0
         # (time, c, ċ) of the arm's offset of the chaser's CM (module doc), kept as long as
         # the history; none: zero.
@@ -315,12 +316,23 @@ class RelativeNavigationFilter:
     # ---- propagation -----------------------------------------------------------------
 
     def _propagate(
-        self, s: FilterState, dt: float, gyro: FloatArray, accel_body: FloatArray
+        self,
+        s: FilterState,
+        dt: float,
+        gyro: FloatArray,
+        accel_body: FloatArray,
+        alpha_body: FloatArray | None = None,
     ) -> FilterState:
-        """The state ``dt`` later, inputs held (gyro rate, thrust acceleration of the base)."""
+        """The state ``dt`` later, inputs held (gyro rate, thrust acceleration of the base,
+        and the base's angular acceleration the commanded torque gives, where known)."""
         if dt <= 0.0:
             return s.copy()
         w_b = gyro - s.bias
+        if alpha_body is not None:
+            # The gyro's rate is that of the step's start; the torque turns the base faster
+            # or slower over it: its mean rate over the step, exact for a constant torque to
+            # second order. At 5 m an unmodelled 0.01° of the base's turn is 1 mm across.
+            w_b = w_b + 0.5 * dt * alpha_body
         w_t = s.omega_t
         # Nominal: p, u in the rotating base frame; exact rotations over the step.
         p_dot = s.u - cross3(w_b, s.p)
@@ -410,7 +422,7 @@ class RelativeNavigationFilter:
                 self._offsets.pop(0)
         # Inputs are kept before the first estimate too: an initialisation from a delayed
         # image propagates through them.
-        self._inputs.append((time_s, gyro, acc))
+        self._inputs.append((time_s, gyro, acc, np.zeros(3)))
         while len(self._inputs) > 2 and self._inputs[1][0] < time_s - horizon:
             self._inputs.pop(0)
         if self.state is None:
@@ -418,21 +430,33 @@ class RelativeNavigationFilter:
         last = self._history[-1] if self._history else None
         if last is not None and time_s > self.state.time_s:
             self.state = self._propagate(
-                self.state, time_s - self.state.time_s, last.gyro_rad_s, last.accel_body
+                self.state,
+                time_s - self.state.time_s,
+                last.gyro_rad_s,
+                last.accel_body,
+                last.alpha_body,
             )
         self._history.append(_Step(self.state.copy(), gyro, acc))
         while len(self._history) > 2 and self._history[1].state.time_s < time_s - horizon:
             self._history.pop(0)
 
-    def set_input(self, gyro_rad_s: ArrayLike, accel_body: ArrayLike) -> None:
+    def set_input(
+        self, gyro_rad_s: ArrayLike, accel_body: ArrayLike, alpha_body: ArrayLike | None = None
+    ) -> None:
         """Replace the inputs recorded at the current instant (thrust is known only after
-        the controller has run on the navigation state)."""
+        the controller has run on the navigation state); ``alpha_body``: the base's angular
+        acceleration its commanded torque gives until the next instant (rad/s², base axes;
+        None: not known, the gyro's rate held)."""
+        gyro = np.asarray(gyro_rad_s, dtype=float)
+        acc = np.asarray(accel_body, dtype=float)
+        alpha = np.zeros(3) if alpha_body is None else np.asarray(alpha_body, dtype=float)
         if self._inputs:
-            t, _, _ = self._inputs[-1]
-            self._inputs[-1] = (t, np.asarray(gyro_rad_s, float), np.asarray(accel_body, float))
+            t = self._inputs[-1][0]
+            self._inputs[-1] = (t, gyro, acc, alpha)
         if self._history:
-            self._history[-1].gyro_rad_s = np.asarray(gyro_rad_s, dtype=float)
-            self._history[-1].accel_body = np.asarray(accel_body, dtype=float)
+            self._history[-1].gyro_rad_s = gyro
+            self._history[-1].accel_body = acc
+            self._history[-1].alpha_body = alpha
 
     def fuse(
         self, m: PoseMeasurement, now_s: float, gyro_rad_s: ArrayLike, accel_body: ArrayLike
@@ -475,17 +499,19 @@ class RelativeNavigationFilter:
         """Start from a measurement of time t0 and propagate it to now through the recorded
         inputs, keeping a history from t0 on for the delayed measurements to come."""
         s = self._initial_state(m, t0)
-        inputs = [(t, g, a) for t, g, a in self._inputs if t0 < t <= now_s + 1e-9]
-        before = [(t, g, a) for t, g, a in self._inputs if t <= t0 + 1e-9]
-        g0, a0 = (before[-1][1], before[-1][2]) if before else (gyro, acc)
-        history = [_Step(s.copy(), g0, a0)]
-        for t, g, a in inputs:
+        inputs = [x for x in self._inputs if t0 < x[0] <= now_s + 1e-9]
+        before = [x for x in self._inputs if x[0] <= t0 + 1e-9]
+        g0, a0, al0 = before[-1][1:] if before else (gyro, acc, np.zeros(3))
+        history = [_Step(s.copy(), g0, a0, al0)]
+        for t, g, a, al in inputs:
             prev = history[-1]
-            s = self._propagate(s, t - s.time_s, prev.gyro_rad_s, prev.accel_body)
-            history.append(_Step(s.copy(), g, a))
+            s = self._propagate(s, t - s.time_s, prev.gyro_rad_s, prev.accel_body, prev.alpha_body)
+            history.append(_Step(s.copy(), g, a, al))
         if s.time_s < now_s - 1e-9:
             prev = history[-1]
-            s = self._propagate(s, now_s - s.time_s, prev.gyro_rad_s, prev.accel_body)
+            s = self._propagate(
+                s, now_s - s.time_s, prev.gyro_rad_s, prev.accel_body, prev.alpha_body
+            )
             history.append(_Step(s.copy(), gyro, acc))
         self.state = s
         self._history = history
@@ -499,14 +525,21 @@ class RelativeNavigationFilter:
             # Older than anything kept: fuse at the oldest state (no better choice).
             j, t_img = 0, hist[0].state.time_s
         base = hist[j]
-        s = self._propagate(base.state, t_img - base.state.time_s, base.gyro_rad_s, base.accel_body)
+        s = self._propagate(
+            base.state, t_img - base.state.time_s, base.gyro_rad_s, base.accel_body, base.alpha_body
+        )
         s, res = self._update(s, m)
         if not res.accepted:
             return res
         for i in range(j + 1, len(hist)):
             prev = hist[i - 1]
-            gyro, acc = prev.gyro_rad_s, prev.accel_body
-            s = self._propagate(s, hist[i].state.time_s - s.time_s, gyro, acc)
+            s = self._propagate(
+                s,
+                hist[i].state.time_s - s.time_s,
+                prev.gyro_rad_s,
+                prev.accel_body,
+                prev.alpha_body,
+            )
             hist[i].state = s.copy()
         self.state = s
         return res

@@ -120,3 +120,17 @@ class ThrusterSet:
             out.append((end - start, f, t))
             start = end
         return tuple(out)
+
+
+def segment_turn(segments: tuple[Segment, ...], step_s: float, period_s: float) -> FloatArray:
+    """∫₀ᵀ ∫₀ᵗ τ(s) ds dt over one period T of the segments' torque (N·m·s², body axes):
+    divided by the inertia, the angle the torque turns the base by beyond its rate at the
+    period's start. All thrusters open at the start, so a segment counts with the time left
+    after it, not half the period."""
+    turn = np.zeros(3)
+    t = 0.0
+    for steps, _, torque in segments:
+        length = steps * step_s
+        turn += np.asarray(torque, float) * length * (period_s - t - 0.5 * length)
+        t += length
+    return turn
