@@ -127,6 +127,9 @@ class ContactConfig:
 class CaptureConfig:
     position_threshold: float = param(0.05, gt=0.0, doc="m (Section 6.2.2)")
     attitude_threshold_deg: float = param(3.0, gt=0.0, le=180.0)
+    max_measurement_age_s: float = param(
+        1.5, gt=0.0, doc="the capture starts only on a pose fused this recently (s)"
+    )
     ee_in_cap_position: Vec3 = param((0.0, 0.0, 0.0), shape=(3,), doc="Σ_E in Σ_Cap at the grasp")
     ee_in_cap_attitude_deg: Vec3 = param(
         (0.0, 0.0, -90.0), shape=(3,), doc="Σ_E in Σ_Cap at the grasp (tool along o_Cap)"

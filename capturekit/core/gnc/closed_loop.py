@@ -11,6 +11,7 @@ Everything it knows of the truth is what its sensors give: ``update`` takes a
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -180,6 +181,8 @@ class ClosedLoopGNC:
         # (navigation.py, "The arm's reaction"): used where the encoders are read.
         self._momentum = MomentumModel(sc.chaser) if nav_cfg.arm_motion_model else None
         self._arm_offset_used = False
+        # When a pose was last fused: the capture starts only on a fresh estimate.
+        self._last_fused_s = -math.inf
 
     def _desired_T(self) -> FloatArray:
         a = self.scenario.approach
@@ -256,12 +259,16 @@ class ClosedLoopGNC:
         if self.phase is Phase.APPROACH and self.within_thresholds(T):
             self.phase = Phase.STATION_KEEP
             self.reached_s = time_s
+        if accepted:
+            self._last_fused_s = time_s
         if (
             self.phase is Phase.STATION_KEEP
             and self.arm is not None
             and time_s >= self._next_capture_try_s - 1e-9
+            and time_s - self._last_fused_s <= self.scenario.capture.max_measurement_age_s + 1e-9
         ):
-            # Section 6.2.2: within the thresholds, the arm goes for the capture point. A
+            # Section 6.2.2: within the thresholds, the arm goes for the capture point, on a
+            # fresh estimate only (a pose fused within capture.max_measurement_age_s). A
             # reach that cannot be planned yet is tried again as the base settles.
             self.arm.start(time_s, nav)
             self.capture_attempts += 1
