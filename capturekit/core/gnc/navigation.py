@@ -369,6 +369,12 @@ class RelativeNavigationFilter:
             s.time_s + dt, p, u, R_bt, w_t.copy(), s.bias.copy(), 0.5 * (cov + cov.T)
         )
 
+    def _held(self, s: FilterState, until_s: float, step: _Step) -> FilterState:
+        """``s`` propagated to ``until_s`` with the inputs ``step`` recorded."""
+        return self._propagate(
+            s, until_s - s.time_s, step.gyro_rad_s, step.accel_body, step.alpha_body
+        )
+
     def _update(self, s: FilterState, m: PoseMeasurement) -> tuple[FilterState, FusionResult]:
         """Fuse ``m`` into ``s`` with its covariance (``covariance_of``), which the χ² gate
         of the innovation uses too."""
@@ -429,13 +435,7 @@ class RelativeNavigationFilter:
             return
         last = self._history[-1] if self._history else None
         if last is not None and time_s > self.state.time_s:
-            self.state = self._propagate(
-                self.state,
-                time_s - self.state.time_s,
-                last.gyro_rad_s,
-                last.accel_body,
-                last.alpha_body,
-            )
+            self.state = self._held(self.state, time_s, last)
         self._history.append(_Step(self.state.copy(), gyro, acc))
         while len(self._history) > 2 and self._history[1].state.time_s < time_s - horizon:
             self._history.pop(0)
@@ -505,13 +505,11 @@ class RelativeNavigationFilter:
         history = [_Step(s.copy(), g0, a0, al0)]
         for t, g, a, al in inputs:
             prev = history[-1]
-            s = self._propagate(s, t - s.time_s, prev.gyro_rad_s, prev.accel_body, prev.alpha_body)
+            s = self._held(s, t, prev)
             history.append(_Step(s.copy(), g, a, al))
         if s.time_s < now_s - 1e-9:
             prev = history[-1]
-            s = self._propagate(
-                s, now_s - s.time_s, prev.gyro_rad_s, prev.accel_body, prev.alpha_body
-            )
+            s = self._held(s, now_s, prev)
             history.append(_Step(s.copy(), gyro, acc))
         self.state = s
         self._history = history
@@ -525,21 +523,13 @@ class RelativeNavigationFilter:
             # Older than anything kept: fuse at the oldest state (no better choice).
             j, t_img = 0, hist[0].state.time_s
         base = hist[j]
-        s = self._propagate(
-            base.state, t_img - base.state.time_s, base.gyro_rad_s, base.accel_body, base.alpha_body
-        )
+        s = self._held(base.state, t_img, base)
         s, res = self._update(s, m)
         if not res.accepted:
             return res
         for i in range(j + 1, len(hist)):
             prev = hist[i - 1]
-            s = self._propagate(
-                s,
-                hist[i].state.time_s - s.time_s,
-                prev.gyro_rad_s,
-                prev.accel_body,
-                prev.alpha_body,
-            )
+            s = self._held(s, hist[i].state.time_s, prev)
             hist[i].state = s.copy()
         self.state = s
         return res
