@@ -29,7 +29,11 @@ from capturekit.core.gnc.control import (
 )
 from capturekit.core.gnc.navigation import FusionResult, PoseMeasurement, RelativeNavigationFilter
 from capturekit.core.gnc.readings import ArmReadings, GyroReading
-from capturekit.core.gnc.thrusters import ThrusterCommand, ThrusterSet, segment_turn
+from capturekit.core.gnc.thrusters import (
+    ThrusterCommand,
+    ThrusterSet,
+    base_angular_acceleration,
+)
 from capturekit.core.spatial.frames import FloatArray, rotation_from_euler_zyx_deg
 
 
@@ -298,12 +302,14 @@ class ClosedLoopGNC:
         partly cancels, turns the base as much."""
         if self.phase in (Phase.CAPTURE, Phase.CAPTURED) or self.filter.state is None:
             return None
-        I_base = self.inertia_base
-        w = self._gyro - self.filter.state.bias
-        period = self.thrusters.step_s * self.thrusters.period_steps
-        turn = segment_turn(th.segments, self.thrusters.step_s, period)
-        gyroscopic = 0.5 * period * period * -np.cross(w, I_base @ w)
-        return np.asarray(2.0 * np.linalg.solve(I_base, turn + gyroscopic) / period**2)
+        step = self.thrusters.step_s
+        return base_angular_acceleration(
+            th.segments,
+            step,
+            step * self.thrusters.period_steps,
+            self.inertia_base,
+            self._gyro - self.filter.state.bias,
+        )
 
     def _switch_source(self, source: str) -> None:
         """With a far-range backup: the bus's poses are fused with their own R (their

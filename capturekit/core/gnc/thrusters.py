@@ -134,3 +134,20 @@ def segment_turn(segments: tuple[Segment, ...], step_s: float, period_s: float) 
         turn += np.asarray(torque, float) * length * (period_s - t - 0.5 * length)
         t += length
     return turn
+
+
+def base_angular_acceleration(
+    segments: tuple[Segment, ...],
+    step_s: float,
+    period_s: float,
+    inertia: FloatArray,
+    rate_rad_s: FloatArray,
+) -> FloatArray:
+    """The constant angular acceleration (rad/s², body axes) that turns the base over one
+    period as the segments' torque and the gyroscopic term do (``segment_turn``; Euler's
+    equation with the locked inertia at the period's start rate): half of it times the
+    period, added to the start rate, is the base's mean rate over the period."""
+    w = np.asarray(rate_rad_s, float)
+    gyroscopic = 0.5 * period_s * period_s * -np.cross(w, inertia @ w)
+    turn = segment_turn(segments, step_s, period_s)
+    return np.asarray(2.0 * np.linalg.solve(inertia, turn + gyroscopic) / period_s**2)

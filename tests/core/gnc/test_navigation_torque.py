@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.gnc.navigation import PoseMeasurement, RelativeNavigationFilter
-from capturekit.core.gnc.thrusters import segment_turn
+from capturekit.core.gnc.thrusters import base_angular_acceleration, segment_turn
 from tests.core.gnc.test_navigation import GNC_DT, LATENCY, VISION_DT, Truth, _noisy
 
 STEP_S, STEPS = 0.005, 20  # the control step and a GNC period of 20 of them
@@ -58,11 +58,9 @@ def _fly(paper, seed: int, model_torque: bool) -> tuple[np.ndarray, np.ndarray]:
             )
             nees.append(float(e @ np.linalg.solve(f.pose_covariance(), e)))
             err.append(np.linalg.norm(e[:3]))
-        alpha = None
-        if model_torque:
-            turn = segment_turn(segs, STEP_S, GNC_DT)
-            gyroscopic = 0.5 * GNC_DT**2 * -np.cross(w_b, INERTIA @ w_b)
-            alpha = 2.0 * np.linalg.solve(INERTIA, turn + gyroscopic) / GNC_DT**2
+        alpha = (
+            base_angular_acceleration(segs, STEP_S, GNC_DT, INERTIA, w_b) if model_torque else None
+        )
         f.set_input(gyro, np.zeros(3), alpha)
         # The base through the period, its rate integrated per control step.
         for steps, _, torque in segs:
