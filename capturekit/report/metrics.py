@@ -213,7 +213,7 @@ class TrackingErrors:
         }
 
 
-APPROACH_PHASES = ("approach", "station_keep")
+APPROACH_PHASES = ("approach", "station_keep", "hold")
 
 
 def tracking_errors(closed_loop: Columns) -> TrackingErrors:

@@ -21,7 +21,7 @@ def closed_loop_columns(n_thrusters: int) -> list[ColumnSpec]:
     """Schema of closed_loop.parquet (docs/closed-loop-schema.md)."""
     specs = [
         ColumnSpec("time", "s", "GNC instant"),
-        ColumnSpec("phase", "", "acquire, approach, station_keep, capture, captured", "str"),
+        ColumnSpec("phase", "", "acquire, approach, station_keep, hold, capture, captured", "str"),
     ]
 
     def pose(prefix: str, desc: str) -> list[ColumnSpec]:

@@ -340,7 +340,14 @@ def _mission_events(
     events = _events(config, sc, gnc, table, err, nees, loop_wall_s, duration_s)
     if config.capture:
         events = _capture_events(events, hooks, planner)
-    return replace(events, capture_attempts=gnc.capture_attempts)
+    end_s = float(table["time"][-1]) if table["time"].size else 0.0
+    hold_s = sum((end if end is not None else end_s) - start for start, end in gnc.holds)
+    return replace(
+        events,
+        capture_attempts=gnc.capture_attempts,
+        holds=len(gnc.holds),
+        hold_s=round(float(hold_s), 6),
+    )
 
 
 def _events(
@@ -356,7 +363,7 @@ def _events(
     t = table["time"]
     valid = np.isfinite(err[:, 0])
     phase = table["phase"]
-    approach = valid & np.isin(phase, ["approach", "station_keep"])
+    approach = valid & np.isin(phase, ["approach", "station_keep", "hold"])
     capture = valid & np.isin(phase, ["capture", "captured"])
     rng_m = np.linalg.norm(np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"]), axis=1)
     T_true = np.tile(np.eye(4), (t.size, 1, 1))

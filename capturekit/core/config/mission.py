@@ -22,6 +22,9 @@ class ApproachConfig:
     damping_ratio: float = param(1.0, gt=0.0, le=5.0)
     max_force: float = param(40.0, gt=0.0, doc="per axis, N")
     max_torque: float = param(20.0, gt=0.0, doc="per axis, N·m")
+    hold_after_s: float = param(
+        3.0, ge=0.0, le=3600.0, doc="no pose fused for this long: hold station (0: never)"
+    )
 
 
 class PlannerKind(enum.Enum):
@@ -158,6 +161,13 @@ class MeasurementNoise(enum.Enum):
     MODEL = "model"  # always the configured model (position_std_m, attitude_std_deg)
 
 
+class TargetRotationModel(enum.Enum):
+    """How the navigation filter predicts the target's rotation between poses."""
+
+    CONSTANT_RATE = "constant_rate"  # its body rate a random walk (a controlled target)
+    TORQUE_FREE = "torque_free"  # Euler's equations with target.moments (a dead, tumbling one)
+
+
 @dataclass(frozen=True, kw_only=True)
 class NavigationConfig:
     """The relative-navigation Kalman filter (docs/closed-loop.md)."""
@@ -183,6 +193,10 @@ class NavigationConfig:
         True, doc="predict the base's translation the arm induces, from the encoders"
     )
     target_rate_noise: float = param(3e-4, ge=0.0, doc="target angular rate, rad/s²/√Hz")
+    target_rotation_model: TargetRotationModel = param(
+        TargetRotationModel.CONSTANT_RATE,
+        doc="constant_rate: the target's rate a random walk; torque_free: Euler's equations",
+    )
     initial_velocity_std: float = param(0.05, gt=0.0, doc="m/s")
     initial_rate_std_deg_s: float = param(1.0, gt=0.0)
     gate_probability: float = param(0.9999, gt=0.5, lt=1.0, doc="χ² gate of the innovations")

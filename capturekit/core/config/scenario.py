@@ -39,6 +39,7 @@ from capturekit.core.config.mission import (
     MeasurementNoise,
     NavigationConfig,
     PlannerKind,
+    TargetRotationModel,
 )
 from capturekit.core.config.records import Vec3, build, inertia_matrix, param, set_dotted, to_plain
 from capturekit.core.config.sensing import (
@@ -104,6 +105,7 @@ __all__ = [
     "SupportConfig",
     "TargetConfig",
     "TargetMode",
+    "TargetRotationModel",
     "ThreeAxisConfig",
     "ThrusterUnit",
     "ThrustersConfig",

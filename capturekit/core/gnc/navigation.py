@@ -6,7 +6,9 @@ State (docs/closed-loop.md), all in the chaser base's body frame B (Σ_R1 is fix
   the arm's offset is given: "The arm's reaction" below);
 - ``u``: the inertial relative velocity of the two CMs, B axes (not ṗ: ṗ = u − ω_B × p);
 - ``R_bt``: the target body's attitude in B;
-- ``omega_t``: the target's inertial angular rate, target axes (a random walk);
+- ``omega_t``: the target's inertial angular rate, target axes: a random walk, or with
+  ``navigation.target_rotation_model = "torque_free"`` Euler's equations of the target's
+  inertia (a tumbling target: its body rate turns about its axes) plus that random walk;
 - ``bias``: the base gyro's bias (a random walk).
 
 The filter propagates with the gyro's rate (less the bias) and the thrusters' known mean
@@ -42,7 +44,11 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 from scipy.special import gammaincinv
 
-from capturekit.core.config.scenario import MeasurementNoise, NavigationConfig
+from capturekit.core.config.scenario import (
+    MeasurementNoise,
+    NavigationConfig,
+    TargetRotationModel,
+)
 from capturekit.core.gnc.noise_scale import MeasurementNoiseScale
 from capturekit.core.spatial.frames import FloatArray, cross3, mat3_array, mat3_from_rotvec, skew
 
@@ -130,6 +136,8 @@ class RelativeNavigationFilter:
 
     ``T_base_from_r1`` mounts Σ_R1 on the base (CM frame); ``T_target_from_r2`` mounts Σ_R2
     on the target body (CM frame): the target's geometry, which the chaser knows.
+    ``target_inertia`` (3×3, target body axes) is the target's inertia as the chaser knows
+    it, which the torque-free rotation model needs.
     """
 
     def __init__(
@@ -139,8 +147,16 @@ class RelativeNavigationFilter:
         T_target_from_r2: ArrayLike,
         latency_s: float,
         gyro_sample_s: float,
+        target_inertia: ArrayLike | None = None,
     ):
         self.config = config
+        self._J: FloatArray | None = None
+        self._J_inv: FloatArray | None = None
+        if config.target_rotation_model is TargetRotationModel.TORQUE_FREE:
+            if target_inertia is None:
+                raise ValueError("the torque-free rotation model needs the target's inertia")
+            self._J = np.asarray(target_inertia, dtype=float).reshape(3, 3)
+            self._J_inv = np.asarray(np.linalg.inv(self._J), dtype=float)
         T1 = np.asarray(T_base_from_r1, dtype=float)
         T2 = np.asarray(T_target_from_r2, dtype=float)
         self.R_b1, self.l_b1 = T1[:3, :3], T1[:3, 3]
@@ -339,7 +355,8 @@ class RelativeNavigationFilter:
         u_dot = -cross3(w_b, s.u) - accel_body
         p = s.p + dt * p_dot + 0.5 * dt * dt * (u_dot - cross3(w_b, p_dot))
         u = s.u + dt * u_dot
-        R_bt = _exp(-w_b * dt) @ s.R_bt @ _exp(w_t * dt)
+        w_t_end, w_t_turn, A_om = self._target_rotation(w_t, dt)
+        R_bt = _exp(-w_b * dt) @ s.R_bt @ _exp(w_t_turn * dt)
         # Error dynamics δẋ = F δx + G n (module doc), discretised to second order.
         F = np.zeros((N_STATE, N_STATE))
         Wb = skew(w_b)
@@ -351,6 +368,8 @@ class RelativeNavigationFilter:
         F[TH, TH] = -skew(w_t)
         F[TH, OM] = np.eye(3)
         F[TH, BI] = s.R_bt.T
+        if A_om is not None:
+            F[OM, OM] = A_om
         Fdt = F * dt
         Phi = np.eye(N_STATE) + Fdt + 0.5 * Fdt @ Fdt
         Qc = np.zeros((N_STATE, N_STATE))
@@ -365,9 +384,27 @@ class RelativeNavigationFilter:
         Qc[BI, BI] += self._q_bias * np.eye(3)
         Qd = 0.5 * (Phi @ Qc @ Phi.T + Qc) * dt
         cov = Phi @ s.cov @ Phi.T + Qd
-        return FilterState(
-            s.time_s + dt, p, u, R_bt, w_t.copy(), s.bias.copy(), 0.5 * (cov + cov.T)
-        )
+        return FilterState(s.time_s + dt, p, u, R_bt, w_t_end, s.bias.copy(), 0.5 * (cov + cov.T))
+
+    def _target_rotation(
+        self, w_t: FloatArray, dt: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """(the target's body rate ``dt`` later, its mean over the step, the Jacobian of its
+        rate's derivative or None). Constant rate: the rate itself. Torque-free: Euler's
+        equations J ω̇ = −ω × Jω by the midpoint rule (second order, as the rest of the
+        step); the Jacobian of ω̇ is J⁻¹([Jω]× − [ω]× J)."""
+        J, J_inv = self._J, self._J_inv
+        if J is None or J_inv is None:
+            return w_t.copy(), w_t, None
+
+        def rate_of_change(w: FloatArray) -> FloatArray:
+            out: FloatArray = J_inv @ -np.cross(w, J @ w)
+            return out
+
+        w_mid = w_t + 0.5 * dt * rate_of_change(w_t)
+        w_end = w_t + dt * rate_of_change(w_mid)
+        A: FloatArray = J_inv @ (skew(J @ w_t) - skew(w_t) @ J)
+        return w_end, w_mid, A
 
     def _held(self, s: FilterState, until_s: float, step: _Step) -> FilterState:
         """``s`` propagated to ``until_s`` with the inputs ``step`` recorded."""

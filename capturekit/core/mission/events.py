@@ -184,6 +184,12 @@ class MissionEvents:
     capture_attempts: int = field(
         default=0, metadata={"unit": "1", "doc": "capture starts", "summary": True}
     )
+    holds: int = field(
+        default=0, metadata={"unit": "1", "doc": "station holds without poses", "summary": True}
+    )
+    hold_s: float = field(
+        default=0.0, metadata={"unit": "s", "doc": "time spent holding", "summary": True}
+    )
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON layout of events.json."""

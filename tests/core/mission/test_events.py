@@ -34,7 +34,14 @@ def test_the_layout_keeps_the_keys_and_their_order():
     plain = example_events().to_dict()
     keys = list(plain)
     assert keys[:4] == ["schema", "scenario", "seed", "sensing"]
-    assert keys[-4:] == ["capture", "paper_captured_s", "contacts", "capture_attempts"]
+    assert keys[-6:] == [
+        "capture",
+        "paper_captured_s",
+        "contacts",
+        "capture_attempts",
+        "holds",
+        "hold_s",
+    ]
     assert plain["schema"] == EVENTS_SCHEMA == "capturekit.events/2"
     assert plain["sensing"] == "vision" and plain["planner"] == "cpc"
     assert set(plain["measurement_error"]) == {
