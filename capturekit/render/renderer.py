@@ -24,6 +24,7 @@ from typing import Any, cast
 import moderngl
 import numpy as np
 
+from capturekit.core.arm.kinematics import ArmGeometry
 from capturekit.core.camera.noise import noise_moments, philox_key
 from capturekit.core.camera.pinhole import PinholeCamera
 from capturekit.core.config.scenario import Antialiasing, NoiseConfig, RenderConfig, Scenario
@@ -155,6 +156,7 @@ class Renderer:
         )
         self.P = gl_projection(K, w, h, self.config.near, self.config.far)
         self._post_vaos: dict[int, moderngl.VertexArray] = {}
+        self._T_base_from_r1 = ArmGeometry.from_config(scenario.chaser).T_base_from_r1
         self._set_lighting()
         _set(self.star_program, "viewport", self._size)
         _set(self.star_program, "point_size", 2.0 if self.analytic else 1.0)
@@ -249,6 +251,10 @@ class Renderer:
             _set(program, "gain", 255.0 * c.exposure)
             _set(program, "albedo", values)
         self.set_sun_direction(np.asarray(c.sun_direction, dtype=float))
+        lamp = c.lamp
+        for program in (prog, self.edge_program):
+            _set(program, "lamp_irradiance", lamp.irradiance)
+            _set(program, "lamp_cone", lamp.cone_cosines())
         _set(prog, "panel_grid_albedo", alb.panel_grid)
         _set(prog, "panel_cell", c.panel_cell)
         _set(prog, "panel_grid_line_width_m", c.panel_grid_line_width_m)
@@ -293,6 +299,7 @@ class Renderer:
         ctx.enable(moderngl.DEPTH_TEST)
         eye = tuple(float(x) for x in T_o2_from_camera[:3, 3])
         _set(self.program, "eye", eye)
+        self._place_lamp(items)
         if self.config.earth:
             items = [RenderItem("earth", self._earth_model(T_o2_from_camera)), *items]
         mvps = []
@@ -325,6 +332,24 @@ class Renderer:
                 _write(self.edge_program, "mvp", mvp)
                 self._edge_vaos[name].render(moderngl.LINES)
         ctx.disable(moderngl.BLEND)
+
+    def _place_lamp(self, items: list[RenderItem]) -> None:
+        """The lamp where the chaser's base is in this scene (``render.lamp`` is in Σ_R1);
+        a scene without the base (a calibration board alone) is not lit by it."""
+        lamp = self.config.lamp
+        if not lamp.on:
+            return
+        T_o2_from_base = next((i.T_o2_from_body for i in items if i.name == "base"), None)
+        irradiance = lamp.irradiance if T_o2_from_base is not None else 0.0
+        if T_o2_from_base is not None:
+            T = np.asarray(T_o2_from_base, float) @ self._T_base_from_r1
+            d = T[:3, :3] @ np.asarray(lamp.direction, float)
+            pos = T[:3, :3] @ np.asarray(lamp.position, float) + T[:3, 3]
+            for program in (self.program, self.edge_program):
+                _set(program, "lamp_pos", tuple(float(x) for x in pos))
+                _set(program, "lamp_dir", tuple(float(x) for x in d / np.linalg.norm(d)))
+        for program in (self.program, self.edge_program):
+            _set(program, "lamp_irradiance", irradiance)
 
     def render(self, T_o2_from_camera: FloatArray, items: list[RenderItem]) -> np.ndarray:
         """A (height, width) float32 image in grey levels, row 0 at the top."""

@@ -56,6 +56,18 @@ uniform float marker_spacing;
 uniform float marker_radius;
 uniform int marker_rows;
 uniform int marker_cols;
+// The chaser's lamp (render.lamp): a point source with a cone, 1/r² (docs/rendering.md).
+uniform vec3 lamp_pos;
+uniform vec3 lamp_dir;
+uniform float lamp_irradiance;
+uniform vec2 lamp_cone;  // cosines: full intensity within .x, none beyond .y
+float lamp_light(vec3 n, vec3 x) {
+    vec3 d = lamp_pos - x;
+    float r2 = dot(d, d);
+    vec3 l = d * inversesqrt(r2);
+    float beam = smoothstep(lamp_cone.y, lamp_cone.x, dot(-l, lamp_dir));
+    return lamp_irradiance * beam * max(dot(n, l), 0.0) / r2;
+}
 in vec3 v_world;
 in vec3 v_normal;
 in vec2 v_uv;
@@ -88,6 +100,7 @@ void main() {
         a = mix(a, marker_albedo, coverage(d, fw));
     }
     float light = ambient + sun_irradiance * max(dot(n, sun), 0.0);
+    if (lamp_irradiance > 0.0) light += lamp_light(n, v_world);
     grey = gain * a * light;
     grey_face = vec2(grey, v_face);
 }
@@ -140,10 +153,24 @@ uniform float sun_irradiance;
 uniform float ambient;
 uniform float gain;
 uniform float albedo[8];
+// The chaser's lamp (render.lamp): a point source with a cone, 1/r² (docs/rendering.md).
+uniform vec3 lamp_pos;
+uniform vec3 lamp_dir;
+uniform float lamp_irradiance;
+uniform vec2 lamp_cone;  // cosines: full intensity within .x, none beyond .y
+float lamp_light(vec3 n, vec3 x) {
+    vec3 d = lamp_pos - x;
+    float r2 = dot(d, d);
+    vec3 l = d * inversesqrt(r2);
+    float beam = smoothstep(lamp_cone.y, lamp_cone.x, dot(-l, lamp_dir));
+    return lamp_irradiance * beam * max(dot(n, l), 0.0) / r2;
+}
 float shade(vec3 n, float material, vec3 x) {
     vec3 m = normalize(n);
     if (dot(m, eye - x) < 0.0) m = -m;
-    return gain * albedo[int(material + 0.5)] * (ambient + sun_irradiance * max(dot(m, sun), 0.0));
+    float light = ambient + sun_irradiance * max(dot(m, sun), 0.0);
+    if (lamp_irradiance > 0.0) light += lamp_light(m, x);
+    return gain * albedo[int(material + 0.5)] * light;
 }
 """
 

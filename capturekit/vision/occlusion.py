@@ -101,18 +101,18 @@ def _bright_bus(
     s = light.sun_direction_r1 / np.linalg.norm(light.sun_direction_r1)
     s_bus = T_bus_from_r1[:3, :3] @ s
     top = light.full_scale_grey - light.dark_grey
-    bus = np.minimum(
-        light.bus_grey_per_unit
-        * (light.ambient + light.sun_irradiance * np.maximum(0.0, normal_bus @ s_bus)),
-        top,
-    )
+    radiance_bus = light.ambient + light.sun_irradiance * np.maximum(0.0, normal_bus @ s_bus)
     # The bar's face, as the camera sees it (its brightest: the contrast it can have).
     R_bus_from_r2 = model.T_bus_from_r2[:3, :3]
     face_normal = -(R_bus_from_r2 @ model.normal_r2)
     face_normal *= -np.sign(float(face_normal @ ray.reshape(-1, 3).mean(axis=0)))
-    face = min(
-        light.grey_per_unit
-        * (light.ambient + light.sun_irradiance * max(0.0, float(face_normal @ s_bus))),
-        top,
-    )
+    radiance_face = light.ambient + light.sun_irradiance * max(0.0, float(face_normal @ s_bus))
+    if light.lamp_irradiance > 0.0:
+        # The lamp's terms, in Σ_R1: the bus where each ray meets it, the bar at the edge.
+        R_r1, p_r1 = T_bus_from_r1[:3, :3].T, -T_bus_from_r1[:3, :3].T @ T_bus_from_r1[:3, 3]
+        radiance_bus = radiance_bus + light.lamp(normal_bus @ R_r1.T, beyond @ R_r1.T + p_r1)
+        edge_r1 = beyond.reshape(-1, 3).mean(axis=0) @ R_r1.T + p_r1
+        radiance_face += float(light.lamp(R_r1 @ face_normal, edge_r1))
+    bus = np.minimum(light.bus_grey_per_unit * radiance_bus, top)
+    face = min(light.grey_per_unit * radiance_face, top)
     return np.asarray(face - bus < MIN_CONTRAST * face)

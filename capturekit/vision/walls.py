@@ -13,7 +13,7 @@ corners are the front face's.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -40,10 +40,33 @@ class Illumination:
     full_scale_grey: float = 255.0
     # The same for the bus (its albedo's share): how bright it is behind a bar's edge.
     bus_grey_per_unit: float = 0.0
+    # The chaser's own lamp (render.lamp), in Σ_R1: a point source with a cone, 1/r²; 0: off.
+    lamp_irradiance: float = 0.0
+    lamp_position_r1: FloatArray = field(default_factory=lambda: np.zeros(3))
+    lamp_direction_r1: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
+    lamp_cone: tuple[float, float] = (1.0, 0.0)  # cosines: full within, none beyond
 
     def brightness(self, normal: FloatArray) -> float:
         s = self.sun_direction_r1 / np.linalg.norm(self.sun_direction_r1)
         return self.ambient + self.sun_irradiance * max(0.0, float(normal @ s))
+
+    def lamp(self, normals_r1: FloatArray, points_r1: FloatArray) -> FloatArray:
+        """The lamp's term of the brightness of surfaces (…, 3) at points (…, 3), Σ_R1: as
+        the renderer's (render.shaders, ``lamp_light``); zeros with the lamp off."""
+        n = np.asarray(normals_r1, float)
+        x = np.asarray(points_r1, float)
+        shape = np.broadcast_shapes(n.shape, x.shape)[:-1]
+        if self.lamp_irradiance <= 0.0:
+            return np.zeros(shape)
+        d = self.lamp_position_r1 - x
+        r2 = np.einsum("...i,...i->...", d, d)
+        ell = d / np.sqrt(r2)[..., None]
+        a = self.lamp_direction_r1 / np.linalg.norm(self.lamp_direction_r1)
+        full, none = self.lamp_cone
+        t = np.clip((np.einsum("...i,i->...", -ell, a) - none) / (full - none), 0.0, 1.0)
+        beam = t * t * (3.0 - 2.0 * t)
+        facing = np.maximum(np.einsum("...i,...i->...", n, ell), 0.0)
+        return np.asarray(self.lamp_irradiance * beam * facing / r2)
 
 
 _ENDS = np.array([SEGMENTS[name] for name in LINE_NAMES])  # (6, 2) corner indices
@@ -68,11 +91,9 @@ def wall_fractions(
     towards_centre = np.einsum("ij,ij->i", w, corners_front_xyz.mean(axis=0) - mid) > 0
     w[towards_centre == _OUTER] *= -1.0
     visible = np.einsum("ij,ij->i", w, camera_centre_r1[None, :] - mid) > 0
-    s = light.sun_direction_r1 / np.linalg.norm(light.sun_direction_r1)
-    face = light.ambient + light.sun_irradiance * max(0.0, float(-normal_away @ s))
+    face, wall = _face_and_walls(light, normal_away, corners_front_xyz, w, mid)
     if face <= 0:
         return np.zeros(len(LINE_NAMES))
-    wall = light.ambient + light.sun_irradiance * np.maximum(0.0, w @ s)
     return np.where(visible, np.minimum(1.0, wall / face), 0.0)
 
 
@@ -91,12 +112,28 @@ def wall_fractions_batch(
     towards_centre = np.einsum("ij,ij->i", w, corners_front_xyz.mean(axis=0) - mid) > 0
     w[towards_centre == _OUTER] *= -1.0
     visible = np.einsum("ij,cij->ci", w, camera_centres_r1[:, None, :] - mid[None]) > 0
-    s = light.sun_direction_r1 / np.linalg.norm(light.sun_direction_r1)
-    face = light.ambient + light.sun_irradiance * max(0.0, float(-normal_away @ s))
+    face, wall = _face_and_walls(light, normal_away, corners_front_xyz, w, mid)
     if face <= 0:
         return np.zeros((len(camera_centres_r1), len(LINE_NAMES)))
-    wall = light.ambient + light.sun_irradiance * np.maximum(0.0, w @ s)
     return np.where(visible, np.minimum(1.0, wall / face)[None, :], 0.0)
+
+
+def _face_and_walls(
+    light: Illumination,
+    normal_away: FloatArray,
+    corners_front_xyz: FloatArray,
+    walls: FloatArray,
+    mids: FloatArray,
+) -> tuple[float, FloatArray]:
+    """The front face's brightness (at its centre) and each wall's (at its line's middle),
+    Σ_R1: the Sun's Lambertian model plus the lamp's term (zero when it is off)."""
+    s = light.sun_direction_r1 / np.linalg.norm(light.sun_direction_r1)
+    face = light.ambient + light.sun_irradiance * max(0.0, float(-normal_away @ s))
+    wall = light.ambient + light.sun_irradiance * np.maximum(0.0, walls @ s)
+    if light.lamp_irradiance > 0.0:
+        face += float(light.lamp(-normal_away, corners_front_xyz.mean(axis=0)))
+        wall = wall + light.lamp(walls, mids)
+    return face, wall
 
 
 def front_face_offsets(
@@ -176,6 +213,9 @@ def wall_steps(
     s_r2 = R.T @ s
     face = light.ambient + light.sun_irradiance * max(0.0, float(-away_r2 @ s_r2))
     wall = light.ambient + light.sun_irradiance * np.maximum(0.0, walls_r2 @ s_r2)
+    if light.lamp_irradiance > 0.0:
+        face += float(light.lamp(R @ -away_r2, mid_r1.mean(axis=0)))
+        wall = wall + light.lamp(walls_r1, mid_r1)
     if light.grey_per_unit > 0.0:
         # The steps the camera sees: the levels saturate (a bright face's step shrinks).
         top = light.full_scale_grey - light.dark_grey

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,6 +166,39 @@ class Antialiasing(enum.Enum):
 
 
 @dataclass(frozen=True, kw_only=True)
+class LampConfig:
+    """The chaser's floodlight by its base cameras (docs/rendering.md): a point source in
+    Σ_R1 whose beam lights a surface facing it at 1 m with ``irradiance`` (the Sun's units),
+    falling off as 1/r² and outside its cone. Off (0) in the paper."""
+
+    irradiance: float = param(0.0, ge=0.0, le=1000.0, doc="at 1 m on the beam's axis; 0: off")
+    position: Vec3 = param((0.0, 0.0, 0.0), shape=(3,), doc="in Σ_R1, m (between the cameras)")
+    direction: Vec3 = param((1.0, 0.0, 0.0), shape=(3,), doc="beam axis in Σ_R1 (the boresight)")
+    half_angle_deg: float = param(30.0, gt=0.0, le=89.0, doc="full intensity within this")
+    edge_deg: float = param(5.0, gt=0.0, le=45.0, doc="the beam fades to 0 over this beyond")
+
+    def validate(self, prefix: str) -> None:
+        if float(np.linalg.norm(self.direction)) < 1e-9:
+            raise ScenarioError(
+                f"{prefix}.direction: expected a non-zero vector, got {list(self.direction)}"
+            )
+        if self.half_angle_deg + self.edge_deg > 90.0:
+            raise ScenarioError(
+                f"{prefix}.edge_deg: half_angle_deg + edge_deg must be <= 90, "
+                f"got {self.half_angle_deg} + {self.edge_deg}"
+            )
+
+    @property
+    def on(self) -> bool:
+        return self.irradiance > 0.0
+
+    def cone_cosines(self) -> tuple[float, float]:
+        """(cos of the half-angle, cos of the half-angle plus the edge): full and none."""
+        full = math.radians(self.half_angle_deg)
+        return math.cos(full), math.cos(full + math.radians(self.edge_deg))
+
+
+@dataclass(frozen=True, kw_only=True)
 class RenderConfig:
     """Illumination and rendering (docs/rendering.md)."""
 
@@ -185,6 +219,7 @@ class RenderConfig:
     near: float = param(0.05, gt=0.0, doc="near clipping distance, m")
     far: float = param(500.0, gt=0.0, doc="far clipping distance, m")
     albedo: AlbedoConfig = param(AlbedoConfig())
+    lamp: LampConfig = param(LampConfig())
 
     def validate(self, prefix: str) -> None:
         if float(np.linalg.norm(self.sun_direction)) < 1e-9:

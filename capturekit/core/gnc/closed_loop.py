@@ -25,6 +25,7 @@ from capturekit.core.config.scenario import Scenario
 from capturekit.core.gnc.control import (
     ApproachController,
     ChaserCommand,
+    HeldPose,
     NavState,
     StraightLineGuidance,
 )
@@ -44,7 +45,7 @@ class Phase(enum.Enum):
     ACQUIRE = "acquire"  # no converged estimate yet: thrusters off
     APPROACH = "approach"  # straight-line final approach (Eq. 49)
     STATION_KEEP = "station_keep"  # within the capture thresholds
-    HOLD = "hold"  # no pose fused for approach.hold_after_s: station held on the target's CM
+    HOLD = "hold"  # no pose fused for approach.hold_after_s: the predicted pose held
     CAPTURE = "capture"
     CAPTURED = "captured"
 
@@ -124,27 +125,6 @@ class GncRecord:
     noise_scale: float = 1.0  # the filter's scale on the measurements' R (noise_scale.py)
 
 
-@dataclass
-class _StationHold:
-    """A hold's reference: the target CM's position relative to the chaser when it began
-    (base axes then: the hold's axes), and the base's turn since, from the gyro."""
-
-    since_s: float
-    p_hold: FloatArray
-    R_hold_from_base: FloatArray = field(default_factory=lambda: np.eye(3))
-    _turned_to_s: float | None = None
-
-    def turn(self, time_s: float, w_base: FloatArray) -> None:
-        """The base's turn to ``time_s`` at the rate ``w_base`` held since the last call."""
-        t0 = self.since_s if self._turned_to_s is None else self._turned_to_s
-        dt = time_s - t0
-        if dt > 0.0:
-            self.R_hold_from_base = (
-                self.R_hold_from_base @ Rotation.from_rotvec(np.asarray(w_base) * dt).as_matrix()
-            )
-        self._turned_to_s = time_s
-
-
 def _nan_T() -> FloatArray:
     return np.full((4, 4), np.nan)
 
@@ -215,7 +195,6 @@ class ClosedLoopGNC:
         self._arm_offset_used = False
         # When a pose was last fused: the capture starts only on a fresh estimate.
         self._last_fused_s = -math.inf
-        self._hold: _StationHold | None = None
         self.holds: list[tuple[float, float | None]] = []  # (start, end) of each hold
 
     def _desired_T(self) -> FloatArray:
@@ -325,55 +304,32 @@ class ClosedLoopGNC:
 
     def _hold_or_resume(self, time_s: float, T: FloatArray, accepted: bool) -> None:
         """Hold station when no pose has been fused for ``approach.hold_after_s`` (the
-        support unlit, hidden or out of view): a coasting estimate of the target's attitude
-        drifts, and a chaser that followed it would lose the target from its cameras. The
-        hold keeps the chaser where it is relative to the target's CM (its estimate holds
-        far longer than the attitude's) with the base's attitude fixed inertially (the
-        gyro's), so that the support is found again where it was. Once poses are fused
-        again and the filter has converged, a new straight line starts from the estimate."""
+        support unlit, hidden or out of view): the approach stops where its reference is
+        and the chaser keeps that pose relative to the target as the filter predicts it
+        (with the torque-free model a tumble's prediction holds for minutes), so that the
+        support stays in front of the cameras, turned towards them, until it is seen
+        again. Once poses are fused again and the filter has converged, a new straight
+        line starts from the estimate."""
         hold_after = self.scenario.approach.hold_after_s
-        f = self.filter
         if (
             self.phase in (Phase.APPROACH, Phase.STATION_KEEP)
             and hold_after > 0.0
             and time_s - self._last_fused_s > hold_after + 1e-9
-            and f.state is not None
+            and self.guidance is not None
         ):
             self.phase = Phase.HOLD
-            self._hold = _StationHold(time_s, f.state.p.copy())
             self.holds.append((time_s, None))
-        elif self.phase is Phase.HOLD:
-            hold = self._hold
-            assert hold is not None
-            if f.state is not None:
-                hold.turn(time_s, self._gyro - f.state.bias)
-            if accepted and self._converged():
-                self.phase = Phase.APPROACH
-                self._hold = None
-                self.holds[-1] = (self.holds[-1][0], time_s)
-                self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)
-                self.controller = ApproachController(
-                    self.guidance, self.scenario.approach, self.mass_kg, self.inertia_base
-                )
-
-    def _hold_command(self) -> tuple[FloatArray, FloatArray]:
-        """Force and torque of the station hold (``_hold_or_resume``): PD loops of the
-        approach's bandwidths on the target CM's position and velocity in the hold's
-        inertial axes, and on the base's turn since the hold began."""
-        hold, s = self._hold, self.filter.state
-        assert hold is not None and s is not None
-        a = self.scenario.approach
-        R = hold.R_hold_from_base
-        wp, wa, z = a.position_bandwidth_rad_s, a.attitude_bandwidth_rad_s, a.damping_ratio
-        e_p = R @ s.p - hold.p_hold
-        force = R.T @ (self.mass_kg * (wp * wp * e_p + 2.0 * z * wp * (R @ s.u)))
-        w_b = self._gyro - s.bias
-        turn = Rotation.from_matrix(R).as_rotvec()
-        I = self.inertia_base
-        torque = I @ -(wa * wa * turn + 2.0 * z * wa * w_b) + np.cross(w_b, I @ w_b)
-        return np.clip(force, -a.max_force, a.max_force), np.clip(
-            torque, -a.max_torque, a.max_torque
-        )
+            hold = HeldPose(self.guidance.T_r1_from_r2(time_s))
+            self.controller = ApproachController(
+                hold, self.scenario.approach, self.mass_kg, self.inertia_base
+            )
+        elif self.phase is Phase.HOLD and accepted and self._converged():
+            self.phase = Phase.APPROACH
+            self.holds[-1] = (self.holds[-1][0], time_s)
+            self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)
+            self.controller = ApproachController(
+                self.guidance, self.scenario.approach, self.mass_kg, self.inertia_base
+            )
 
     def _angular_acceleration(self, th: ThrusterCommand) -> FloatArray | None:
         """The base's angular acceleration over the coming GNC period as the filter's
@@ -433,10 +389,9 @@ class ClosedLoopGNC:
             std = np.full(15, np.nan)
             pose_cov = np.full((6, 6), np.nan)
             bias = np.full(3, np.nan)
+        # The controller's reference: the straight line's, or in a hold the held pose.
         T_ref = (
-            self.guidance.T_r1_from_r2(t)
-            if self.guidance is not None and self.phase is not Phase.HOLD
-            else _nan_T()
+            self.controller.guidance.T_r1_from_r2(t) if self.controller is not None else _nan_T()
         )
         return GncRecord(
             time_s=t,
@@ -467,8 +422,6 @@ class ClosedLoopGNC:
         if not nav.valid or self.controller is None or self.phase is Phase.CAPTURED:
             # Captured: chaser and target are one body; the base stops its relative control.
             force, torque = np.zeros(3), np.zeros(3)
-        elif self.phase is Phase.HOLD:
-            force, torque = self._hold_command()
         else:
             cmd = self.controller.command(nav)
             force = np.asarray(cmd.force_base_xyz, float)

@@ -353,6 +353,21 @@ class StraightLineGuidance:
         return _transform_array(R, p), np.array(vel), np.array(omega)
 
 
+class HeldPose:
+    """A reference that stays at one pose of Σ_R2 in Σ_R1, at rest relative to the target
+    (``StraightLineGuidance``'s interface): the chaser holds station on the target's frame."""
+
+    def __init__(self, T_r1_from_r2: ArrayLike):
+        self._R, self._p = _rotation_translation(T_r1_from_r2)
+        self._T = np.array(T_r1_from_r2, dtype=float)
+
+    def T_r1_from_r2(self, t_s: float) -> FloatArray:
+        return self._T.copy()
+
+    def _reference(self, t_s: float, dt_s: float) -> tuple[Mat3, Vec3, Vec3, Vec3]:
+        return self._R, self._p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+
+
 class ApproachController:
     """PD control of the relative pose towards the guidance reference, saturated per axis.
 
@@ -363,7 +378,7 @@ class ApproachController:
 
     def __init__(
         self,
-        guidance: StraightLineGuidance,
+        guidance: StraightLineGuidance | HeldPose,
         config: ApproachConfig,
         mass_kg: float,
         inertia_kgm2: ArrayLike,
