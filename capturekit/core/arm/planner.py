@@ -150,6 +150,9 @@ class CapturePlanner:
         self._last_base_turn_deg = 0.0
         self.phase = CapturePhase.IDLE
         self.events = PlannerEvents()
+        # How old the estimate's last measured pose is (the servo's, from the navigation;
+        # None: always fresh). The gripper closes only on a fresh estimate.
+        self.measurement_age_s: float | None = None
         self.estimate: TargetEstimate | None = None
         self.reach: ReachPlan | None = None
         self.approach = SmoothProfile.fit(
@@ -538,8 +541,11 @@ class CapturePlanner:
         tw = J_m @ qd_meas
         v_rel = tw[3:] - (v_cap + cross3(w, T_e[:3, 3] - T_base_from_cap[:3, 3]))
         w_rel = tw[:3] - w
+        age = self.measurement_age_s
+        fresh = age is None or age <= self.scenario.capture.max_measurement_age_s + 1e-9
         ok = (
-            np.linalg.norm(err[:3]) <= g.position_tolerance
+            fresh
+            and np.linalg.norm(err[:3]) <= g.position_tolerance
             and math.degrees(float(np.linalg.norm(err[3:]))) <= g.attitude_tolerance_deg
             and np.linalg.norm(v_rel) <= g.linear_speed_tolerance
             and math.degrees(float(np.linalg.norm(w_rel))) <= g.angular_rate_tolerance_deg_s
@@ -557,7 +563,8 @@ class CapturePlanner:
                 f"estimated error {np.linalg.norm(err[:3]):.4f} m, "
                 f"{math.degrees(float(np.linalg.norm(err[3:]))):.2f}°, relative speed "
                 f"{np.linalg.norm(v_rel):.4f} m/s, "
-                f"{math.degrees(float(np.linalg.norm(w_rel))):.2f}°/s",
+                f"{math.degrees(float(np.linalg.norm(w_rel))):.2f}°/s"
+                + ("" if fresh else f", no pose fused for {age:.1f} s"),
             )
 
     # ---- CP&C feed-forward ----------------------------------------------------------------

@@ -158,6 +158,8 @@ class ArmServo:
         self.nav = nav
         if self._started:
             self.planner.update_target(self.estimate_from_nav(nav))
+            age = None if nav.measured_s is None else nav.time_s - nav.measured_s
+            self.planner.measurement_age_s = age
         elif self.auto_start and self.within_capture_thresholds(nav):
             self.start(nav.time_s, nav)
 

@@ -262,15 +262,23 @@ class ClosedLoopGNC:
             return nav
         T = f.T_r1_from_r2()
         vel, omega, w_b = f.relative_rates(self._gyro)
-        nav = NavState(time_s, T, vel, omega, w_b, base_velocity_in_base=f.base_velocity())
+        if accepted:
+            self._last_fused_s = time_s
+        nav = NavState(
+            time_s,
+            T,
+            vel,
+            omega,
+            w_b,
+            base_velocity_in_base=f.base_velocity(),
+            measured_s=self._last_fused_s,
+        )
         if self.guidance is None and self._converged():
             self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)
             self.controller = ApproachController(
                 self.guidance, self.scenario.approach, self.mass_kg, self.inertia_base
             )
             self.phase = Phase.APPROACH
-        if accepted:
-            self._last_fused_s = time_s
         self._hold_or_resume(time_s, T, accepted)
         if self.phase is Phase.APPROACH and self.within_thresholds(T):
             self.phase = Phase.STATION_KEEP

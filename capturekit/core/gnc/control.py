@@ -55,7 +55,9 @@ class NavState:
     ``omega_base_in_base`` is the gyro-measured base rate (less the estimated bias);
     ``base_velocity_in_base`` the base CM's velocity in the target's orbital frame, base
     axes (the navigation's: the relative velocity of the CMs, the target's CM being the
-    orbital frame's origin), None where the navigator gives none (taken as zero).
+    orbital frame's origin), None where the navigator gives none (taken as zero);
+    ``measured_s`` when the estimate last fused a measured pose (the capture closes the
+    gripper only on a fresh one), None where every instant is measured (the truth).
     """
 
     time_s: float
@@ -65,6 +67,7 @@ class NavState:
     omega_base_in_base: FloatArray  # (3,)
     valid: bool = True
     base_velocity_in_base: FloatArray | None = None  # (3,)
+    measured_s: float | None = None  # when a pose was last fused; None: always (no vision)
 
 
 @dataclass(frozen=True)
