@@ -371,3 +371,25 @@ def test_the_paper_mission_is_captured_on_ideal_measurements(tmp_path):
     assert df["meas_time"].max() < ev["captured_s"] + 0.25
     late = df[df["time"] > ev["captured_s"] + load_scenario().vision.latency_s + 0.25]
     assert len(late) > 0 and (late["meas_status"] == "none").all()
+
+
+def test_an_outage_holds_the_approach_and_events_count_it(tmp_path):
+    """No pose for longer than approach.hold_after_s: phase hold, the reference held, and
+    events.json's holds and hold_s; the approach goes on once poses return."""
+    run = tmp_path / "run"
+    sc = _short(16.0, "vision.outages=[{start_s = 6.0, end_s = 11.0}]")
+    result = replay(ReplayConfig(sc, run, sensing=Sensing.TRUTH, quiet=True))
+    df = pd.read_parquet(run / "closed_loop.parquet")
+    held = df[df["phase"] == "hold"]
+    ev = result.events
+    assert ev.holds == 1 and len(held) > 0
+    # The last pose before the outage (image 5.75 s) is fused at 6.3 s: held from 9.4 s
+    # until the filter has converged again on the poses after it (the first, of image
+    # 11.0 s, fused at 11.5 s).
+    assert held["time"].iloc[0] == pytest.approx(9.4)
+    assert 11.5 <= held["time"].iloc[-1] < 13.0
+    assert ev.hold_s == pytest.approx(held["time"].iloc[-1] + 0.1 - held["time"].iloc[0])
+    ref = held[[f"ref_r1_r2_position_{c}" for c in "xyz"]].to_numpy()
+    assert np.isfinite(ref).all() and (ref == ref[0]).all()
+    assert df["phase"].iloc[-1] == "approach"
+    assert json.loads((run / "events.json").read_text())["holds"] == 1

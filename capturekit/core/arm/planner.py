@@ -150,9 +150,10 @@ class CapturePlanner:
         self._last_base_turn_deg = 0.0
         self.phase = CapturePhase.IDLE
         self.events = PlannerEvents()
-        # How old the estimate's last measured pose is (the servo's, from the navigation;
-        # None: always fresh). The gripper closes only on a fresh estimate.
-        self.measurement_age_s: float | None = None
+        # The estimate's largest 1σ of the capture point's position (m) and attitude (rad)
+        # (the servo's, from the navigation's covariance; None: taken as exact). The
+        # gripper closes only where they leave the fingers' envelope (``_confident``).
+        self.estimate_std: tuple[float, float] | None = None
         self.estimate: TargetEstimate | None = None
         self.reach: ReachPlan | None = None
         self.approach = SmoothProfile.fit(
@@ -541,10 +542,9 @@ class CapturePlanner:
         tw = J_m @ qd_meas
         v_rel = tw[3:] - (v_cap + cross3(w, T_e[:3, 3] - T_base_from_cap[:3, 3]))
         w_rel = tw[:3] - w
-        age = self.measurement_age_s
-        fresh = age is None or age <= self.scenario.capture.max_measurement_age_s + 1e-9
+        confident = self._confident()
         ok = (
-            fresh
+            confident
             and np.linalg.norm(err[:3]) <= g.position_tolerance
             and math.degrees(float(np.linalg.norm(err[3:]))) <= g.attitude_tolerance_deg
             and np.linalg.norm(v_rel) <= g.linear_speed_tolerance
@@ -564,8 +564,27 @@ class CapturePlanner:
                 f"{math.degrees(float(np.linalg.norm(err[3:]))):.2f}°, relative speed "
                 f"{np.linalg.norm(v_rel):.4f} m/s, "
                 f"{math.degrees(float(np.linalg.norm(w_rel))):.2f}°/s"
-                + ("" if fresh else f", no pose fused for {age:.1f} s"),
+                + ("" if confident else self._unconfident_detail()),
             )
+
+    def _confident(self) -> bool:
+        """Whether the estimate is certain enough to close on: the grasp tolerance plus
+        ``confidence_sigmas`` of its 1σ within the envelope the fingers hold the bar over,
+        in position and in attitude (a coasting estimate, the support hidden by the arm or
+        unlit, grows its σ as its model says)."""
+        if self.estimate_std is None:
+            return True
+        g, (pos, att) = self.grasp_cfg, self.estimate_std
+        k = g.confidence_sigmas
+        return (
+            g.position_tolerance + k * pos <= g.envelope_position
+            and g.attitude_tolerance_deg + k * math.degrees(att) <= g.envelope_attitude_deg
+        )
+
+    def _unconfident_detail(self) -> str:
+        assert self.estimate_std is not None
+        pos, att = self.estimate_std
+        return f", the estimate's 1σ {pos * 1e3:.1f} mm, {math.degrees(att):.2f}° (too uncertain)"
 
     # ---- CP&C feed-forward ----------------------------------------------------------------
 

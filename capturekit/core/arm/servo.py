@@ -43,7 +43,7 @@ from capturekit.core.arm.target_motion import TargetEstimate
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.control import JointHold, NavState
 from capturekit.core.gnc.readings import ArmReadings, WristWrench
-from capturekit.core.spatial.frames import FloatArray, invert_transform, transform_from_pose
+from capturekit.core.spatial.frames import FloatArray, invert_transform, skew, transform_from_pose
 from capturekit.core.spatial.geometry import target_support_frames
 
 log = logging.getLogger(__name__)
@@ -130,6 +130,21 @@ class ArmServo:
             self.planner.centre_in_cap,
         )
 
+    def _capture_point_std(self, nav: NavState) -> tuple[float, float] | None:
+        """(m, rad) the largest 1σ of the estimated capture point's position (Σ_R1 axes)
+        and of Σ_Cap's attitude, from the navigation's covariance of Σ_R2's pose; None
+        without one. The point's error is δp + R̂ (δθ × l), l its place in Σ_R2."""
+        C = nav.pose_cov
+        if C is None or not np.all(np.isfinite(C)):
+            return None
+        R = np.asarray(nav.T_r1_from_r2, float)[:3, :3]
+        lever = self.T_r2_from_cap[:3, 3]
+        J = np.hstack([np.eye(3), -R @ skew(lever)])
+        C_pos = J @ C @ J.T
+        pos = math.sqrt(max(float(np.linalg.eigvalsh(C_pos)[-1]), 0.0))
+        att = math.sqrt(max(float(np.linalg.eigvalsh(C[3:, 3:])[-1]), 0.0))
+        return pos, att
+
     def base_twist(self) -> FloatArray:
         """The base's twist ``[ω; v]`` in base axes from the last navigation state: the
         gyro's rate less the estimated bias, the filter's velocity (zeros before any)."""
@@ -158,8 +173,7 @@ class ArmServo:
         self.nav = nav
         if self._started:
             self.planner.update_target(self.estimate_from_nav(nav))
-            age = None if nav.measured_s is None else nav.time_s - nav.measured_s
-            self.planner.measurement_age_s = age
+            self.planner.estimate_std = self._capture_point_std(nav)
         elif self.auto_start and self.within_capture_thresholds(nav):
             self.start(nav.time_s, nav)
 

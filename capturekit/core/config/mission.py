@@ -112,6 +112,13 @@ class GraspConfig:
         0.025, gt=0.0, le=0.5, doc="true error within which the closing fingers hold the bar"
     )
     envelope_attitude_deg: float = param(6.0, gt=0.0, le=90.0)
+    confidence_sigmas: float = param(
+        3.0,
+        ge=0.0,
+        le=10.0,
+        doc="close only if the tolerance plus this many σ of the estimate is within the "
+        "envelope (0: the estimate taken as exact)",
+    )
     settle_timeout_s: float = param(
         20.0, gt=0.0, le=600.0, doc="time after the approach to meet the tolerances"
     )

@@ -271,7 +271,7 @@ class ClosedLoopGNC:
             omega,
             w_b,
             base_velocity_in_base=f.base_velocity(),
-            measured_s=self._last_fused_s,
+            pose_cov=f.pose_covariance(),
         )
         if self.guidance is None and self._converged():
             self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)

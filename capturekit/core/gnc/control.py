@@ -56,8 +56,8 @@ class NavState:
     ``base_velocity_in_base`` the base CM's velocity in the target's orbital frame, base
     axes (the navigation's: the relative velocity of the CMs, the target's CM being the
     orbital frame's origin), None where the navigator gives none (taken as zero);
-    ``measured_s`` when the estimate last fused a measured pose (the capture closes the
-    gripper only on a fresh one), None where every instant is measured (the truth).
+    ``pose_cov`` the estimate's covariance (the capture closes the gripper only where it
+    allows), None where the navigator gives none (the truth: exact).
     """
 
     time_s: float
@@ -67,7 +67,7 @@ class NavState:
     omega_base_in_base: FloatArray  # (3,)
     valid: bool = True
     base_velocity_in_base: FloatArray | None = None  # (3,)
-    measured_s: float | None = None  # when a pose was last fused; None: always (no vision)
+    pose_cov: FloatArray | None = None  # (6, 6) of T_r1_from_r2 (Σ_R1 position, Σ_R2 attitude)
 
 
 @dataclass(frozen=True)

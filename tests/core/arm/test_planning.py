@@ -390,30 +390,38 @@ def test_capture_keys_are_validated_by_name(raw, key, value, message):
     assert str(info.value).startswith(message)
 
 
-def test_the_gripper_closes_only_on_a_fresh_estimate(paper):
-    """At the grasp pose on an estimate whose last pose is older than
-    capture.max_measurement_age_s (the support unlit, hidden), the gripper waits; it closes
-    once a pose is fused again, and the capture fails with the reason if none comes."""
+def test_the_gripper_closes_only_on_a_confident_estimate(paper):
+    """At the grasp pose on an estimate whose σ (capture.grasp.confidence_sigmas of it
+    beside the grasp tolerance) leaves the fingers' envelope (a coasting estimate, the
+    support unlit or hidden), the gripper waits; it closes once the estimate is certain
+    again, and the capture fails with the reason if it never is."""
+    g = paper.capture.grasp
     q0 = np.radians(paper.chaser.arm.initial_joint_angles_deg)
+    # Just within the envelope (3σ + tolerance), and just outside it.
+    sure = ((g.envelope_position - g.position_tolerance) / 3.1, 0.001)
+    unsure = ((g.envelope_position - g.position_tolerance) / 2.9, 0.001)
+    vague = (0.001, math.radians((g.envelope_attitude_deg - g.attitude_tolerance_deg) / 2.9))
     fresh = CapturePlanner(paper, PlannerKind.SEPARATED, 0.005)
     fresh.start(0.0, q0, rendezvous_estimate(paper, fresh))
+    fresh.estimate_std = sure
     fly_kinematic(fresh, q0)
     ready_s = fresh.events.ready_s
     assert fresh.phase is CapturePhase.READY and ready_s is not None
 
-    stale = CapturePlanner(paper, PlannerKind.SEPARATED, 0.005)
-    stale.start(0.0, q0, rendezvous_estimate(paper, stale))
-    stale.measurement_age_s = paper.capture.max_measurement_age_s + 0.5
-    traj = fly_kinematic(stale, q0, t_max=ready_s + 5.0)
-    assert stale.phase is CapturePhase.SETTLE  # at the grasp pose, waiting
-    stale.measurement_age_s = 0.2  # a pose again
-    t, q = traj[-1][0] + stale.dt, traj[-1][1]
-    stale.step(t, q, np.zeros(6))
-    assert stale.phase is CapturePhase.READY and stale.events.ready_s == pytest.approx(t)
+    for std in (unsure, vague):
+        stale = CapturePlanner(paper, PlannerKind.SEPARATED, 0.005)
+        stale.start(0.0, q0, rendezvous_estimate(paper, stale))
+        stale.estimate_std = std
+        traj = fly_kinematic(stale, q0, t_max=ready_s + 5.0)
+        assert stale.phase is CapturePhase.SETTLE  # at the grasp pose, waiting
+        stale.estimate_std = sure  # poses again
+        t, q = traj[-1][0] + stale.dt, traj[-1][1]
+        stale.step(t, q, np.zeros(6))
+        assert stale.phase is CapturePhase.READY and stale.events.ready_s == pytest.approx(t)
 
     never = CapturePlanner(paper, PlannerKind.SEPARATED, 0.005)
     never.start(0.0, q0, rendezvous_estimate(paper, never))
-    never.measurement_age_s = 30.0
-    fly_kinematic(never, q0, t_max=ready_s + paper.capture.grasp.settle_timeout_s + 5.0)
+    never.estimate_std = (0.02, 0.001)
+    fly_kinematic(never, q0, t_max=ready_s + g.settle_timeout_s + 5.0)
     assert never.phase is CapturePhase.FAILED
-    assert "no pose fused for 30.0 s" in (never.events.failure_reason or "")
+    assert "1σ 20.0 mm, 0.06° (too uncertain)" in (never.events.failure_reason or "")

@@ -102,3 +102,26 @@ def test_a_wrist_reading_above_the_threshold_aborts_the_capture(paper, theta0):
     held = servo.torques(_reading(theta0, 3 * DT))  # after the abort: held where it was
     assert np.all(np.isfinite(held))
     assert servo.base_feedforward()[0].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_the_capture_points_sigma_is_the_estimates_carried_to_it(paper):
+    """The 1σ the gripper's confidence test uses (``_capture_point_std``): the pose
+    covariance of Σ_R2 carried to the capture point, against pose errors drawn from it."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(7)
+    servo = _servo(paper)
+    A = rng.normal(size=(6, 6)) * np.r_[[0.002] * 3, [0.004] * 3][:, None]
+    C = A @ A.T
+    nav = replace(_nav(paper), pose_cov=C)
+    pos, att = servo._capture_point_std(nav)
+    T = nav.T_r1_from_r2
+    lever = servo.T_r2_from_cap[:3, 3]
+    e = rng.multivariate_normal(np.zeros(6), C, size=20000)
+    # A pose error: Σ_R2's origin off by e[:3] (Σ_R1), its attitude by Exp(e[3:]) (Σ_R2).
+    point = e[:, :3] + (T[:3, :3] @ (Rotation.from_rotvec(e[:, 3:]).apply(lever) - lever).T).T
+    assert pos == pytest.approx(np.sqrt(np.linalg.eigvalsh(np.cov(point.T))[-1]), rel=0.03)
+    assert att == pytest.approx(np.sqrt(np.linalg.eigvalsh(C[3:, 3:])[-1]), rel=1e-9)
+    assert servo._capture_point_std(_nav(paper)) is None
