@@ -273,6 +273,14 @@ class ClosedLoopGNC:
             base_velocity_in_base=f.base_velocity(),
             pose_cov=f.pose_covariance(),
         )
+        self._decide_phase(nav, accepted)
+        self._pending = self._record(time_s, nav, last, accepted)
+        return nav
+
+    def _decide_phase(self, nav: NavState, accepted: bool) -> None:
+        """The phase at a valid estimate ``nav`` (``accepted``: a pose fused now): the
+        approach once converged, holds, the desired pose, the capture's start and end."""
+        time_s, T, f = nav.time_s, nav.T_r1_from_r2, self.filter
         if self.guidance is None and self._converged():
             self.guidance = StraightLineGuidance(T, self.scenario.approach, t0_s=time_s)
             self.controller = ApproachController(
@@ -307,8 +315,6 @@ class ClosedLoopGNC:
             self._T_grasped = T.copy()
             # Joined, the estimate is held: the images from now on would be for nobody.
             self.source.stop_imaging(time_s)
-        self._pending = self._record(time_s, nav, last, accepted)
-        return nav
 
     def _hold_or_resume(self, time_s: float, T: FloatArray, accepted: bool) -> None:
         """Hold station when no pose has been fused for ``approach.hold_after_s`` (the
