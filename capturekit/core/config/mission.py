@@ -113,11 +113,11 @@ class GraspConfig:
     )
     envelope_attitude_deg: float = param(6.0, gt=0.0, le=90.0)
     confidence_sigmas: float = param(
-        3.0,
+        0.0,
         ge=0.0,
         le=10.0,
         doc="close only if the tolerance plus this many σ of the estimate is within the "
-        "envelope (0: the estimate taken as exact)",
+        "envelope (0: off, the estimate taken as exact; docs/capture.md)",
     )
     settle_timeout_s: float = param(
         20.0, gt=0.0, le=600.0, doc="time after the approach to meet the tolerances"

@@ -395,6 +395,10 @@ def test_the_gripper_closes_only_on_a_confident_estimate(paper):
     beside the grasp tolerance) leaves the fingers' envelope (a coasting estimate, the
     support unlit or hidden), the gripper waits; it closes once the estimate is certain
     again, and the capture fails with the reason if it never is."""
+    from dataclasses import replace
+
+    capture = replace(paper.capture, grasp=replace(paper.capture.grasp, confidence_sigmas=3.0))
+    paper = replace(paper, capture=capture)
     g = paper.capture.grasp
     q0 = np.radians(paper.chaser.arm.initial_joint_angles_deg)
     # Just within the envelope (3σ + tolerance), and just outside it.
@@ -425,3 +429,13 @@ def test_the_gripper_closes_only_on_a_confident_estimate(paper):
     fly_kinematic(never, q0, t_max=ready_s + g.settle_timeout_s + 5.0)
     assert never.phase is CapturePhase.FAILED
     assert "1σ 20.0 mm, 0.06° (too uncertain)" in (never.events.failure_reason or "")
+    # Off (the default, 0): the estimate is taken as exact.
+    off = CapturePlanner(
+        replace(paper, capture=replace(capture, grasp=replace(g, confidence_sigmas=0.0))),
+        PlannerKind.SEPARATED,
+        0.005,
+    )
+    off.start(0.0, q0, rendezvous_estimate(paper, off))
+    off.estimate_std = (0.02, 0.001)
+    fly_kinematic(off, q0)
+    assert off.phase is CapturePhase.READY
