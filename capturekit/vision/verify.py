@@ -98,7 +98,12 @@ def verify(fit: PoseFit, samples: LineSamples, stations: int, config: VerifyConf
         cov = fit.covariance
     except np.linalg.LinAlgError:
         return Verdict(False, "the lines do not determine the pose", nan_cov, worst)
-    sd = np.sqrt(np.diag(cov))
+    variances = np.diag(cov)
+    if not (np.all(np.isfinite(cov)) and np.all(variances > 0.0)):
+        # A degenerate fit (a pose run off to infinity) gives a covariance with negative or
+        # NaN variances, which every precision test below would let through.
+        return Verdict(False, "the lines do not determine the pose", nan_cov, worst)
+    sd = np.sqrt(variances)
     if sd[:3].max() > config.max_position_std_m or np.degrees(sd[3:].max()) > (
         config.max_attitude_std_deg
     ):

@@ -170,3 +170,36 @@ def test_starts_far_off_are_no_pose_and_no_error(views):
     for T0 in (edge_on, behind):
         fitted = alg._rounds((left, right), T0, alg._light(info), Timer())
         assert fitted is None or not fitted.verdict.ok
+
+
+@pytest.mark.parametrize("bad", ["nan", "negative"])
+def test_a_fit_without_a_proper_covariance_is_no_pose(bad):
+    """A degenerate fit (in a tumbling run's capture a pose ran off to 4e11 m) gives a
+    covariance with NaN or negative variances; no precision test may let it through."""
+    from types import SimpleNamespace
+
+    from capturekit.core.config.sensing import VerifyConfig
+    from capturekit.vision.verify import verify
+
+    stations = 16
+    samples = SimpleNamespace(
+        inside=np.full((2, 6), stations),
+        used=np.full((2, 6), stations),
+        across_std=np.full((2, 6), 0.2),
+    )
+    good = np.diag(np.r_[[1e-6] * 3, [1e-5] * 3])
+    fit = SimpleNamespace(
+        used=np.ones((2, 6), bool),
+        sigma_px=np.full((2, 6), 0.1),
+        residual_px=np.full((2, 6), 0.05),
+        chi2=12.0,
+        dof=6,
+        covariance=good,
+    )
+    assert verify(fit, samples, stations, VerifyConfig()).ok
+    broken = good.copy()
+    broken[1, 1] = np.nan if bad == "nan" else -1e-6
+    v = verify(
+        SimpleNamespace(**{**vars(fit), "covariance": broken}), samples, stations, VerifyConfig()
+    )
+    assert not v.ok and v.detail == "the lines do not determine the pose"
