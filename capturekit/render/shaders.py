@@ -39,7 +39,24 @@ void main() {
 }
 """
 
-SCENE_FRAGMENT = """
+# The lamp's light, shared by the scene pass and the edges' face shades.
+LAMP = """
+// The chaser's lamp (render.lamp): a point source with a cone, 1/r² (docs/rendering.md).
+uniform vec3 lamp_pos;
+uniform vec3 lamp_dir;
+uniform float lamp_irradiance;
+uniform vec2 lamp_cone;  // cosines: full intensity within .x, none beyond .y
+float lamp_light(vec3 n, vec3 x) {
+    vec3 d = lamp_pos - x;
+    float r2 = dot(d, d);
+    vec3 l = d * inversesqrt(r2);
+    float beam = smoothstep(lamp_cone.y, lamp_cone.x, dot(-l, lamp_dir));
+    return lamp_irradiance * beam * max(dot(n, l), 0.0) / r2;
+}
+"""
+
+SCENE_FRAGMENT = (
+    """
 #version 330
 uniform vec3 eye;
 uniform vec3 sun;
@@ -56,19 +73,9 @@ uniform float marker_spacing;
 uniform float marker_radius;
 uniform int marker_rows;
 uniform int marker_cols;
-// The chaser's lamp (render.lamp): a point source with a cone, 1/r² (docs/rendering.md).
-uniform vec3 lamp_pos;
-uniform vec3 lamp_dir;
-uniform float lamp_irradiance;
-uniform vec2 lamp_cone;  // cosines: full intensity within .x, none beyond .y
-float lamp_light(vec3 n, vec3 x) {
-    vec3 d = lamp_pos - x;
-    float r2 = dot(d, d);
-    vec3 l = d * inversesqrt(r2);
-    float beam = smoothstep(lamp_cone.y, lamp_cone.x, dot(-l, lamp_dir));
-    return lamp_irradiance * beam * max(dot(n, l), 0.0) / r2;
-}
-in vec3 v_world;
+"""
+    + LAMP
+    + """in vec3 v_world;
 in vec3 v_normal;
 in vec2 v_uv;
 flat in int v_material;
@@ -105,6 +112,7 @@ void main() {
     grey_face = vec2(grey, v_face);
 }
 """
+)
 
 # Stars are 1 px squares at infinity. Multisampled, a point of size 1 covers the samples
 # inside it; analytic, a point of size 2 reaches every pixel the square overlaps and each
@@ -146,26 +154,17 @@ void main() {
 """
 
 # Lambertian shading of a face with outward normal n at x, as the scene pass lights it.
-_SHADE = """
+_SHADE = (
+    """
 uniform vec3 eye;
 uniform vec3 sun;
 uniform float sun_irradiance;
 uniform float ambient;
 uniform float gain;
 uniform float albedo[8];
-// The chaser's lamp (render.lamp): a point source with a cone, 1/r² (docs/rendering.md).
-uniform vec3 lamp_pos;
-uniform vec3 lamp_dir;
-uniform float lamp_irradiance;
-uniform vec2 lamp_cone;  // cosines: full intensity within .x, none beyond .y
-float lamp_light(vec3 n, vec3 x) {
-    vec3 d = lamp_pos - x;
-    float r2 = dot(d, d);
-    vec3 l = d * inversesqrt(r2);
-    float beam = smoothstep(lamp_cone.y, lamp_cone.x, dot(-l, lamp_dir));
-    return lamp_irradiance * beam * max(dot(n, l), 0.0) / r2;
-}
-float shade(vec3 n, float material, vec3 x) {
+"""
+    + LAMP
+    + """float shade(vec3 n, float material, vec3 x) {
     vec3 m = normalize(n);
     if (dot(m, eye - x) < 0.0) m = -m;
     float light = ambient + sun_irradiance * max(dot(m, sun), 0.0);
@@ -173,6 +172,7 @@ float shade(vec3 n, float material, vec3 x) {
     return gain * albedo[int(material + 0.5)] * light;
 }
 """
+)
 
 EDGE_VERTEX = """
 #version 330
