@@ -377,7 +377,7 @@ def test_an_outage_holds_the_approach_and_events_count_it(tmp_path):
     """No pose for longer than approach.hold_after_s: phase hold, the reference held, and
     events.json's holds and hold_s; the approach goes on once poses return."""
     run = tmp_path / "run"
-    sc = _short(16.0, "vision.outages=[{start_s = 6.0, end_s = 11.0}]")
+    sc = _short(16.0, "vision.outages=[{start_s = 6.0, end_s = 11.0}]", "approach.hold_after_s=3.0")
     result = replay(ReplayConfig(sc, run, sensing=Sensing.TRUTH, quiet=True))
     df = pd.read_parquet(run / "closed_loop.parquet")
     held = df[df["phase"] == "hold"]

@@ -23,7 +23,7 @@ class ApproachConfig:
     max_force: float = param(40.0, gt=0.0, doc="per axis, N")
     max_torque: float = param(20.0, gt=0.0, doc="per axis, N·m")
     hold_after_s: float = param(
-        3.0, ge=0.0, le=3600.0, doc="no pose fused for this long: hold station (0: never)"
+        0.0, ge=0.0, le=3600.0, doc="no pose fused for this long: hold station (0: never)"
     )
 
 

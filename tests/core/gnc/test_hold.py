@@ -36,7 +36,12 @@ def _fly(sc, until_s=45.0):
     return gnc, rows
 
 
+def _holding(sc, after_s=3.0):
+    return replace(sc, approach=replace(sc.approach, hold_after_s=after_s))
+
+
 def test_the_approach_holds_without_poses_and_goes_on_when_they_return(paper):
+    paper = _holding(paper)
     gnc, rows = _fly(paper)
     v, hold_after = paper.vision, paper.approach.hold_after_s
     last_fused = LOST[0] - 1.0 / v.rate_hz + v.latency_s
@@ -61,8 +66,8 @@ def test_the_approach_holds_without_poses_and_goes_on_when_they_return(paper):
 
 
 def test_no_hold_when_it_is_off(paper):
-    sc = replace(paper, approach=replace(paper.approach, hold_after_s=0.0))
-    gnc, rows = _fly(sc)
+    assert paper.approach.hold_after_s == 0.0  # off in the paper's scenario
+    gnc, rows = _fly(_holding(paper, 0.0))
     assert not gnc.holds and all(r[1] is not Phase.HOLD for r in rows)
     # Without it the reference keeps moving along the line through the loss.
     refs = [r[2][:3, 3] for r in rows if LOST[0] + 4.0 < r[0] < LOST[1]]
