@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from capturekit.core.gnc.closed_loop import APPROACH_PHASES
 from capturekit.core.mission.metrics import ErrorSummary, pose_errors
 from capturekit.core.spatial.frames import (
     FloatArray,
@@ -211,9 +212,6 @@ class TrackingErrors:
             "position_axis_max_m": float(np.abs(self.position_m).max()),
             "attitude_axis_max_deg": float(np.abs(self.attitude_deg).max()),
         }
-
-
-APPROACH_PHASES = ("approach", "station_keep", "hold")
 
 
 def tracking_errors(closed_loop: Columns) -> TrackingErrors:

@@ -19,7 +19,7 @@ import numpy as np
 
 from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.config.scenario import PlannerKind, Scenario
-from capturekit.core.gnc.closed_loop import ClosedLoopGNC
+from capturekit.core.gnc.closed_loop import APPROACH_PHASES, ClosedLoopGNC
 from capturekit.core.mission.events import (
     EVENTS_SCHEMA,
     CaptureRecord,
@@ -363,7 +363,7 @@ def _events(
     t = table["time"]
     valid = np.isfinite(err[:, 0])
     phase = table["phase"]
-    approach = valid & np.isin(phase, ["approach", "station_keep", "hold"])
+    approach = valid & np.isin(phase, APPROACH_PHASES)
     capture = valid & np.isin(phase, ["capture", "captured"])
     rng_m = np.linalg.norm(np.column_stack([table[f"r1_r2_position_{c}"] for c in "xyz"]), axis=1)
     T_true = np.tile(np.eye(4), (t.size, 1, 1))

@@ -109,7 +109,8 @@ def _bright_bus(
     radiance_face = light.ambient + light.sun_irradiance * max(0.0, float(face_normal @ s_bus))
     if light.lamp_irradiance > 0.0:
         # The lamp's terms, in Σ_R1: the bus where each ray meets it, the bar at the edge.
-        R_r1, p_r1 = T_bus_from_r1[:3, :3].T, -T_bus_from_r1[:3, :3].T @ T_bus_from_r1[:3, 3]
+        T_r1_from_bus = invert_transform(T_bus_from_r1)
+        R_r1, p_r1 = T_r1_from_bus[:3, :3], T_r1_from_bus[:3, 3]
         radiance_bus = radiance_bus + light.lamp(normal_bus @ R_r1.T, beyond @ R_r1.T + p_r1)
         edge_r1 = beyond.reshape(-1, 3).mean(axis=0) @ R_r1.T + p_r1
         radiance_face += float(light.lamp(R_r1 @ face_normal, edge_r1))

@@ -173,7 +173,9 @@ class ArmServo:
         self.nav = nav
         if self._started:
             self.planner.update_target(self.estimate_from_nav(nav))
-            self.planner.estimate_std = self._capture_point_std(nav)
+            if self.scenario.capture.grasp.confidence_sigmas > 0.0:
+                # Only where the gripper's confidence test is on (it reads no σ when off).
+                self.planner.estimate_std = self._capture_point_std(nav)
         elif self.auto_start and self.within_capture_thresholds(nav):
             self.start(nav.time_s, nav)
 

@@ -50,6 +50,11 @@ class Phase(enum.Enum):
     CAPTURED = "captured"
 
 
+APPROACH_PHASES = tuple(p.value for p in (Phase.APPROACH, Phase.STATION_KEEP, Phase.HOLD))
+"""The phases of the approach (closed_loop.parquet's ``phase``): from its start to the
+capture's, the span of the approach's tracking errors and NEES."""
+
+
 @dataclass(frozen=True)
 class Arrival:
     """A vision result reaching the GNC: the image time, status and pose (None unless ok)."""
@@ -397,7 +402,8 @@ class ClosedLoopGNC:
             s = f.state
             assert s is not None
             std = np.sqrt(np.maximum(np.diag(s.cov), 0.0))
-            pose_cov = f.pose_covariance()
+            # The navigation state's, where it has one (computed once per instant).
+            pose_cov = nav.pose_cov if nav.pose_cov is not None else f.pose_covariance()
             bias = s.bias.copy()
         else:
             std = np.full(15, np.nan)
