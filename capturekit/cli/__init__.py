@@ -347,6 +347,11 @@ def import_command(
 @click.option(
     "--capture/--no-capture", default=True, help="Go on to the capture once at the desired pose."
 )
+@click.option(
+    "--bag/--no-bag",
+    default=True,
+    help="Write closed_loop.bag (--no-bag: the table and events.json only, faster).",
+)
 def replay(
     scenario: Scenario,
     quiet: bool,
@@ -357,6 +362,7 @@ def replay(
     recorded_run: Path | None,
     planner: str | None,
     capture: bool,
+    bag: bool,
 ) -> None:
     """Closed-loop GNC on the chaser's own measurements: closed_loop.parquet, .bag, events.json."""
     from capturekit.core.config.scenario import PlannerKind
@@ -372,6 +378,7 @@ def replay(
         recorded_run=recorded_run,
         planner=PlannerKind(planner) if planner else None,
         capture=capture,
+        write_bag=bag,
         quiet=quiet,
     )
     ev = run_replay(config).events

@@ -9,6 +9,7 @@ a run that raises is recorded with its error, a hung one by its watchdog (``time
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import gc
 import json
 import logging
@@ -66,7 +67,9 @@ def default_run_timeout(duration_s: float) -> float:
 # ---- the mission adapter ----------------------------------------------------------
 
 
-def _mission(scenario: Scenario, run_dir: Path, options: MissionOptions) -> MissionEvents:
+def _mission(
+    scenario: Scenario, run_dir: Path, options: MissionOptions, write_bag: bool = True
+) -> MissionEvents:
     """Fly one mission into ``run_dir`` (the closed loop, ``stages.replay``, with the
     calibration the campaign wrote there) and return its events (docs/closed-loop-schema.md).
 
@@ -85,9 +88,15 @@ def _mission(scenario: Scenario, run_dir: Path, options: MissionOptions) -> Miss
         latency_compensation=options.latency_compensation,
         planner=PlannerKind(options.planner),
         render_in_process=True,
+        write_bag=write_bag,
         quiet=True,
     )
     return replay(config).events
+
+
+def _dropped(name: str, patterns: Sequence[str]) -> bool:
+    """Whether the run folder's top-level ``name`` matches one of the drop patterns."""
+    return any(fnmatch.fnmatchcase(name, p) for p in patterns)
 
 
 # ---- one run, in a worker -------------------------------------------------------------
@@ -231,7 +240,8 @@ def run_task(task: RunTask) -> dict[str, Any]:
         ensure_run_folder(run_dir)
         with _quiet_stages():
             _write_chaser_calibration(chaser, run_dir, task.mission.chaser_calibration)
-            events = _mission(world, run_dir, task.mission)
+            keep_bag = not _dropped(catalog.CLOSED_LOOP_BAG.path, task.drop)
+            events = _mission(world, run_dir, task.mission, write_bag=keep_bag)
         _drop(run_dir, task.drop)
         row.update(flatten_events(events))
         row["events_json"] = json.dumps(events.to_dict(), sort_keys=True)

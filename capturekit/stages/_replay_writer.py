@@ -50,7 +50,7 @@ class ClosedLoopWriter:
         scenario: Scenario,
         loop: Any,
         table: TableWriter,
-        bag: ClosedLoopBagStream,
+        bag: ClosedLoopBagStream | None,
     ) -> None:
         self._sc, self._gnc = scenario, loop.gnc
         self._hold = loop.sim.joint_hold.setpoint_rad.tolist()  # the arm's hold command
@@ -106,9 +106,10 @@ class ClosedLoopWriter:
         self._nees.append(np.asarray(nees, dtype=float))
         self._last_time_s = float(times_s[-1])
         self._table.write(table)
-        sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
-        dynamic, statics = tf_tree(self._sc, sub)
-        self._bag.write(sub, table, dynamic, statics, _fused_covariance(self._gnc, block))
+        if self._bag is not None:
+            sub = TruthTrajectory.from_columns({k: v[np.array(ks)] for k, v in cols.items()})
+            dynamic, statics = tf_tree(self._sc, sub)
+            self._bag.write(sub, table, dynamic, statics, _fused_covariance(self._gnc, block))
         for name in EVENT_COLUMNS:
             self._kept[name].append(table[name])
         self.wall_s += time.perf_counter() - t0
@@ -150,28 +151,37 @@ def _fused_covariance(
 
 @contextlib.contextmanager
 def open_closed_loop_writer(
-    paths: tuple[Path, Path],
+    paths: tuple[Path, Path | None],
     scenario: Scenario,
     loop: Any,
     meta: Mapping[str, Any],
 ) -> Iterator[ClosedLoopWriter]:
     """A ``ClosedLoopWriter`` of ``loop`` (``stages.replay._Loop``) onto closed_loop.parquet
-    and closed_loop.bag at ``paths`` (each appears when complete)."""
+    and closed_loop.bag at ``paths`` (each appears when complete; no bag where its path is
+    None: the table's rows are the same)."""
     table_path, bag_path = paths
     n_thr = loop.gnc.thrusters.count
     specs = closed_loop_columns(n_thr)
-    statics: list[StaticFrame] = tf_tree(scenario, _empty_truth())[1]
     with (
         open_table(table_path, specs, catalog.CLOSED_LOOP_PARQUET.schema_id, meta) as table,
-        open_closed_loop_bag(
-            bag_path,
-            statics,
-            n_thrusters=n_thr,
-            gyro=any(s.name == "gyro_rate_x" for s in specs),
-            wrist=loop.hooks is not None and loop.hooks.wrist is not None,
-            gyro_variance_rad2_s2=loop.gyro.noise_variance_rad2_s2,
-            epoch_ns=scenario.simulation.epoch_ns,
-            descriptions=robot_descriptions(scenario),
-        ) as bag,
+        _open_bag(bag_path, scenario, loop, specs) as bag,
     ):
         yield ClosedLoopWriter(scenario, loop, table, bag)
+
+
+def _open_bag(
+    path: Path | None, scenario: Scenario, loop: Any, specs: Any
+) -> contextlib.AbstractContextManager[ClosedLoopBagStream | None]:
+    if path is None:
+        return contextlib.nullcontext()
+    statics: list[StaticFrame] = tf_tree(scenario, _empty_truth())[1]
+    return open_closed_loop_bag(
+        path,
+        statics,
+        n_thrusters=loop.gnc.thrusters.count,
+        gyro=any(s.name == "gyro_rate_x" for s in specs),
+        wrist=loop.hooks is not None and loop.hooks.wrist is not None,
+        gyro_variance_rad2_s2=loop.gyro.noise_variance_rad2_s2,
+        epoch_ns=scenario.simulation.epoch_ns,
+        descriptions=robot_descriptions(scenario),
+    )

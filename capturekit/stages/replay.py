@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import shutil
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -68,6 +69,7 @@ class ReplayConfig:
     planner: PlannerKind | None = None  # None: the scenario's capture.planner
     capture: bool = True  # go on to the capture once the desired pose is reached
     render_in_process: bool = False  # no rendering processes (e.g. inside a Dask worker)
+    write_bag: bool = True  # False: no closed_loop.bag (a campaign that drops it), same table
     quiet: bool = False
 
 
@@ -231,7 +233,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
             artifacts=[
                 CLOSED_LOOP_SCENARIO_TOML,
                 CLOSED_LOOP_PARQUET,
-                CLOSED_LOOP_BAG,
+                *([CLOSED_LOOP_BAG] if config.write_bag else []),
                 EVENTS_JSON,
             ],
             extra={
@@ -242,6 +244,10 @@ def replay(config: ReplayConfig) -> ReplayResult:
             },
             staged=staged,
         )
+    if not config.write_bag:
+        # An earlier replay's bag would no longer match the table; the manifest just
+        # committed does not list it.
+        shutil.rmtree(run_dir / CLOSED_LOOP_BAG, ignore_errors=True)
     _log_outcome(config, events)
     return ReplayResult(
         run_dir,
@@ -272,7 +278,10 @@ def _fly(
         vision_start_s = loop.source.wait_ready() if hasattr(loop.source, "wait_ready") else 0.0
         with (
             open_closed_loop_writer(
-                (staged.path(CLOSED_LOOP_PARQUET), staged.path(CLOSED_LOOP_BAG)),
+                (
+                    staged.path(CLOSED_LOOP_PARQUET),
+                    staged.path(CLOSED_LOOP_BAG) if config.write_bag else None,
+                ),
                 sc,
                 loop,
                 _table_meta(config, sc0, sc, loop.gnc),

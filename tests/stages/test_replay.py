@@ -116,6 +116,26 @@ def test_same_seed_same_table(truth_run, tmp_path):
     assert not np.allclose(a["est_gyro_bias_x"].dropna(), c["est_gyro_bias_x"].dropna())
 
 
+def test_without_the_bag_the_table_and_events_are_the_same(truth_run, tmp_path):
+    run, with_bag = truth_run
+    dst = tmp_path / "run"
+    shutil.copytree(run, dst)  # an earlier replay's bag is there: it must not stay
+    result = replay(
+        ReplayConfig(_short(6.0), dst, sensing=Sensing.TRUTH, write_bag=False, quiet=True)
+    )
+    assert not (dst / "closed_loop").exists()
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(run / "closed_loop.parquet"), pd.read_parquet(result.table_path)
+    )
+    timing = {"wall_time_s", "realtime_factor"}
+    a, b = with_bag.events.to_dict(), result.events.to_dict()
+    assert {k: v for k, v in a.items() if k not in timing} == {
+        k: v for k, v in b.items() if k not in timing
+    }
+    listed = json.loads((dst / "manifest.json").read_text())["stages"]["replay"]["artifacts"]
+    assert "closed_loop" not in listed and "closed_loop.parquet" in listed
+
+
 def test_an_outage_is_coasted_through(tmp_path):
     sc = _short(9.0, "vision.outages=[{start_s = 3.0, end_s = 5.0}]")
     r = replay(ReplayConfig(sc, tmp_path / "run", sensing=Sensing.TRUTH, quiet=True))
