@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.camera.calibration_drift import CalibrationDrift
 from capturekit.core.config.scenario import PlannerKind, Scenario
 from capturekit.core.gnc.closed_loop import APPROACH_PHASES, ClosedLoopGNC
 from capturekit.core.mission.events import (
@@ -182,6 +183,13 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
         sim.chaser_mass_kg,
         sim.chaser_inertia_base,
         latency_compensation=config.latency_compensation,
+        # The cameras' drift since their calibration, as the chaser specifies it: the
+        # vision's poses share its error.
+        calibration_drift=(
+            CalibrationDrift.of(sc, _calibration(config))
+            if config.sensing is Sensing.VISION
+            else None
+        ),
     )
     gyro = Gyro(sc.navigation.gyro, gnc.period_s, sensor_rng(sc.seed, "gyro"))
     gnc.arm = hooks.arm if hooks is not None else None

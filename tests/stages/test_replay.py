@@ -194,6 +194,28 @@ def test_vision_pipeline_gives_the_in_process_results_bit_for_bit(run, tmp_path)
     assert results[1].vision_start_wait_s is not None and results[1].vision_start_wait_s > 0
 
 
+def test_a_camera_drift_spec_widens_the_covariance_not_the_flight(run, tmp_path):
+    """``navigation.calibration_drift``: the estimate's covariance gains the drift's pose
+    error (so its NEES falls); the filter, the commands and every other column are the
+    same bit for bit."""
+    _, src = run
+    tables = []
+    for k, extra in enumerate(
+        ((), ("navigation.calibration_drift.right_attitude_std_deg=[0.005, 0.005, 0.005]",))
+    ):
+        dst = tmp_path / f"run{k}"
+        shutil.copytree(src, dst)
+        r = replay(ReplayConfig(_short(3.0, *extra), dst, render_in_process=True, quiet=True))
+        tables.append(pd.read_parquet(r.table_path))
+    plain, drift = tables
+    others = [c for c in plain.columns if c != "nees"]
+    pd.testing.assert_frame_equal(plain[others], drift[others])
+    both = plain["nees"].notna() & drift["nees"].notna()
+    assert both.sum() > 10
+    assert (drift["nees"][both] <= plain["nees"][both] + 1e-9).all()
+    assert (drift["nees"][both] < 0.9 * plain["nees"][both]).any()
+
+
 def test_recorded_errors_are_replayed(run, tmp_path):
     from capturekit.stages.measure import MeasureConfig, measure
 

@@ -161,6 +161,19 @@ class GyroConfig:
     bias_walk_deg_s_sqrt_s: float = param(1e-5, ge=0.0, doc="rate random walk of the bias")
 
 
+@dataclass(frozen=True, kw_only=True)
+class CalibrationDriftConfig:
+    """How far the base pair may have drifted since its calibration (1σ): the pose error
+    it causes, the same in every measurement, is added to the estimate's covariance
+    (``core.camera.calibration_drift``); all zero: none."""
+
+    focal_scale_std: float = param(0.0, ge=0.0, le=0.1, doc="relative, all cameras")
+    baseline_scale_std: float = param(0.0, ge=0.0, le=0.1, doc="relative, about the midpoint")
+    right_attitude_std_deg: Vec3 = param(
+        (0.0, 0.0, 0.0), shape=(3,), ge=0.0, le=5.0, doc="the right camera's, its optical axes"
+    )
+
+
 class MeasurementNoise(enum.Enum):
     """Which covariance the navigation filter gives a pose measurement."""
 
@@ -180,6 +193,7 @@ class NavigationConfig:
     """The relative-navigation Kalman filter (docs/closed-loop.md)."""
 
     gyro: GyroConfig = param(GyroConfig())
+    calibration_drift: CalibrationDriftConfig = param(CalibrationDriftConfig())
     latency_compensation: bool = param(True, doc="fuse at the image time, re-propagate")
     reference_range_m: float = param(4.6, gt=0.0, doc="range of the vision noise figures")
     position_std_m: Vec3 = param(shape=(3,), gt=0.0, doc="vision 1σ in Σ_R1 at that range")

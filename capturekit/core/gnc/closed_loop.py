@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.arm.momentum import MomentumModel, chaser_cm_offset
+from capturekit.core.camera.calibration_drift import CalibrationDrift
 from capturekit.core.config.records import inertia_matrix
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.gnc.control import (
@@ -146,7 +147,11 @@ class ClosedLoopGNC:
         mass_kg: float,
         inertia_base: FloatArray,
         latency_compensation: bool | None = None,
+        calibration_drift: CalibrationDrift | None = None,
     ):
+        """``calibration_drift``: the pose error a drift of the cameras since their
+        calibration causes, added to the estimate's covariance (``pose_cov``; the filter's
+        own is unchanged: the drift is in the prediction and the measurement alike)."""
         sc = scenario
         self.scenario = sc
         self.source = source
@@ -201,6 +206,7 @@ class ClosedLoopGNC:
         # When a pose was last fused: the capture starts only on a fresh estimate.
         self._last_fused_s = -math.inf
         self.holds: list[tuple[float, float | None]] = []  # (start, end) of each hold
+        self._drift = calibration_drift if calibration_drift and calibration_drift.on else None
 
     def _desired_T(self) -> FloatArray:
         a = self.scenario.approach
@@ -276,7 +282,7 @@ class ClosedLoopGNC:
             omega,
             w_b,
             base_velocity_in_base=f.base_velocity(),
-            pose_cov=f.pose_covariance(),
+            pose_cov=self._pose_covariance(T),
         )
         self._decide_phase(nav, accepted)
         self._pending = self._record(time_s, nav, last, accepted)
@@ -382,6 +388,14 @@ class ClosedLoopGNC:
         if self.phase not in (Phase.CAPTURE, Phase.CAPTURED):
             f.match_noise_scale = source != "body"
 
+    def _pose_covariance(self, T: FloatArray) -> FloatArray:
+        """The estimate's 6×6 pose covariance: the filter's, and the cameras' drift's."""
+        cov = self.filter.pose_covariance()
+        if self._drift is None:
+            return cov
+        out: FloatArray = cov + self._drift.covariance(T)
+        return out
+
     def _converged(self) -> bool:
         """Whether the filter's attitude and velocity uncertainties allow the approach."""
         s = self.filter.state
@@ -403,7 +417,11 @@ class ClosedLoopGNC:
             assert s is not None
             std = np.sqrt(np.maximum(np.diag(s.cov), 0.0))
             # The navigation state's, where it has one (computed once per instant).
-            pose_cov = nav.pose_cov if nav.pose_cov is not None else f.pose_covariance()
+            pose_cov = (
+                nav.pose_cov
+                if nav.pose_cov is not None
+                else self._pose_covariance(nav.T_r1_from_r2)
+            )
             bias = s.bias.copy()
         else:
             std = np.full(15, np.nan)
