@@ -110,19 +110,27 @@ def _calibration(config: ReplayConfig) -> StereoCalibration:
     return read_calibration(cal_path)
 
 
-def _start_vision(config: ReplayConfig, scenario: Scenario) -> Any:
+def _start_vision(
+    config: ReplayConfig, scenario: Scenario, calibration: StereoCalibration | None
+) -> Any:
     """With vision in the loop and rendering processes, the processes started (they start
     while the DART models are built); else None."""
     from capturekit.stages._vision_pipeline import VisionPipeline
     from capturekit.stages.sensors import default_workers
 
-    if config.sensing is not Sensing.VISION or config.render_in_process:
+    if calibration is None or config.render_in_process:
         return None
     workers = default_workers(scenario.closed_loop.render_workers)
-    return VisionPipeline(scenario, _calibration(config), config.algorithm, workers)
+    return VisionPipeline(scenario, calibration, config.algorithm, workers)
 
 
-def _source(config: ReplayConfig, sim: Any, scenario: Scenario, pipeline: Any = None) -> Any:
+def _source(
+    config: ReplayConfig,
+    sim: Any,
+    scenario: Scenario,
+    calibration: StereoCalibration | None,
+    pipeline: Any = None,
+) -> Any:
     from capturekit.sim.sensors import TruthSource
     from capturekit.stages import sensors
 
@@ -131,9 +139,10 @@ def _source(config: ReplayConfig, sim: Any, scenario: Scenario, pipeline: Any = 
         return TruthSource(*args)
     if config.sensing is Sensing.RECORDED:
         return sensors.recorded_source(*args, run_dir=config.recorded_run or config.run_dir)
+    assert calibration is not None  # vision: read by _build_loop
     return sensors.VisionSource(
         *args,
-        calibration=_calibration(config),
+        calibration=calibration,
         algorithm=config.algorithm,
         workers=0 if pipeline is None else pipeline.workers,
         pipeline=pipeline,
@@ -161,7 +170,9 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
     from capturekit.sim.chaser_sensors import Gyro, SensedNavigator, sensor_rng
     from capturekit.sim.engine import Simulator
 
-    pipeline = _start_vision(config, sc)
+    # The chaser's stereo calibration, read once: the vision's and the navigation's.
+    calibration = _calibration(config) if config.sensing is Sensing.VISION else None
+    pipeline = _start_vision(config, sc, calibration)
     try:
         hooks = CaptureHooks(sc, planner=planner) if config.capture else None
         if hooks is not None:
@@ -170,7 +181,7 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
             )
         else:
             sim = Simulator(sc)
-        source = _source(config, sim, sc, pipeline)
+        source = _source(config, sim, sc, calibration, pipeline)
     except BaseException:
         if pipeline is not None:
             pipeline.close()
@@ -186,9 +197,7 @@ def _build_loop(config: ReplayConfig, sc: Scenario, planner: PlannerKind) -> _Lo
         # The cameras' drift since their calibration, as the chaser specifies it: the
         # vision's poses share its error.
         calibration_drift=(
-            CalibrationDrift.of(sc, _calibration(config))
-            if config.sensing is Sensing.VISION
-            else None
+            CalibrationDrift.of(sc, calibration) if calibration is not None else None
         ),
     )
     gyro = Gyro(sc.navigation.gyro, gnc.period_s, sensor_rng(sc.seed, "gyro"))

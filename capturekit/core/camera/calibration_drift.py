@@ -24,11 +24,11 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.camera.calibration import StereoCalibration
-from capturekit.core.camera.pinhole import projection_matrix
+from capturekit.core.camera.pinhole import project, projection_matrix
 from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.mission import CalibrationDriftConfig
 from capturekit.core.config.scenario import Scenario
-from capturekit.core.spatial.frames import FloatArray, invert_transform
+from capturekit.core.spatial.frames import FloatArray, invert_transform, rotation_angle_deg
 from capturekit.core.spatial.geometry import target_corner_points, target_support_frames
 from capturekit.core.target.support import frames_from_corner_points
 
@@ -52,11 +52,6 @@ def _camera_matrices(
         T[:3, 3] = mid + (1.0 + baseline) * (T[:3, 3] - mid)
     T_r[:3, :3] = T_r[:3, :3] @ Rotation.from_rotvec(right_turn).as_matrix()
     return projection_matrix(K_l, T_l), projection_matrix(K_r, T_r)
-
-
-def _project(C: FloatArray, X: FloatArray) -> FloatArray:
-    h = X @ C[:, :3].T + C[:, 3]
-    return np.asarray(h[:, :2] / h[:, 2:3])
 
 
 def support_corners_r2(scenario: Scenario) -> FloatArray:
@@ -100,7 +95,6 @@ class CalibrationDrift:
             d = np.zeros(5)
             d[j] = STEP
             self._steps.append((int(j), _camera_matrices(calibration, d[0], d[1], d[2:])))
-        self._C = (calibration.C_left, calibration.C_right)
         self._at: FloatArray | None = None
         self._cov = np.zeros((6, 6))
 
@@ -113,7 +107,8 @@ class CalibrationDrift:
         the right camera's rotation about its x, y, z), zero for a parameter without σ."""
         T = np.asarray(T_r1_from_r2, dtype=float)
         X = self.corners_r2 @ T[:3, :3].T + T[:3, 3]
-        T_ref = self._measured(self._C[0], self._C[1], X)  # the calibration's own pose
+        cal = self.calibration
+        T_ref = self._measured(cal.C_left, cal.C_right, X)  # the calibration's own pose
         J = np.zeros((6, 5))
         for j, (C_l, C_r) in self._steps:
             T_j = self._measured(C_l, C_r, X)
@@ -124,7 +119,8 @@ class CalibrationDrift:
     def _measured(self, C_left: FloatArray, C_right: FloatArray, X_r1: FloatArray) -> FloatArray:
         """Σ_R2 from the corners as the drifted pair images them and the calibration
         triangulates them."""
-        P = triangulate(self._C[0], self._C[1], _project(C_left, X_r1), _project(C_right, X_r1))
+        cal = self.calibration
+        P = triangulate(cal.C_left, cal.C_right, project(C_left, X_r1), project(C_right, X_r1))
         return frames_from_corner_points(P).T_points_from_r2
 
     def covariance(self, T_r1_from_r2: ArrayLike) -> FloatArray:
@@ -147,5 +143,4 @@ def _near(T_a: FloatArray, T_b: FloatArray) -> bool:
     moved = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
     if moved > REFRESH_RANGE * float(np.linalg.norm(T_a[:3, 3])):
         return False
-    cos = 0.5 * (float(np.trace(T_a[:3, :3].T @ T_b[:3, :3])) - 1.0)
-    return bool(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) <= REFRESH_DEG)
+    return bool(rotation_angle_deg(T_a[:3, :3], T_b[:3, :3]) <= REFRESH_DEG)

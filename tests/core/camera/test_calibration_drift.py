@@ -10,9 +10,9 @@ from capturekit.core.camera.calibration import true_calibration
 from capturekit.core.camera.calibration_drift import (
     CalibrationDrift,
     _camera_matrices,
-    _project,
     support_corners_r2,
 )
+from capturekit.core.camera.pinhole import project
 from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.mission import CalibrationDriftConfig
 from capturekit.core.spatial.frames import transform
@@ -40,7 +40,7 @@ def _measured(cal, corners_r2, T, focal=0.0, baseline=0.0, turn=(0.0, 0.0, 0.0))
     """Σ_R2 measured through the drifted pair (finite drift), in full."""
     X = corners_r2 @ T[:3, :3].T + T[:3, 3]
     C_l, C_r = _camera_matrices(cal, focal, baseline, np.asarray(turn, float))
-    P = triangulate(cal.C_left, cal.C_right, _project(C_l, X), _project(C_r, X))
+    P = triangulate(cal.C_left, cal.C_right, project(C_l, X), project(C_r, X))
     return frames_from_corner_points(P).T_points_from_r2
 
 
