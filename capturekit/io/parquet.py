@@ -141,6 +141,12 @@ def read_table(
     return {name: table.column(name).to_numpy() for name in table.column_names}, meta
 
 
+def same_content(a: Path, b: Path) -> bool:
+    """Whether two Parquet files hold the same columns and values (NaN equal to NaN where
+    both have it), whatever their metadata (a run's wall times)."""
+    return bool(pq.read_table(a).to_pandas().equals(pq.read_table(b).to_pandas()))
+
+
 def _schema_and_meta(
     path: Path, schema: pa.Schema, schema_name: str, specs: Sequence[ColumnSpec] | None
 ) -> dict[str, Any]:

@@ -27,6 +27,7 @@ import numpy as np
 from capturekit.core.arm.kinematics import ArmGeometry
 from capturekit.core.camera.noise import noise_moments, philox_key
 from capturekit.core.camera.pinhole import PinholeCamera
+from capturekit.core.camera.pixel_box import PixelBox
 from capturekit.core.config.scenario import Antialiasing, NoiseConfig, RenderConfig, Scenario
 from capturekit.core.mission.scene import SceneState
 from capturekit.core.spatial.frames import FloatArray, invert_transform
@@ -66,6 +67,13 @@ def gl_projection(K: FloatArray, width: int, height: int, near: float, far: floa
 
 
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def _texel_viewport(box: PixelBox, height: int) -> tuple[int, int, int, int]:
+    """Pass 3's texels (four pixels of a row each) that hold a box aligned to them, as an
+    OpenGL viewport (x, y from the bottom, width, height)."""
+    t0, t1 = box.col0 // 4, -(-box.col1 // 4)
+    return (t0, height - box.row1, t1 - t0, box.row1 - box.row0)
 
 
 def _uniform(program: moderngl.Program, name: str) -> moderngl.Uniform:
@@ -376,12 +384,51 @@ class Renderer:
         items: list[RenderItem],
         noise: NoiseConfig,
         stream: tuple[int, int, int],
+        region: PixelBox | None = None,
     ) -> np.ndarray:
         """The camera's (height, width) uint8 image, row 0 at the top: ``render``'s image
         with the ``counter`` generator's noise of ``stream`` = (seed, frame index, camera
         index) drawn in pass 3, bit for bit ``core.camera.noise.counter_noise`` of it
-        (tests/render/test_noise.py)."""
+        (tests/render/test_noise.py).
+
+        ``region``: only the pixels of that box are drawn and read back (widened to whole
+        texels of pass 3); each equals the whole image's bit for bit, and the rest are 0
+        (tests/render/test_regions.py). A camera with lens distortion draws every pixel."""
         self.make_current()
+        targets = self._targets
+        w, h = targets.out_size
+        box = None if region is None or self._maps is not None else region.aligned(4, w)
+        if box is not None and box.empty:
+            return np.zeros((h, w), np.uint8)
+        self._scissor(box)
+        try:
+            return self._noisy_pass(T_o2_from_camera, items, noise, stream, box)
+        finally:
+            if box is not None:
+                self._scissor(None)
+
+    def _scissor(self, box: PixelBox | None) -> None:
+        """Limit the passes to ``box`` (None: the whole image). Pass 2 reads each pixel's
+        neighbour across an edge, so pass 1 draws a pixel more on every side."""
+        t = self._targets
+        W, H = self._size
+        if box is None:
+            t.scene.scissor = t.resolved.scissor = (0, 0, W, H)
+            t.noisy.scissor = (0, 0, *t.noisy_texels)
+            return
+        g = box.grown(2, W, H)
+        t.scene.scissor = (g.col0, H - g.row1, g.col1 - g.col0, g.row1 - g.row0)
+        t.resolved.scissor = (box.col0, H - box.row1, box.col1 - box.col0, box.row1 - box.row0)
+        t.noisy.scissor = _texel_viewport(box, H)
+
+    def _noisy_pass(
+        self,
+        T_o2_from_camera: FloatArray,
+        items: list[RenderItem],
+        noise: NoiseConfig,
+        stream: tuple[int, int, int],
+        box: PixelBox | None,
+    ) -> np.ndarray:
         targets = self._targets
         program = self._noisy_program()
         seed, frame, camera = stream
@@ -404,10 +451,17 @@ class Renderer:
         _set(program, "size", targets.out_size)
         targets.noisy.use()
         self._post_vao(program).render(moderngl.TRIANGLES, vertices=3)
-        raw = targets.noisy.read(components=4, dtype="u1")
         w, h = targets.out_size
-        img = np.frombuffer(raw, dtype=np.uint8).reshape(h, 4 * targets.noisy_texels[0])
-        return np.ascontiguousarray(img[::-1, :w])
+        if box is None:
+            raw = targets.noisy.read(components=4, dtype="u1")
+            img = np.frombuffer(raw, dtype=np.uint8).reshape(h, 4 * targets.noisy_texels[0])
+            return np.ascontiguousarray(img[::-1, :w])
+        viewport = _texel_viewport(box, h)
+        raw = targets.noisy.read(viewport=viewport, components=4, dtype="u1")
+        part = np.frombuffer(raw, dtype=np.uint8).reshape(viewport[3], 4 * viewport[2])
+        out = np.zeros((h, w), np.uint8)
+        out[box.slices] = part[::-1, : box.col1 - box.col0]
+        return out
 
     def _noisy_program(self) -> moderngl.Program:
         if self._post_noisy is None:
@@ -440,11 +494,16 @@ class Renderer:
         return self.render(state.cameras[camera], items)
 
     def render_state_noisy(
-        self, state: SceneState, camera: str, noise: NoiseConfig, stream: tuple[int, int, int]
+        self,
+        state: SceneState,
+        camera: str,
+        noise: NoiseConfig,
+        stream: tuple[int, int, int],
+        region: PixelBox | None = None,
     ) -> np.ndarray:
         """``render_noisy`` of one of the scene's cameras."""
         items = [RenderItem(name, T) for name, T in state.bodies.items()]
-        return self.render_noisy(state.cameras[camera], items, noise, stream)
+        return self.render_noisy(state.cameras[camera], items, noise, stream, region)
 
     def release(self) -> None:
         self.ctx.release()

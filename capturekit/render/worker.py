@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from capturekit.core.camera.noise import add_noise, frame_rng, quantize
+from capturekit.core.camera.pixel_box import PixelBox
 from capturekit.core.config.scenario import NoiseGenerator, Scenario
 from capturekit.core.mission.scene import SceneState
 
@@ -63,21 +64,33 @@ def _scene_key(scenario: Scenario) -> str:
 
 
 def noisy_image(
-    renderer: Renderer, scenario: Scenario, state: SceneState, index: int, cam_index: int
+    renderer: Renderer,
+    scenario: Scenario,
+    state: SceneState,
+    index: int,
+    cam_index: int,
+    region: PixelBox | None = None,
 ) -> np.ndarray:
     """Camera ``cam_index``'s 8-bit image of frame ``index``, the scenario's noise
-    generator's (``core.camera.noise``)."""
+    generator's (``core.camera.noise``); ``region``: the pixels needed (``render_noisy``;
+    the ``numpy`` generator draws the whole image's noise, so every pixel)."""
     cam = STEREO_CAMERAS[cam_index]
     if scenario.noise.generator is NoiseGenerator.COUNTER:
         return renderer.render_state_noisy(
-            state, cam, scenario.noise, (scenario.seed, index, cam_index)
+            state, cam, scenario.noise, (scenario.seed, index, cam_index), region
         )
     clean = renderer.render_state(state, cam)
     return add_noise(clean, scenario.noise, frame_rng(scenario.seed, index, cam_index))
 
 
-def render_pair(index: int, state: SceneState, keep_clean: bool) -> PairResult:
-    """Frame ``index``: the noisy 8-bit stereo pair, and the clean pair if asked."""
+def render_pair(
+    index: int,
+    state: SceneState,
+    keep_clean: bool,
+    regions: tuple[PixelBox, PixelBox] | None = None,
+) -> PairResult:
+    """Frame ``index``: the noisy 8-bit stereo pair, and the clean pair if asked;
+    ``regions``: the pixels of each image needed (``noisy_image``)."""
     renderer = _STATE["renderer"]
     scenario = _STATE["scenario"]
     assert isinstance(scenario, Scenario)
@@ -87,7 +100,8 @@ def render_pair(index: int, state: SceneState, keep_clean: bool) -> PairResult:
     noisy: list[np.ndarray] = []
     clean: list[np.ndarray | None] = []
     for cam_index, cam in enumerate(STEREO_CAMERAS):
-        noisy.append(noisy_image(renderer, scenario, state, index, cam_index))
+        region = None if regions is None else regions[cam_index]
+        noisy.append(noisy_image(renderer, scenario, state, index, cam_index, region))
         clean.append(quantize(renderer.render_state(state, cam)) if keep_clean else None)
     return index, noisy, clean
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing import get_context
 from multiprocessing.shared_memory import SharedMemory
@@ -31,6 +32,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.camera.pixel_box import PixelBox
 from capturekit.core.config.scenario import Scenario
 from capturekit.core.mission.scene import SceneState, scene_state
 from capturekit.core.spatial.frames import FloatArray, quat_wxyz_from_rotation
@@ -146,6 +148,26 @@ def init_measurer(
     )
 
 
+def _algorithm(state: dict[str, Any], s: VisionSample, known: SceneState) -> Any:
+    """The algorithm in ``state``, made at the first pair with the operator's reference
+    points and the lighting of its scene, as the offline stage does, and with the
+    scenario's far-range backup (vision.backup_algorithm), if any: the bus's pose until
+    the support is verified, then the support's (docs/closed-loop.md)."""
+    if state["algorithm"] is None:
+        from capturekit.vision.context import vision_context
+        from capturekit.vision.features.contour_handover import with_backup
+
+        sc, cal = state["scenario"], state["calibration"]
+        state["algorithm"] = with_backup(sc, cal, state["factory"](vision_context(sc, cal, known)))
+    return state["algorithm"]
+
+
+def _measured(m: Any, ms: float, source: str) -> Measured:
+    if not m.ok:
+        return m.status.value, None, None, None, ms, source
+    return "ok", m.T_r1_from_r2, m.T_r1_from_cap, m.covariance, ms, source
+
+
 def measure_pair(
     state: dict[str, Any],
     s: VisionSample,
@@ -153,29 +175,50 @@ def measure_pair(
     right: np.ndarray,
     known: SceneState | None = None,
 ) -> Measured:
-    """Undistort and measure one pair with the algorithm in ``state`` (made at the first
-    pair, with the operator's reference points and the lighting of its scene, as the
-    offline stage does); ``known``: the sample's scene as the chaser knows it, if at hand."""
-    from capturekit.vision.context import frame_info, vision_context
+    """Undistort and measure one pair with the algorithm in ``state`` (``_algorithm``);
+    ``known``: the sample's scene as the chaser knows it, if at hand."""
+    from capturekit.vision.context import frame_info
 
     sc = state["scenario"]
     if known is None:
         known = scene_at(sc, s, rendered=False)
-    if state["algorithm"] is None:
-        from capturekit.vision.features.contour_handover import with_backup
-
-        cal = state["calibration"]
-        # With the scenario's far-range backup (vision.backup_algorithm), if any: the bus's
-        # pose until the support is verified, then the support's (docs/closed-loop.md).
-        state["algorithm"] = with_backup(sc, cal, state["factory"](vision_context(sc, cal, known)))
+    algorithm = _algorithm(state, s, known)
     left, right = state["undistort"].pair(left, right)
     t0 = time.perf_counter()
-    m = state["algorithm"].measure(left, right, frame_info(sc, known, s.encoder_angles_rad))
+    m = algorithm.measure(left, right, frame_info(sc, known, s.encoder_angles_rad))
     ms = (time.perf_counter() - t0) * 1e3
-    source = str(getattr(state["algorithm"], "last_source", ""))
-    if not m.ok:
-        return m.status.value, None, None, None, ms, source
-    return "ok", m.T_r1_from_r2, m.T_r1_from_cap, m.covariance, ms, source
+    return _measured(m, ms, str(getattr(algorithm, "last_source", "")))
+
+
+RenderPair = Callable[[tuple[PixelBox, PixelBox] | None], tuple[np.ndarray, np.ndarray]]
+"""Renders the sample's pair: only the boxes' pixels (the rest 0), or all (None)."""
+
+
+def measure_rendered(state: dict[str, Any], s: VisionSample, render: RenderPair) -> Measured:
+    """``measure_pair`` of the pair ``render`` gives, rendering only the pixels the
+    algorithm reads while it tracks (``vision.interface.RegionTracker``; ``state["regions"]``
+    on, images without lens distortion): the same result bit for bit, the whole pair
+    rendered again where the target is lost."""
+    from capturekit.vision.context import frame_info
+    from capturekit.vision.interface import RegionTracker
+
+    sc = state["scenario"]
+    known = scene_at(sc, s, rendered=False)
+    algorithm = _algorithm(state, s, known)
+    regions = None
+    tracker = isinstance(algorithm, RegionTracker) and not state["undistort"].active
+    if state.get("regions") and tracker:
+        regions = algorithm.tracking_region()
+    if regions is None:
+        return measure_pair(state, s, *render(None), known)
+    info = frame_info(sc, known, s.encoder_angles_rad)
+    t0 = time.perf_counter()
+    m = algorithm.track(*render(regions), info)
+    ms = (time.perf_counter() - t0) * 1e3
+    if m is not None:
+        return _measured(m, ms, str(getattr(algorithm, "last_source", "")))
+    status, T2, Tc, cov, ms_full, source = measure_pair(state, s, *render(None), known)
+    return status, T2, Tc, cov, ms + ms_full, source
 
 
 def measure_from_ring(s: VisionSample, slot: int, known: SceneState) -> Measured:

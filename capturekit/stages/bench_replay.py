@@ -5,7 +5,10 @@ One run measures, on the same machine and scenario:
 - the ground-truth loop (DART, ideal feedback) over the closed loop's duration: the baseline;
 - the closed loop with ideal measurements (filter, thrusters, no rendering);
 - the closed loop with vision in the loop, latency compensation on and off (same seed):
-  speed, and the error table of both.
+  speed, and the error table of both;
+- the same closed loop rendered and measured in the loop's own process (as a campaign's
+  workers fly it), with only the pixels the tracker reads rendered and with whole pairs:
+  the same table bit for bit (checked here), and the share of the pixels drawn.
 
 Each closed loop is the whole mission (the approach, the capture); its speed is given for
 the stage (set-up, loop, outputs), for its loop alone, and for the approach alone (the
@@ -17,6 +20,7 @@ rendering and measuring.
 from __future__ import annotations
 
 import json
+import shutil
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
@@ -26,6 +30,7 @@ from typing import Any
 from capturekit.core.config.scenario import Scenario
 from capturekit.io.atomic import atomic_write_bytes, ensure_run_folder
 from capturekit.io.manifest import machine, versions
+from capturekit.io.parquet import same_content
 from capturekit.io.published import read_published
 
 
@@ -75,6 +80,10 @@ class BenchReplayResult:
     events_uncompensated: dict[str, Any]
     ideal_sensing: Speed | None = None
     vision: Speed | None = None
+    in_process_regions: Speed | None = None  # one process, the tracker's pixels only
+    in_process_whole: Speed | None = None  # one process, whole pairs
+    rendered_share: float | None = None  # of the pairs' pixels, with regions
+    in_process_tables_equal: bool | None = None
 
     def markdown(self) -> str:
         base = self.truth_loop_realtime
@@ -96,6 +105,13 @@ class BenchReplayResult:
                 self.vision_uncompensated_realtime,
             )
         )
+        for name, speed in (
+            ("vision in one process, whole pairs rendered", self.in_process_whole),
+            ("vision in one process, the tracker's regions rendered", self.in_process_regions),
+        ):
+            if speed is not None:
+                rows.append((f"closed loop, {name}: stage", speed.stage))
+                rows.append((f"closed loop, {name}: loop", speed.loop))
         lines = [
             f"closed-loop speed, {self.simulated_s:.1f} s simulated, {self.machine}",
             "",
@@ -114,6 +130,13 @@ class BenchReplayResult:
                 f"vision in the loop: the loop waited {v.vision_wait_s:.2f} s for vision results "
                 f"of its {v.loop_wall_s:.2f} s ({100 * v.vision_wait_s / v.loop_wall_s:.0f} %); "
                 f"before it, the stage waited {start:.2f} s for the vision processes to start",
+            ]
+        if self.rendered_share is not None:
+            same = "the same" if self.in_process_tables_equal else "NOT the same"
+            lines += [
+                "",
+                f"regions: {100 * self.rendered_share:.1f} % of the pairs' pixels rendered; "
+                f"the closed-loop table {same} bit for bit as with whole pairs",
             ]
         lines += ["", "vision in the loop, same seed: latency compensation on and off", ""]
         lines += latency_table(self.events_compensated, self.events_uncompensated)
@@ -161,18 +184,33 @@ def bench_replay(config: BenchReplayConfig) -> BenchReplayResult:
     truth_sc = replace(sc, simulation=replace(sc.simulation, duration_s=duration))
     truth_rt = Simulator(truth_sc).run().realtime_factor
 
-    def timed(run: Path, **kw: Any) -> tuple[Speed, dict[str, Any]]:
+    def timed(run: Path, **kw: Any) -> tuple[Speed, dict[str, Any], Any]:
         t0 = time.perf_counter()
         result = replay(ReplayConfig(sc, run, quiet=config.quiet, **kw))
         # The whole stage: set-up (DART models, rendering processes), the loop, the outputs.
-        return Speed.of(result, duration, time.perf_counter() - t0), result.events.to_dict()
+        speed = Speed.of(result, duration, time.perf_counter() - t0)
+        return speed, result.events.to_dict(), result
 
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
-        ideal, _ = timed(run, sensing=Sensing.TRUTH)
+        ideal, _, _ = timed(run, sensing=Sensing.TRUTH)
         calibrate(CalibrateConfig(sc, run, quiet=True))
-        on_speed, on = timed(run, algorithm=config.algorithm, latency_compensation=True)
-        off_speed, off = timed(run, algorithm=config.algorithm, latency_compensation=False)
+        on_speed, on, _ = timed(run, algorithm=config.algorithm, latency_compensation=True)
+        off_speed, off, _ = timed(run, algorithm=config.algorithm, latency_compensation=False)
+        one: dict[bool, tuple[Speed, Any, Path]] = {}
+        for regions in (False, True):
+            own = Path(tmp) / f"run-regions-{regions}"
+            shutil.copytree(run, own)
+            speed, _, r = timed(
+                own,
+                algorithm=config.algorithm,
+                latency_compensation=True,
+                render_in_process=True,
+                render_regions=regions,
+                write_bag=False,
+            )
+            one[regions] = (speed, r.rendered_share, r.table_path)
+        same = same_content(one[True][2], one[False][2])
     result = BenchReplayResult(
         machine(),
         duration,
@@ -185,6 +223,10 @@ def bench_replay(config: BenchReplayConfig) -> BenchReplayResult:
         off,
         ideal_sensing=ideal,
         vision=on_speed,
+        in_process_regions=one[True][0],
+        in_process_whole=one[False][0],
+        rendered_share=one[True][1],
+        in_process_tables_equal=same,
     )
     ensure_run_folder(config.out.parent)
     payload = {"benchmark": "replay", **asdict(result), "versions": versions()}

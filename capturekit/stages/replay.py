@@ -70,6 +70,8 @@ class ReplayConfig:
     planner: PlannerKind | None = None  # None: the scenario's capture.planner
     capture: bool = True  # go on to the capture once the desired pose is reached
     render_in_process: bool = False  # no rendering processes (e.g. inside a Dask worker)
+    # In this process, render only the pixels the tracker reads (the same results).
+    render_regions: bool = True
     write_bag: bool = True  # False: no closed_loop.bag (a campaign that drops it), same table
     quiet: bool = False
 
@@ -83,6 +85,8 @@ class ReplayResult:
     approach_wall_s: float | None = None  # the loop up to the desired pose (None: not reached)
     vision_wait_s: float | None = None  # of the loop's time, waiting for vision results
     vision_start_wait_s: float | None = None  # before the loop, for the vision processes
+    # Of the pairs' pixels, the share rendered (regions; None: rendering processes or none)
+    rendered_share: float | None = None
 
     @property
     def table_path(self) -> Path:
@@ -146,6 +150,7 @@ def _source(
         algorithm=config.algorithm,
         workers=0 if pipeline is None else pipeline.workers,
         pipeline=pipeline,
+        regions=config.render_regions,
     )
 
 
@@ -273,6 +278,7 @@ def replay(config: ReplayConfig) -> ReplayResult:
         loop_wall_s=result.wall_time_s,
         approach_wall_s=_wall_at(marks, events.reached_desired_pose_s),
         vision_wait_s=getattr(loop.source, "wait_s", None),
+        rendered_share=getattr(loop.source, "rendered_share", None),
         vision_start_wait_s=vision_start_s if config.sensing is Sensing.VISION else None,
     )
 

@@ -26,7 +26,13 @@ from capturekit.errors import ArtifactError
 from capturekit.io import catalog
 from capturekit.io.parquet import read_table
 from capturekit.sim.sensors import DelayedSource, RecordedSource, VisionSample, recorded_errors
-from capturekit.stages._vision_pipeline import VisionPipeline, measure_pair, scene_at
+from capturekit.stages._vision_pipeline import (
+    Measured,
+    VisionPipeline,
+    measure_pair,
+    measure_rendered,
+    scene_at,
+)
 
 log = logging.getLogger(__name__)
 
@@ -55,9 +61,11 @@ class VisionSource(DelayedSource):
         algorithm: str,
         workers: int,
         pipeline: VisionPipeline | None = None,
+        regions: bool = True,
     ):
         """``pipeline``: the rendering and measuring processes, already started (else
-        started here when ``workers`` ≥ 1)."""
+        started here when ``workers`` ≥ 1); ``regions``: in this process, render only the
+        pixels a tracking algorithm reads (``_vision_pipeline.measure_rendered``)."""
         super().__init__(*args)
         from capturekit.vision.algorithms import get_algorithm
         from capturekit.vision.context import undistorter
@@ -67,6 +75,8 @@ class VisionSource(DelayedSource):
         self.workers = workers
         self.measure_ms: list[float] = []
         self.wait_s = 0.0  # wall time the loop waited for vision (rendering, measuring)
+        # Pixels rendered in this process, and those of the whole pairs they stand for.
+        self.rendered_px = self.frame_px = 0
         self._pipeline = pipeline
         if pipeline is None and workers >= 1:
             self._pipeline = VisionPipeline(sc, calibration, algorithm, workers)
@@ -80,6 +90,7 @@ class VisionSource(DelayedSource):
                 "factory": get_algorithm(algorithm),
                 "undistort": undistorter(sc, calibration),
                 "algorithm": None,
+                "regions": regions,
             }
 
     def wait_ready(self) -> float:
@@ -95,21 +106,43 @@ class VisionSource(DelayedSource):
     def _submit(self, s: VisionSample) -> Any:
         if self._pipeline is not None:
             return self._pipeline.submit(s)
+        # In this process the pair is rendered when it is measured, once the tracker knows
+        # which pixels it will read: the images depend on the sample alone (its scene, the
+        # noise of its frame and camera), not on when they are drawn.
+        return None
+
+    def _render(self, s: VisionSample, regions: Any) -> tuple[Any, Any]:
         from capturekit.render.worker import render_pair
 
-        t0 = time.perf_counter()
-        pair = render_pair(s.frame, self.scene(s), False)
-        self.wait_s += time.perf_counter() - t0  # in this process the loop waits for it all
-        return pair
+        noisy = render_pair(s.frame, self.scene(s), False, regions)[1]
+        full = noisy[0].size + noisy[1].size
+        self.frame_px += full
+        self.rendered_px += full if regions is None else sum(b.area_px for b in regions)
+        return noisy[0], noisy[1]
+
+    @property
+    def rendered_share(self) -> float | None:
+        """Of the pairs' pixels, the share rendered in this process (None: none here)."""
+        return self.rendered_px / self.frame_px if self.frame_px else None
 
     def _resolve(self, s: VisionSample, job: Any) -> Arrival:
         t0 = time.perf_counter()
         if self._pipeline is not None:
-            status, T2, Tc, cov, ms, source = self._pipeline.result(job)
-        else:
-            noisy = job[1]
-            status, T2, Tc, cov, ms, source = measure_pair(self._measuring, s, noisy[0], noisy[1])
+            measured = self._pipeline.result(job)
+        else:  # the loop waits for it all
+            measured = measure_rendered(
+                self._measuring, s, lambda regions: self._render(s, regions)
+            )
         self.wait_s += time.perf_counter() - t0
+        return self._arrival(s, measured)
+
+    def measure_images(self, s: VisionSample, left: Any, right: Any) -> Arrival:
+        """The arrival of sample ``s`` measured on the given pair instead of its rendered
+        one (in this process: a scripted sequence of pairs, for tests and studies)."""
+        return self._arrival(s, measure_pair(self._measuring, s, left, right))
+
+    def _arrival(self, s: VisionSample, measured: Measured) -> Arrival:
+        status, T2, Tc, cov, ms, source = measured
         self.measure_ms.append(ms)
         if status != "ok":
             return Arrival(s.frame, s.time_s, status, None, source=source)

@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from capturekit.core.camera.calibration import StereoCalibration
 from capturekit.core.camera.measurement import SupportMeasurement
+from capturekit.core.camera.pixel_box import PixelBox
 from capturekit.core.config.sensing import Acquisition, VerifyConfig
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.vision.arm_mask import ArmSilhouette
@@ -68,3 +69,17 @@ class Algorithm(Protocol):
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> SupportMeasurement: ...
+
+
+@runtime_checkable
+class RegionTracker(Protocol):
+    """An algorithm that can say which pixels its next frame reads while it tracks, so that
+    the closed loop renders only those (docs/rendering.md, "Regions"). ``track`` reads no
+    other pixel; where it returns None (the target lost) it has reset its tracking, and
+    ``measure`` on the whole images then gives what ``measure`` alone would have."""
+
+    def tracking_region(self) -> tuple[PixelBox, PixelBox] | None: ...
+
+    def track(
+        self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
+    ) -> SupportMeasurement | None: ...

@@ -45,7 +45,7 @@ _PARTNER = np.array(
 # The crop around the corners that holds every sample of a line and the pixels that its
 # bilinear interpolation reads: the samples lie within max |offset| of the segments between
 # the corners, and 3 px more cover the interpolation's neighbours with room to spare.
-_CROP_MARGIN_PX = int(np.ceil(np.abs(_OFFSETS).max())) + 3
+READ_MARGIN_PX = int(np.ceil(np.abs(_OFFSETS).max())) + 3
 _MIN_POINTS = 6
 
 
@@ -68,14 +68,14 @@ def _crop_float32(image: np.ndarray, corners_uv: np.ndarray) -> tuple[np.ndarray
     h, w = image.shape[:2]
     (u_min, v_min), (u_max, v_max) = corners_uv.min(axis=0), corners_uv.max(axis=0)
     if not (
-        u_min - _CROP_MARGIN_PX >= 0
-        and v_min - _CROP_MARGIN_PX >= 0
-        and u_max + _CROP_MARGIN_PX <= w - 1
-        and v_max + _CROP_MARGIN_PX <= h - 1
+        u_min - READ_MARGIN_PX >= 0
+        and v_min - READ_MARGIN_PX >= 0
+        and u_max + READ_MARGIN_PX <= w - 1
+        and v_max + READ_MARGIN_PX <= h - 1
     ):  # also where a corner is NaN
         return image.astype(np.float32), 0, 0
-    x0, y0 = math.floor(u_min) - _CROP_MARGIN_PX, math.floor(v_min) - _CROP_MARGIN_PX
-    x1, y1 = math.ceil(u_max) + _CROP_MARGIN_PX, math.ceil(v_max) + _CROP_MARGIN_PX
+    x0, y0 = math.floor(u_min) - READ_MARGIN_PX, math.floor(v_min) - READ_MARGIN_PX
+    x1, y1 = math.ceil(u_max) + READ_MARGIN_PX, math.ceil(v_max) + READ_MARGIN_PX
     return image[y0 : y1 + 1, x0 : x1 + 1].astype(np.float32), x0, y0
 
 

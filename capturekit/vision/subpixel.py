@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from capturekit.core.camera.measurement import MeasurementStatus, SupportMeasurement
+from capturekit.core.camera.pixel_box import PixelBox
 from capturekit.core.config.sensing import Acquisition
 from capturekit.core.spatial.frames import FloatArray, invert_transform
 from capturekit.core.target.support import frames_from_corner_points
@@ -44,7 +45,7 @@ from capturekit.vision.model_fit import (
 )
 from capturekit.vision.occlusion import clear_stations
 from capturekit.vision.pose import Timer
-from capturekit.vision.refine import LineSamples, sample_lines
+from capturekit.vision.refine import READ_MARGIN_PX, LineSamples, sample_lines
 from capturekit.vision.steps import Line, NotRecognisedError
 from capturekit.vision.tracked import SIDES, Tracked, reference_points
 from capturekit.vision.verify import Verdict, verify
@@ -120,14 +121,11 @@ class SubpixelAlgorithm(Tracked):
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> SupportMeasurement:
         timer = Timer()
-        light = self._light_now = self._light(info)
-        self._arm_now = self._arm(info)
         images = (left, right)
-        if self.T is not None and self.lines is not None:
-            tracked = self._track(images, self.T, self.lines, light, timer)
-            if tracked.ok:
-                return tracked
-            self.T = self.lines = self._view_at = self._view_lines = None  # lost: look again
+        tracked = self._tracked(images, info, timer)
+        if tracked is not None:
+            return tracked
+        light = self._light_now
         if self.ctx.acquisition is Acquisition.AUTO:
             starts = self._auto_starts(images, timer)
         else:
@@ -135,6 +133,40 @@ class SubpixelAlgorithm(Tracked):
         if isinstance(starts, SupportMeasurement):
             return starts
         return self._from_starts(images, starts, light, timer)
+
+    def tracking_region(self) -> tuple[PixelBox, PixelBox] | None:
+        """The pixels of the left and right image that ``track`` reads (None: no support
+        tracked, or its lines are no lines: ``measure`` needs the whole images). Tracking
+        samples about the last verified pose's lines only (``_fit_round``): within
+        ``refine.READ_MARGIN_PX`` of their corners' bounding box."""
+        lines = self.lines
+        if self.T is None or lines is None or not np.isfinite(lines.corners_uv).all():
+            return None
+        w, h = self.ctx.width_px, self.ctx.height_px
+        left, right = (PixelBox.around(lines.corners_uv[k], READ_MARGIN_PX, w, h) for k in range(2))
+        return left, right
+
+    def track(
+        self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
+    ) -> SupportMeasurement | None:
+        """The frame's measurement where the tracked support's fit verifies; else None,
+        the support lost (``measure`` looks for it again, in the whole images). Reads only
+        ``tracking_region``'s pixels; ``track`` then ``measure`` on a lost frame is
+        ``measure`` on it, bit for bit."""
+        return self._tracked((left, right), info, Timer())
+
+    def _tracked(
+        self, images: tuple[np.ndarray, np.ndarray], info: FrameInfo | None, timer: Timer
+    ) -> SupportMeasurement | None:
+        light = self._light_now = self._light(info)
+        self._arm_now = self._arm(info)
+        if self.T is None or self.lines is None:
+            return None
+        tracked = self._track(images, self.T, self.lines, light, timer)
+        if tracked.ok:
+            return tracked
+        self.T = self.lines = self._view_at = self._view_lines = None  # lost: look again
+        return None
 
     def _light(self, info: FrameInfo | None) -> Illumination | None:
         light = self.ctx.illumination

@@ -118,3 +118,16 @@ def test_column_table_head_reads_the_first_rows_only(tmp_path):
         "a": 0,
         "b": 0,
     }
+
+
+def test_same_content_ignores_metadata_and_matches_nan_to_nan(tmp_path):
+    from capturekit.io.parquet import same_content
+
+    truth = random_truth(6, seed=4)
+    truth.time_s[2] = np.nan
+    write_truth(tmp_path / "a.parquet", truth, {"wall_s": 1.0})
+    write_truth(tmp_path / "b.parquet", truth, {"wall_s": 2.0})
+    assert same_content(tmp_path / "a.parquet", tmp_path / "b.parquet")
+    truth.time_s[3] = np.nextafter(truth.time_s[3], np.inf)  # one ulp
+    write_truth(tmp_path / "c.parquet", truth)
+    assert not same_content(tmp_path / "a.parquet", tmp_path / "c.parquet")

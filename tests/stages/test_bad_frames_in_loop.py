@@ -56,7 +56,7 @@ class _Scripted:
             t_img = k / vis.rate_hz
             s = VisionSample(k, t_img, np.zeros(12), np.zeros(6))
             pair = self.bad[k % len(self.bad)] if BAD[0] <= t_img < BAD[1] else self.good
-            a = self.source._resolve(s, (None, pair))
+            a = self.source.measure_images(s, *pair)
             if k == round(4.0 * vis.rate_hz):
                 a = replace(a, status="degenerate", T_r1_from_r2=self.T_wrong)
             self.statuses[t_img] = a.status

@@ -32,8 +32,14 @@ def test_bench_replay_tables(tmp_path):
     assert data["vision"]["vision_start_wait_s"] >= 0
     assert data["events_compensated"]["latency_compensation"] is True
     assert data["events_uncompensated"]["latency_compensation"] is False
+    # In one process: with the tracker's regions and whole pairs, the same table.
+    assert data["in_process_tables_equal"] is True
+    assert 0 < data["rendered_share"] < 1
+    for case in ("in_process_regions", "in_process_whole"):
+        assert data[case]["stage"] > 0 and data[case]["vision_start_wait_s"] == 0.0
     md = out.with_suffix(".md").read_text()
     assert md.strip() == r.markdown().strip()
     assert "ratio to baseline" in md and "| desired pose reached" in md
     assert "approach alone, loop | — |" in md and "waited" in md
-    assert md.count("\n|") >= 4 + 13
+    assert "regions rendered: loop" in md and "the same bit for bit" in md
+    assert md.count("\n|") >= 4 + 13 + 4

@@ -168,21 +168,27 @@ def test_vision_in_the_loop(run, tmp_path):
 
 def test_vision_pipeline_gives_the_in_process_results_bit_for_bit(run, tmp_path):
     """Rendering workers and the measuring process (``stages._vision_pipeline``) against
-    rendering and measuring in the loop's own process: the same table, bit for bit (an
-    outage included: its frames are rendered with the target away)."""
+    rendering and measuring in the loop's own process, with only the tracker's pixels
+    rendered (``render_regions``) and with whole pairs: the same table, bit for bit (an
+    outage included: its frames are rendered with the target away, and the support is
+    looked for again in whole pairs after it)."""
     sc, src = run
     tables, results = [], []
-    for k, in_process in enumerate((True, False)):
+    for k, (in_process, regions) in enumerate(((True, True), (True, False), (False, True))):
         dst = tmp_path / f"run{k}"
         shutil.copytree(src, dst)
         sc = _short(
             3.0, "closed_loop.render_workers=2", "vision.outages=[{start_s=1.0, end_s=1.5}]"
         )
-        r = replay(ReplayConfig(sc, dst, render_in_process=in_process, quiet=True))
+        config = ReplayConfig(
+            sc, dst, render_in_process=in_process, render_regions=regions, quiet=True
+        )
+        r = replay(config)
         tables.append(pd.read_parquet(r.table_path))
         results.append(r)
     pd.testing.assert_frame_equal(tables[0], tables[1])
-    df = tables[1]
+    pd.testing.assert_frame_equal(tables[0], tables[2])
+    df = tables[2]
     in_outage = (df["meas_time"] >= 1.0) & (df["meas_time"] < 1.5)
     assert in_outage.sum() == 2 and (df["meas_status"][in_outage] != "ok").all()
     assert (df["meas_status"][df["meas_time"] >= 1.5] == "ok").sum() >= 3
@@ -190,8 +196,12 @@ def test_vision_pipeline_gives_the_in_process_results_bit_for_bit(run, tmp_path)
         assert r.loop_wall_s is not None and 0 < r.loop_wall_s < r.wall_time_s
         assert r.vision_wait_s is not None and 0 <= r.vision_wait_s < r.loop_wall_s
         assert r.approach_wall_s is None  # 3 s: the desired pose is far
+    # Tracked frames drew the support's surroundings only; whole pairs drew every pixel.
+    share = results[0].rendered_share
+    assert share is not None and 0.05 < share < 0.6
+    assert results[1].rendered_share == 1.0 and results[2].rendered_share is None
     assert results[0].vision_start_wait_s == 0.0  # nothing to start in the loop's process
-    assert results[1].vision_start_wait_s is not None and results[1].vision_start_wait_s > 0
+    assert results[2].vision_start_wait_s is not None and results[2].vision_start_wait_s > 0
 
 
 def test_a_camera_drift_spec_widens_the_covariance_not_the_flight(run, tmp_path):
