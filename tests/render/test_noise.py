@@ -65,15 +65,8 @@ from capturekit.render.worker import init_worker, noisy_image  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(None, [])
-
-
-@pytest.fixture(scope="module")
-def renderer(scenario):
-    r = Renderer(scenario)
-    yield r
-    r.release()
+def renderer(paper_renderer):
+    return paper_renderer
 
 
 @pytest.mark.parametrize("cam_index,camera", [(0, "base_left"), (1, "base_right")])

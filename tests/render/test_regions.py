@@ -20,15 +20,8 @@ W = H = 512
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(None, [])
-
-
-@pytest.fixture(scope="module")
-def renderer(scenario):
-    r = Renderer(scenario)
-    yield r
-    r.release()
+def renderer(paper_renderer):
+    return paper_renderer
 
 
 def _moved(state: SceneState, offset_xyz, turn_deg) -> SceneState:
