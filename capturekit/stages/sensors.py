@@ -7,8 +7,9 @@ above both; the delivery after the latency is ``sim.sensors.DelayedSource``'s. P
 render in worker processes while the simulation runs on and are measured in image order in
 one more process, since the algorithms track from frame to frame
 (``stages._vision_pipeline``); with no workers (``render_in_process``) both happen in
-this process. ``recorded_source`` reads a recorded run's tables for
-``sim.sensors.RecordedSource``.
+this process, each pair rendered when it is measured and, while the support is tracked,
+only where the tracker reads (``measure_rendered``; docs/rendering.md, "Regions").
+``recorded_source`` reads a recorded run's tables for ``sim.sensors.RecordedSource``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from capturekit.core.camera.calibration import StereoCalibration
+from capturekit.core.camera.pixel_box import PixelBox
 from capturekit.core.gnc.closed_loop import Arrival
 from capturekit.core.mission.scene import SceneState
 from capturekit.errors import ArtifactError
@@ -111,7 +115,9 @@ class VisionSource(DelayedSource):
         # noise of its frame and camera), not on when they are drawn.
         return None
 
-    def _render(self, s: VisionSample, regions: Any) -> tuple[Any, Any]:
+    def _render(
+        self, s: VisionSample, regions: tuple[PixelBox, PixelBox] | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         from capturekit.render.worker import render_pair
 
         noisy = render_pair(s.frame, self.scene(s), False, regions)[1]
@@ -136,7 +142,7 @@ class VisionSource(DelayedSource):
         self.wait_s += time.perf_counter() - t0
         return self._arrival(s, measured)
 
-    def measure_images(self, s: VisionSample, left: Any, right: Any) -> Arrival:
+    def measure_images(self, s: VisionSample, left: np.ndarray, right: np.ndarray) -> Arrival:
         """The arrival of sample ``s`` measured on the given pair instead of its rendered
         one (in this process: a scripted sequence of pairs, for tests and studies)."""
         return self._arrival(s, measure_pair(self._measuring, s, left, right))
