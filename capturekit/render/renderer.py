@@ -398,14 +398,15 @@ class Renderer:
         targets = self._targets
         w, h = targets.out_size
         box = None if region is None or self._maps is not None else region.aligned(4, w)
-        if box is not None and box.empty:
+        if box is None:
+            return self._noisy_pass(T_o2_from_camera, items, noise, stream, None)
+        if box.empty:
             return np.zeros((h, w), np.uint8)
         self._scissor(box)
         try:
             return self._noisy_pass(T_o2_from_camera, items, noise, stream, box)
         finally:
-            if box is not None:
-                self._scissor(None)
+            self._scissor(None)
 
     def _scissor(self, box: PixelBox | None) -> None:
         """Limit the passes to ``box`` (None: the whole image). Pass 2 reads each pixel's
