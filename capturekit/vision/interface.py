@@ -75,8 +75,8 @@ class Algorithm(Protocol):
 class RegionTracker(Protocol):
     """An algorithm that can say which pixels its next frame reads while it tracks, so that
     the closed loop renders only those (docs/rendering.md, "Regions"). ``track`` reads no
-    other pixel; where it returns None (the target lost) it has reset its tracking, and
-    ``measure`` on the whole images then gives what ``measure`` alone would have."""
+    other pixel; where it returns None (the target lost, or more of the frame needed)
+    ``measure`` on the whole images gives what ``measure`` alone would have."""
 
     def tracking_region(self) -> tuple[PixelBox, PixelBox] | None: ...
 

@@ -33,6 +33,7 @@ from capturekit.core.spatial.frames import FloatArray, invert_transform
 from capturekit.core.target.support import frames_from_corner_points
 from capturekit.vision import acquire, steps
 from capturekit.vision.arm_mask import motion_bound_rad
+from capturekit.vision.bus_fusion import BusFusion
 from capturekit.vision.interface import FrameInfo, VisionContext
 from capturekit.vision.model_fit import (
     ModelLines,
@@ -44,7 +45,7 @@ from capturekit.vision.model_fit import (
     reprojected,
 )
 from capturekit.vision.occlusion import clear_stations
-from capturekit.vision.pose import Timer
+from capturekit.vision.pose import TOO_UNCERTAIN, Timer
 from capturekit.vision.refine import READ_MARGIN_PX, LineSamples, sample_lines
 from capturekit.vision.steps import Line, NotRecognisedError
 from capturekit.vision.tracked import SIDES, Tracked, reference_points
@@ -72,6 +73,10 @@ MAX_STARTS = 16  # tried per frame, the nearest to their own planar pose first
 # from a start near the pose the lines converge to tenths of a pixel.
 HOPELESS_PX = 1.0
 MIN_START_POINTS = 6  # edge points of each line re-fitted in the image an opening is in
+
+
+class _WholeImagesNeededError(Exception):
+    """Raised in ``track`` where the frame needs pixels outside the tracking region."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,10 @@ class SubpixelAlgorithm(Tracked):
         reach = np.linalg.norm(self.model.ends_r2, axis=-1).max() + 2.0 * self.model.thickness_m
         self._reach_m = float(reach)
         self._rig = self.model.centres_r1.mean(axis=0)  # the stereo pair's midpoint, Σ_R1
+        # The bus's contour, for far poses the support's edges alone leave imprecise.
+        self._bus = bool(np.all(np.asarray(ctx.bus_size_m, float) > 0.0))
+        self._bus_fusion: BusFusion | None = None  # made when first needed
+        self._region_only = False  # in ``track``: the images may hold the region alone
 
     def measure(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
@@ -149,11 +158,19 @@ class SubpixelAlgorithm(Tracked):
     def track(
         self, left: np.ndarray, right: np.ndarray, info: FrameInfo | None = None
     ) -> SupportMeasurement | None:
-        """The frame's measurement where the tracked support's fit verifies; else None,
-        the support lost (``measure`` looks for it again, in the whole images). Reads only
-        ``tracking_region``'s pixels; ``track`` then ``measure`` on a lost frame is
+        """The frame's measurement where the tracked support's fit verifies; else None:
+        the support lost (``measure`` looks for it again, in the whole images), or a fit
+        that needs the bus's contour (``_with_bus``: outside the region; tracking is kept,
+        and ``measure`` fits the frame again on the whole images). Reads only
+        ``tracking_region``'s pixels; ``track`` then ``measure`` on such a frame is
         ``measure`` on it, bit for bit."""
-        return self._tracked((left, right), info, Timer())
+        self._region_only = True
+        try:
+            return self._tracked((left, right), info, Timer())
+        except _WholeImagesNeededError:
+            return None  # tracked, but the frame is to be measured whole: as it stands
+        finally:
+            self._region_only = False
 
     def _tracked(
         self, images: tuple[np.ndarray, np.ndarray], info: FrameInfo | None, timer: Timer
@@ -219,7 +236,7 @@ class SubpixelAlgorithm(Tracked):
         fitted = self._fit_round(images, T, lines, timer)
         if fitted is None:
             return self._failed(MeasurementStatus.DEGENERATE, "no pose from the lines", timer)
-        return self._result(fitted, light, timer)
+        return self._result(self._with_bus(fitted, images, light), light, timer)
 
     def _fit_round(
         self,
@@ -264,6 +281,35 @@ class SubpixelAlgorithm(Tracked):
         timer.lap("frames")
         return _Fitted(fit, samples, verdict)
 
+    def _with_bus(
+        self, fitted: _Fitted, images: tuple[np.ndarray, np.ndarray], light: Illumination | None
+    ) -> _Fitted:
+        """A fit refused by the precision test alone, made precise by the bus's contour where
+        it can be (``vision.bus_fusion``); any other fit as it is."""
+        verdict = fitted.verdict
+        if verdict.ok or not verdict.detail.startswith(TOO_UNCERTAIN) or self._bus is None:
+            return fitted
+        if self._region_only:
+            raise _WholeImagesNeededError  # the bus lies outside the tracked region (``track``)
+        if self._bus_fusion is None:
+            self._bus_fusion = BusFusion(self.ctx)
+        sun = None if light is None else light.sun_direction_r1
+        fused = self._bus_fusion.fuse(*images, fitted.fit.T_r1_from_r2, verdict.covariance, sun)
+        if fused is None:
+            return fitted
+        sd = np.sqrt(np.diag(fused.covariance))
+        cfg = self.ctx.verify
+        mm, deg = 1e3 * sd[:3].max(), math.degrees(sd[3:].max())
+        if mm > 1e3 * cfg.max_position_std_m or deg > cfg.max_attitude_std_deg:
+            detail = f"{TOO_UNCERTAIN} with the bus: {mm:.1f} mm, {deg:.2f}°"
+            return replace(fitted, verdict=replace(verdict, detail=detail))
+        fit = replace(fitted.fit, T_r1_from_r2=fused.T_r1_from_r2)
+        return _Fitted(
+            fit,
+            fitted.samples,
+            replace(verdict, ok=True, detail="with the bus", covariance=fused.covariance),
+        )
+
     def _result(
         self, fitted: _Fitted, light: Illumination | None, timer: Timer
     ) -> SupportMeasurement:
@@ -295,6 +341,7 @@ class SubpixelAlgorithm(Tracked):
             timer.ms,
             residual_px=float(np.nanmax(fit.residual_px)),
             covariance=verdict.covariance,
+            detail=verdict.detail,  # "" or how it was made precise ("with the bus")
         )
 
     def _view(self, T: FloatArray, light: Illumination | None) -> ModelLines:
@@ -345,7 +392,9 @@ class SubpixelAlgorithm(Tracked):
                 return self._failed(
                     MeasurementStatus.NOT_RECOGNISED, f"none of {len(starts)} starts fitted", timer
                 )
-            return self._result(last, light, timer)
+            if any(not _same_pose(last.fit.T_r1_from_r2, v.fit.T_r1_from_r2) for v in consistent):
+                return self._result(last, light, timer)  # not made precise: another pose fits
+            return self._result(self._with_bus(last, images, light), light, timer)
         best = min(verified, key=lambda v: v.verdict.chi2_dof)
         others = [
             v for v in consistent if not _same_pose(best.fit.T_r1_from_r2, v.fit.T_r1_from_r2)

@@ -110,7 +110,7 @@ def verify(fit: PoseFit, samples: LineSamples, stations: int, config: VerifyConf
         return Verdict(
             False,
             f"{TOO_UNCERTAIN}: {1e3 * sd[:3].max():.1f} mm, {np.degrees(sd[3:].max()):.2f}°",
-            nan_cov,
+            cov,  # what a second measurement of the pose may make precise (bus_fusion)
             worst,
             True,
             chi2_dof,

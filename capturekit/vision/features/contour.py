@@ -71,6 +71,7 @@ from capturekit.vision.pose import Timer
 
 DETECT_ROUNDS = ((12.0, 3), (6.0, 3), (3.0, 3), (2.0, 2))  # (window px, Gauss–Newton steps)
 TRACK_ROUNDS = ((4.0, 2), (2.0, 2))
+REFINE_ROUNDS = ((6.0, 3), (3.0, 2), (2.0, 2))  # from a known pose (refine_from)
 MAX_PAIRS = 3  # left/right region pairs tried
 MIRROR_ROUNDS = ((6.0, 3), (3.0, 3), (2.0, 3), (2.0, 3))
 MIRROR_EVERY = 8  # tracked frames between mirror checks
@@ -179,6 +180,27 @@ class BodyContourAlgorithm:
         pose, S = self._nearest_symmetry(fit.pose)
         self.previous, self.track = self.track, pose
         return self._measurement(fit, pose, S, timer)
+
+    def refine_from(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        T_r1_from_body: FloatArray,
+        sun_direction_r1: FloatArray | None = None,
+    ) -> FeatureMeasurement:
+        """The bus's pose fitted from a pose known to be near (``vision.bus_fusion``: the
+        support's, carried to the bus), verified as a tracked frame's but without a mirror
+        check or a choice among the box's symmetries (the start decides both); not ok where
+        it does not verify or a seen vertex leaves an image. Keeps no state."""
+        timer = Timer()
+        images = (smoothed(left), smoothed(right))
+        T = np.asarray(T_r1_from_body, float)
+        fit = self._checked(images, BoxPose(T[:3, :3], T[:3, 3]), sun_direction_r1, REFINE_ROUNDS)
+        if fit is None:
+            return self._fail(MeasurementStatus.DEGENERATE, timer, "the fit did not verify")
+        if not self._in_view(fit.pose):
+            return self._fail(MeasurementStatus.OUT_OF_VIEW, timer, "a vertex outside an image")
+        return self._measurement(fit, fit.pose, np.eye(3), timer)
 
     # ---- the fit ---------------------------------------------------------------------
 
