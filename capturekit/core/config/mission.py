@@ -84,7 +84,7 @@ class CaptureArmConfig:
         0.5, gt=0.0, le=100.0, doc="filter of the reach's end joints following new estimates"
     )
     retarget_max_rate_deg_s: float = param(
-        1.0, gt=0.0, le=90.0, doc="largest rate of the reach's end joints following estimates"
+        2.0, gt=0.0, le=90.0, doc="largest rate of the reach's end joints following estimates"
     )
 
     def validate(self, prefix: str) -> None:
