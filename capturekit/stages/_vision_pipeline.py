@@ -148,7 +148,7 @@ def init_measurer(
     )
 
 
-def _algorithm(state: dict[str, Any], s: VisionSample, known: SceneState) -> Any:
+def _algorithm(state: dict[str, Any], known: SceneState) -> Any:
     """The algorithm in ``state``, made at the first pair with the operator's reference
     points and the lighting of its scene, as the offline stage does, and with the
     scenario's far-range backup (vision.backup_algorithm), if any: the bus's pose until
@@ -182,7 +182,7 @@ def measure_pair(
     sc = state["scenario"]
     if known is None:
         known = scene_at(sc, s, rendered=False)
-    algorithm = _algorithm(state, s, known)
+    algorithm = _algorithm(state, known)
     left, right = state["undistort"].pair(left, right)
     t0 = time.perf_counter()
     m = algorithm.measure(left, right, frame_info(sc, known, s.encoder_angles_rad))
@@ -204,7 +204,7 @@ def measure_rendered(state: dict[str, Any], s: VisionSample, render: RenderPair)
 
     sc = state["scenario"]
     known = scene_at(sc, s, rendered=False)
-    algorithm = _algorithm(state, s, known)
+    algorithm = _algorithm(state, known)
     regions = None
     tracker = isinstance(algorithm, RegionTracker) and not state["undistort"].active
     if state.get("regions") and tracker:

@@ -21,6 +21,7 @@ from capturekit.core.spatial.frames import FloatArray, invert_transform
 from capturekit.core.spatial.geometry import (
     panel_root_y,
     support_centre_triangle,
+    support_corners_r2,
     target_corner_points,
     target_support_frames,
 )
@@ -109,7 +110,7 @@ def vision_context(
             render.lamp.cone_cosines(),
         ),
         acquisition,
-        P @ T_r2_from_target[:3, :3].T + T_r2_from_target[:3, 3],
+        support_corners_r2(scenario.target),
         scenario.vision.verify,
         scenario.target.panel.gap,
         np.asarray(scenario.target.body_size, float),

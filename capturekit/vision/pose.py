@@ -10,6 +10,7 @@ import numpy as np
 from capturekit.core.camera.measurement import MeasurementStatus, PoseNoise, SupportMeasurement
 from capturekit.core.camera.pinhole import project
 from capturekit.core.camera.stereo import triangulate
+from capturekit.core.config.sensing import VerifyConfig
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.core.target.support import SupportFrames, frames_from_corner_points
 from capturekit.errors import DegenerateGeometryError
@@ -130,11 +131,18 @@ def _too_uncertain(
     the residual to report with it."""
     if not np.all(np.isfinite(covariance)):
         return None
+    excess = beyond_precision(covariance, ctx.verify)
+    return None if excess is None else (f"{TOO_UNCERTAIN}: {excess}", residual)
+
+
+def beyond_precision(covariance: np.ndarray, config: VerifyConfig) -> str | None:
+    """The precision test on a pose's 6×6 covariance: its largest 1σ in position and in
+    attitude ("4.1 mm, 0.54°") where one exceeds ``config.max_position_std_m`` or
+    ``max_attitude_std_deg``, else None."""
     sd = np.sqrt(np.diag(covariance))
-    cfg = ctx.verify
-    if sd[:3].max() > cfg.max_position_std_m or np.degrees(sd[3:].max()) > cfg.max_attitude_std_deg:
-        mm, deg = 1e3 * sd[:3].max(), np.degrees(sd[3:].max())
-        return f"{TOO_UNCERTAIN}: {mm:.1f} mm, {deg:.2f}°", residual
+    mm, deg = 1e3 * sd[:3].max(), np.degrees(sd[3:].max())
+    if sd[:3].max() > config.max_position_std_m or deg > config.max_attitude_std_deg:
+        return f"{mm:.1f} mm, {deg:.2f}°"
     return None
 
 

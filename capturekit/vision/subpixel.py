@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -45,7 +46,7 @@ from capturekit.vision.model_fit import (
     reprojected,
 )
 from capturekit.vision.occlusion import clear_stations
-from capturekit.vision.pose import TOO_UNCERTAIN, Timer
+from capturekit.vision.pose import TOO_UNCERTAIN, Timer, beyond_precision
 from capturekit.vision.refine import READ_MARGIN_PX, LineSamples, sample_lines
 from capturekit.vision.steps import Line, NotRecognisedError
 from capturekit.vision.tracked import SIDES, Tracked, reference_points
@@ -121,9 +122,6 @@ class SubpixelAlgorithm(Tracked):
         reach = np.linalg.norm(self.model.ends_r2, axis=-1).max() + 2.0 * self.model.thickness_m
         self._reach_m = float(reach)
         self._rig = self.model.centres_r1.mean(axis=0)  # the stereo pair's midpoint, Σ_R1
-        # The bus's contour, for far poses the support's edges alone leave imprecise.
-        self._bus = bool(np.all(np.asarray(ctx.bus_size_m, float) > 0.0))
-        self._bus_fusion: BusFusion | None = None  # made when first needed
         self._region_only = False  # in ``track``: the images may hold the region alone
 
     def measure(
@@ -281,6 +279,12 @@ class SubpixelAlgorithm(Tracked):
         timer.lap("frames")
         return _Fitted(fit, samples, verdict)
 
+    @cached_property
+    def _bus(self) -> BusFusion | None:
+        """The bus's contour, for far poses the support's edges alone leave imprecise
+        (None: the bus is not known); made when first needed."""
+        return BusFusion.of(self.ctx)
+
     def _with_bus(
         self, fitted: _Fitted, images: tuple[np.ndarray, np.ndarray], light: Illumination | None
     ) -> _Fitted:
@@ -291,17 +295,13 @@ class SubpixelAlgorithm(Tracked):
             return fitted
         if self._region_only:
             raise _WholeImagesNeededError  # the bus lies outside the tracked region (``track``)
-        if self._bus_fusion is None:
-            self._bus_fusion = BusFusion(self.ctx)
         sun = None if light is None else light.sun_direction_r1
-        fused = self._bus_fusion.fuse(*images, fitted.fit.T_r1_from_r2, verdict.covariance, sun)
+        fused = self._bus.fuse(*images, fitted.fit.T_r1_from_r2, verdict.covariance, sun)
         if fused is None:
             return fitted
-        sd = np.sqrt(np.diag(fused.covariance))
-        cfg = self.ctx.verify
-        mm, deg = 1e3 * sd[:3].max(), math.degrees(sd[3:].max())
-        if mm > 1e3 * cfg.max_position_std_m or deg > cfg.max_attitude_std_deg:
-            detail = f"{TOO_UNCERTAIN} with the bus: {mm:.1f} mm, {deg:.2f}°"
+        excess = beyond_precision(fused.covariance, self.ctx.verify)
+        if excess is not None:
+            detail = f"{TOO_UNCERTAIN} with the bus: {excess}"
             return replace(fitted, verdict=replace(verdict, detail=detail))
         fit = replace(fitted.fit, T_r1_from_r2=fused.T_r1_from_r2)
         return _Fitted(

@@ -35,7 +35,7 @@ import numpy as np
 from capturekit.core.config.sensing import VerifyConfig
 from capturekit.core.spatial.frames import FloatArray
 from capturekit.vision.model_fit import PoseFit
-from capturekit.vision.pose import TOO_UNCERTAIN
+from capturekit.vision.pose import TOO_UNCERTAIN, beyond_precision
 from capturekit.vision.refine import LineSamples
 from capturekit.vision.steps import LINE_NAMES
 
@@ -103,13 +103,11 @@ def verify(fit: PoseFit, samples: LineSamples, stations: int, config: VerifyConf
         # A degenerate fit (a pose run off to infinity) gives a covariance with negative or
         # NaN variances, which every precision test below would let through.
         return Verdict(False, "the lines do not determine the pose", nan_cov, worst)
-    sd = np.sqrt(variances)
-    if sd[:3].max() > config.max_position_std_m or np.degrees(sd[3:].max()) > (
-        config.max_attitude_std_deg
-    ):
+    excess = beyond_precision(cov, config)
+    if excess is not None:
         return Verdict(
             False,
-            f"{TOO_UNCERTAIN}: {1e3 * sd[:3].max():.1f} mm, {np.degrees(sd[3:].max()):.2f}°",
+            f"{TOO_UNCERTAIN}: {excess}",
             cov,  # what a second measurement of the pose may make precise (bus_fusion)
             worst,
             True,

@@ -75,6 +75,9 @@ def test_a_far_support_pose_is_made_precise_by_the_bus(far, monkeypatch):
     assert np.linalg.norm(e[:3]) < 0.01 and np.degrees(np.abs(e[3:])).max() < 1.0
     sd = np.sqrt(np.diag(m.covariance))
     assert np.degrees(sd[3:]).max() <= ctx.verify.max_attitude_std_deg
+    # Where the bus is not known, the same frame is refused as imprecise.
+    unknown = SubpixelAlgorithm(replace(ctx, bus_size_m=np.zeros(3))).measure(*frames[0], info)
+    assert not unknown.ok and unknown.detail.startswith("too uncertain")
     # Without the bus the same frame is refused as imprecise.
     monkeypatch.setattr(BusFusion, "fuse", lambda self, *a, **k: None)
     alone = SubpixelAlgorithm(ctx).measure(*frames[0], info)

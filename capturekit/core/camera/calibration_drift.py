@@ -28,8 +28,8 @@ from capturekit.core.camera.pinhole import project, projection_matrix
 from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.mission import CalibrationDriftConfig
 from capturekit.core.config.scenario import Scenario
-from capturekit.core.spatial.frames import FloatArray, invert_transform, rotation_angle_deg
-from capturekit.core.spatial.geometry import target_corner_points, target_support_frames
+from capturekit.core.spatial.frames import FloatArray, rotation_angle_deg
+from capturekit.core.spatial.geometry import support_corners_r2
 from capturekit.core.target.support import frames_from_corner_points
 
 STEP = 1e-6  # of each parameter (relative, or rad): far inside its linear range
@@ -54,15 +54,6 @@ def _camera_matrices(
     return projection_matrix(K_l, T_l), projection_matrix(K_r, T_r)
 
 
-def support_corners_r2(scenario: Scenario) -> FloatArray:
-    """(6, 3) the support's corners P1–P6 in Σ_R2 (the target's model, Eqs. 18–20)."""
-    target = scenario.target
-    T_r2_from_body = invert_transform(target_support_frames(target).T_points_from_r2)
-    P = target_corner_points(target)
-    out: FloatArray = P @ T_r2_from_body[:3, :3].T + T_r2_from_body[:3, 3]
-    return out
-
-
 class CalibrationDrift:
     """The pose error's covariance from a drift of the base pair (module doc)."""
 
@@ -71,7 +62,7 @@ class CalibrationDrift:
         """The scenario's ``navigation.calibration_drift`` about the chaser's calibration;
         None where it specifies no drift."""
         drift = cls(
-            calibration, support_corners_r2(scenario), scenario.navigation.calibration_drift
+            calibration, support_corners_r2(scenario.target), scenario.navigation.calibration_drift
         )
         return drift if drift.on else None
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from capturekit.core.arm.kinematics import ArmGeometry
 from capturekit.core.config.scenario import ChaserConfig, TargetConfig
-from capturekit.core.spatial.frames import FloatArray, transform
+from capturekit.core.spatial.frames import FloatArray, invert_transform, transform
 from capturekit.core.target.support import (
     SupportFrames,
     frames_from_corner_points,
@@ -79,6 +79,15 @@ def target_corner_points(target: TargetConfig) -> FloatArray:
 def target_support_frames(target: TargetConfig) -> SupportFrames:
     """Σ_R2 and Σ_Cap in the target body frame, by Eqs. 18–31 on the true corners."""
     return frames_from_corner_points(target_corner_points(target))
+
+
+def support_corners_r2(target: TargetConfig) -> FloatArray:
+    """(6, 3) the support's corners P1–P6 in Σ_R2 (the target's model, Eqs. 18–20)."""
+    T_r2_from_body = invert_transform(target_support_frames(target).T_points_from_r2)
+    out: FloatArray = (
+        target_corner_points(target) @ T_r2_from_body[:3, :3].T + T_r2_from_body[:3, 3]
+    )
+    return out
 
 
 def target_solids(target: TargetConfig) -> list[Solid]:

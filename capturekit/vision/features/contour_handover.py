@@ -254,11 +254,9 @@ def with_backup(scenario: Scenario, calibration: StereoCalibration, support: obj
     frames = target_support_frames(scenario.target)
     corners_r2 = getattr(getattr(support, "ctx", None), "corners_r2_xyz", None)
     if corners_r2 is None or not np.all(np.isfinite(corners_r2)):
-        from capturekit.core.spatial.frames import invert_transform
-        from capturekit.core.spatial.geometry import target_corner_points
+        from capturekit.core.spatial.geometry import support_corners_r2
 
-        T = invert_transform(frames.T_points_from_r2)
-        corners_r2 = target_corner_points(scenario.target) @ T[:3, :3].T + T[:3, 3]
+        corners_r2 = support_corners_r2(scenario.target)
     cams = scenario.cameras
     return HandOver(
         support,

@@ -7,15 +7,12 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from capturekit.core.camera.calibration import true_calibration
-from capturekit.core.camera.calibration_drift import (
-    CalibrationDrift,
-    _camera_matrices,
-    support_corners_r2,
-)
+from capturekit.core.camera.calibration_drift import CalibrationDrift, _camera_matrices
 from capturekit.core.camera.pinhole import project
 from capturekit.core.camera.stereo import triangulate
 from capturekit.core.config.mission import CalibrationDriftConfig
 from capturekit.core.spatial.frames import transform
+from capturekit.core.spatial.geometry import support_corners_r2
 from capturekit.core.target.support import frames_from_corner_points
 
 DRIFT = CalibrationDriftConfig(
@@ -25,7 +22,7 @@ DRIFT = CalibrationDriftConfig(
 
 @pytest.fixture()
 def drift(paper):
-    return CalibrationDrift(true_calibration(paper), support_corners_r2(paper), DRIFT)
+    return CalibrationDrift(true_calibration(paper), support_corners_r2(paper.target), DRIFT)
 
 
 def _pose(rng, range_m):
@@ -45,7 +42,7 @@ def _measured(cal, corners_r2, T, focal=0.0, baseline=0.0, turn=(0.0, 0.0, 0.0))
 
 
 def test_the_jacobian_predicts_a_finite_drift(paper, drift):
-    cal, corners = true_calibration(paper), support_corners_r2(paper)
+    cal, corners = true_calibration(paper), support_corners_r2(paper.target)
     rng = np.random.default_rng(3)
     for _ in range(10):
         T = _pose(rng, rng.uniform(2.0, 8.0))
@@ -102,10 +99,10 @@ def test_the_covariance_is_the_jacobians_and_follows_the_pose(paper, drift):
 def test_no_drift_is_no_term(paper):
     cal = true_calibration(paper)
     assert CalibrationDrift.of(paper, cal) is None  # the paper's scenario: none specified
-    none = CalibrationDrift(cal, support_corners_r2(paper), CalibrationDriftConfig())
+    none = CalibrationDrift(cal, support_corners_r2(paper.target), CalibrationDriftConfig())
     assert not none.on and not none.covariance(np.eye(4)).any()
     one = CalibrationDrift(
-        cal, support_corners_r2(paper), CalibrationDriftConfig(baseline_scale_std=1e-3)
+        cal, support_corners_r2(paper.target), CalibrationDriftConfig(baseline_scale_std=1e-3)
     )
     J = one.jacobian(_pose(np.random.default_rng(1), 5.0))
     assert not J[:, [0, 2, 3, 4]].any() and J[:, 1].any()
